@@ -1,0 +1,1 @@
+"""One module per CLI command; each keeps heavy imports (torch) inside its function."""

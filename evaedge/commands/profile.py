@@ -1,0 +1,8 @@
+"""`evaedge profile` (issue 5)."""
+
+from ._common import not_done
+
+
+def profile() -> None:
+    """Not implemented yet (issue 5)."""
+    not_done(5, "profile")

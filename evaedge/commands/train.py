@@ -1,0 +1,8 @@
+"""`evaedge train` (issue 3)."""
+
+from ._common import not_done
+
+
+def train() -> None:
+    """Not implemented yet (issue 3)."""
+    not_done(3, "train")

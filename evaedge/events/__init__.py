@@ -1,0 +1,10 @@
+"""Event recordings: the array type, chunked readers for each format, writers, the synthetic generator.
+
+`read_events(path)` loads a whole (small) file; `open_events(path)` gives a chunked EventSource.
+"""
+
+from .array import EventArray
+from .source import EventSource
+from .registry import open_events, read_events
+
+__all__ = ["EventArray", "EventSource", "open_events", "read_events"]

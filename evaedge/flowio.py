@@ -1,0 +1,118 @@
+"""`flows.h5` (from `run`) and `flow_gt.h5` (from `synth`): one layout, so `eval` compares them.
+
+flow float32 [K,2,H,W] (displacement from window_start_us to t_us), t_us int64 [K],
+window_start_us int64 [K]; ground truth adds valid bool [K,H,W]. Attributes: tau_us,
+bins_per_window and, for model output, the model contract.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+
+import h5py
+import numpy as np
+
+from .errors import EvaedgeError
+from .fileio import atomic_output
+
+_COMPRESSION = dict(compression="gzip", compression_opts=1, shuffle=True)
+
+
+@dataclass
+class FlowFile:
+    flow: np.ndarray
+    t_us: np.ndarray
+    window_start_us: np.ndarray
+    valid: np.ndarray | None
+    attrs: dict = field(default_factory=dict)
+
+    @property
+    def bin_index(self) -> np.ndarray:
+        """Index of each frame's bin inside its window (1 .. N-1)."""
+        tau = int(self.attrs["tau_us"])
+        return ((self.t_us - self.window_start_us) // tau).astype(np.int64)
+
+
+class FlowWriter:
+    """Appends frames to a flows file under a temporary name; `close()` renames it into place.
+
+    Used as a context manager: on an exception the temporary file is removed and nothing at `path`
+    changes.
+    """
+
+    def __init__(self, path, height: int, width: int, attrs: dict, with_valid: bool = False):
+        self.path = os.fspath(path)
+        self._atomic = atomic_output(self.path)
+        tmp = self._atomic.__enter__()
+        self._file = h5py.File(tmp, "w")
+        chunk = (1, 2, height, width)
+        self._flow = self._file.create_dataset("flow", (0, 2, height, width), np.float32,
+                                               maxshape=(None, 2, height, width), chunks=chunk,
+                                               **_COMPRESSION)
+        self._t = self._file.create_dataset("t_us", (0,), np.int64, maxshape=(None,), chunks=(1024,))
+        self._w = self._file.create_dataset("window_start_us", (0,), np.int64, maxshape=(None,),
+                                            chunks=(1024,))
+        self._valid = None
+        if with_valid:
+            self._valid = self._file.create_dataset("valid", (0, height, width), bool,
+                                                    maxshape=(None, height, width),
+                                                    chunks=(1, height, width), **_COMPRESSION)
+        for key, value in attrs.items():
+            self._file.attrs[key] = value
+        self.count = 0
+
+    def append(self, flow: np.ndarray, t_us: int, window_start_us: int,
+               valid: np.ndarray | None = None) -> None:
+        k = self.count
+        for dset in (self._flow, self._t, self._w) + ((self._valid,) if self._valid else ()):
+            dset.resize(k + 1, axis=0)
+        self._flow[k] = flow
+        self._t[k] = t_us
+        self._w[k] = window_start_us
+        if self._valid is not None:
+            self._valid[k] = valid
+        self.count += 1
+
+    def close(self, ok: bool = True) -> None:
+        if self._file is None:
+            return
+        self._file.close()
+        self._file = None
+        if ok:
+            self._atomic.__exit__(None, None, None)
+        else:
+            self._atomic.__exit__(RuntimeError, RuntimeError(), None)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.close(ok=exc_type is None)
+
+
+def write_flow_file(path, flow, t_us, window_start_us, attrs: dict, valid=None) -> None:
+    """Write a whole flows file at once (atomically)."""
+    flow = np.asarray(flow, np.float32)
+    with FlowWriter(path, flow.shape[2], flow.shape[3], attrs, with_valid=valid is not None) as w:
+        for k in range(flow.shape[0]):
+            w.append(flow[k], int(t_us[k]), int(window_start_us[k]),
+                     None if valid is None else valid[k])
+
+
+def read_flow_file(path) -> FlowFile:
+    """Read a flows/flow_gt file, with one clear error for a missing or malformed one."""
+    path = os.fspath(path)
+    try:
+        with h5py.File(path, "r") as f:
+            missing = [k for k in ("flow", "t_us", "window_start_us") if k not in f]
+            if missing:
+                raise EvaedgeError(f"{path}: not a flows file (missing {', '.join(missing)})")
+            valid = f["valid"][()] if "valid" in f else None
+            result = FlowFile(f["flow"][()], f["t_us"][()].astype(np.int64),
+                              f["window_start_us"][()].astype(np.int64), valid, dict(f.attrs))
+    except OSError as exc:
+        raise EvaedgeError(f"{path}: cannot read as HDF5 ({exc})") from None
+    if "tau_us" not in result.attrs:
+        raise EvaedgeError(f"{path}: flows file has no tau_us attribute")
+    return result

@@ -1,0 +1,1 @@
+"""Flow metrics (issue 2)."""

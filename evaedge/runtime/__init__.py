@@ -1,0 +1,1 @@
+"""onnxruntime-only streaming runtime (issue 5)."""

@@ -1,0 +1,41 @@
+"""Durations at the CLI edge: "5ms" -> 5000 µs. Time is int64 microseconds everywhere else.
+
+>>> parse_duration("5ms")
+5000
+>>> parse_duration("500us")
+500
+>>> parse_duration("0.1s")
+100000
+>>> parse_duration("250")
+250
+>>> format_duration(5000)
+'5ms'
+"""
+
+from __future__ import annotations
+
+import re
+
+_UNIT_TO_US = {"us": 1, "µs": 1, "ms": 1000, "s": 1_000_000}
+_PATTERN = re.compile(r"^\s*([0-9]*\.?[0-9]+)\s*(us|µs|ms|s)?\s*$")
+
+
+def parse_duration(text: str | int) -> int:
+    """Parse "5ms", "500us", "0.1s" or a bare number of µs into integer microseconds."""
+    if isinstance(text, int):
+        return text
+    match = _PATTERN.match(str(text))
+    if not match:
+        raise ValueError(f"cannot read duration {text!r}: use e.g. 5ms, 500us or 0.1s")
+    value = float(match.group(1)) * _UNIT_TO_US[match.group(2) or "us"]
+    if value != round(value):
+        raise ValueError(f"duration {text!r} is not a whole number of microseconds")
+    return int(round(value))
+
+
+def format_duration(us: int) -> str:
+    """Shortest exact spelling of a duration in µs."""
+    for unit, scale in (("s", 1_000_000), ("ms", 1000)):
+        if us and us % scale == 0:
+            return f"{us // scale}{unit}"
+    return f"{us}us"

@@ -1,0 +1,1 @@
+"""Unified Voxel Grid (issue 2)."""
