@@ -1,1 +1,205 @@
-"""Flow metrics (issue 2)."""
+"""Optical-flow metrics (numpy only): EPE, AE, nPE against ground truth; IWE, FWL and RFWL without.
+
+Flow is float32 [2, H, W] (or [K, 2, H, W]) in pixels, channel 0 along x (width). `valid` is a bool
+mask [H, W] (or [K, H, W]); None means every pixel. Ground-truth metrics are pixel-weighted means
+over the valid pixels, computed in float64:
+
+- EPE: mean ‖flow − gt‖₂.
+- AE: mean angle in degrees between the 3-D vectors (u, v, 1) and (u_gt, v_gt, 1), as E-RAFT/DSEC.
+- nPE (1PE, 3PE, 5PE): percent of valid pixels with EPE > n px.
+
+Unsupervised, from events alone (paper Sec. 3.4): events with t0 <= t <= t1 are moved to t0 by
+x' = x − (t − t0)/(t1 − t0)·flow(x), the flow (displacement t0 → t1) sampled at the event's integer
+pixel (float coordinates: the nearest pixel), and splatted bilinearly into a count image (polarity
+ignored; events whose warped position leaves the image are dropped). FWL = var(IWE(flow)) /
+var(IWE(0)); RFWL divides each image by its sum first, so events lost at the border do not lower
+it. Both equal 1 for zero flow; a flow that sharpens the image gives > 1.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import EvaedgeError
+
+NPE_THRESHOLDS = (1, 3, 5)
+METRIC_NAMES = ("EPE", "AE") + tuple(f"{n}PE" for n in NPE_THRESHOLDS)
+
+
+# -- against ground truth ------------------------------------------------------------------------
+
+def _valid_mask(gt: np.ndarray, valid: np.ndarray | None) -> np.ndarray:
+    """Pixels to score: the given mask (or all) and a finite ground truth."""
+    finite = np.isfinite(gt).all(axis=-3)
+    return finite if valid is None else finite & np.asarray(valid, bool)
+
+
+def _endpoint_errors(flow, gt, valid) -> tuple[np.ndarray, np.ndarray]:
+    """(EPE, AE in degrees) at the valid pixels, float64, flattened."""
+    flow, gt = np.asarray(flow, np.float64), np.asarray(gt, np.float64)
+    if flow.shape != gt.shape or flow.ndim < 3 or flow.shape[-3] != 2:
+        raise ValueError(f"flow {flow.shape} and ground truth {gt.shape} must both be [..., 2, H, W]")
+    mask = _valid_mask(gt, valid)
+    u, v = flow[..., 0, :, :][mask], flow[..., 1, :, :][mask]
+    ug, vg = gt[..., 0, :, :][mask], gt[..., 1, :, :][mask]
+    err = np.hypot(u - ug, v - vg)
+    cos = (u * ug + v * vg + 1.0) / np.sqrt((u * u + v * v + 1.0) * (ug * ug + vg * vg + 1.0))
+    return err, np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def _mean(a: np.ndarray) -> float:
+    return float(a.mean()) if a.size else float("nan")
+
+
+def epe(flow, gt, valid=None) -> float:
+    """Mean end-point error (px) over the valid pixels."""
+    return _mean(_endpoint_errors(flow, gt, valid)[0])
+
+
+def angular_error(flow, gt, valid=None) -> float:
+    """Mean angle (degrees) between (u, v, 1) and (u_gt, v_gt, 1) over the valid pixels."""
+    return _mean(_endpoint_errors(flow, gt, valid)[1])
+
+
+def npe(flow, gt, valid=None, n: float = 3) -> float:
+    """Percent of valid pixels whose end-point error exceeds n px."""
+    err = _endpoint_errors(flow, gt, valid)[0]
+    return 100.0 * _mean(err > n) if err.size else float("nan")
+
+
+def error_sums(flow, gt, valid=None) -> dict:
+    """Additive tallies (pixels, ΣEPE, ΣAE, counts over n px), so frames can be pooled."""
+    err, ang = _endpoint_errors(flow, gt, valid)
+    sums = {"pixels": int(err.size), "EPE": float(err.sum()), "AE": float(ang.sum())}
+    sums.update({f"{n}PE": int(np.count_nonzero(err > n)) for n in NPE_THRESHOLDS})
+    return sums
+
+
+def metrics_from_sums(sums: dict) -> dict:
+    """EPE, AE, 1PE, 3PE, 5PE (and the pixel count) from pooled tallies."""
+    n = sums["pixels"]
+    if n == 0:
+        return {"pixels": 0, **{k: float("nan") for k in METRIC_NAMES}}
+    out = {"pixels": n, "EPE": sums["EPE"] / n, "AE": sums["AE"] / n}
+    out.update({f"{k}PE": 100.0 * sums[f"{k}PE"] / n for k in NPE_THRESHOLDS})
+    return out
+
+
+def flow_metrics(flow, gt, valid=None) -> dict:
+    """dict(EPE, AE, 1PE, 3PE, 5PE, pixels) over the valid pixels."""
+    return metrics_from_sums(error_sums(flow, gt, valid))
+
+
+# -- from events: IWE, FWL, RFWL -----------------------------------------------------------------
+
+def _event_pixels(x, y, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """Integer pixel of each event (float coordinates: nearest), clipped to the image."""
+    xi, yi = np.asarray(x), np.asarray(y)
+    if not np.issubdtype(xi.dtype, np.integer):
+        xi, yi = np.rint(xi), np.rint(yi)
+    return (np.clip(xi, 0, width - 1).astype(np.int64), np.clip(yi, 0, height - 1).astype(np.int64))
+
+
+def _splat(xw: np.ndarray, yw: np.ndarray, height: int, width: int) -> np.ndarray:
+    """Bilinear count image of points (float64); points outside [0, W-1]×[0, H-1] are dropped."""
+    inside = (xw >= 0) & (xw <= width - 1) & (yw >= 0) & (yw <= height - 1)
+    xw, yw = xw[inside], yw[inside]
+    x0, y0 = np.floor(xw).astype(np.int64), np.floor(yw).astype(np.int64)
+    fx, fy = xw - x0, yw - y0
+    img = np.zeros(height * width, np.float64)
+    for dx, wx in ((0, 1 - fx), (1, fx)):
+        for dy, wy in ((0, 1 - fy), (1, fy)):
+            xc, yc = np.minimum(x0 + dx, width - 1), np.minimum(y0 + dy, height - 1)
+            img += np.bincount(yc * width + xc, wx * wy, img.size)  # clipped corners weigh 0
+    return img.reshape(height, width)
+
+
+def iwe(x, y, t_us, p, flow, *, t0_us: int, t1_us: int, height: int, width: int) -> np.ndarray:
+    """Image of warped events at t0, float64 [H, W] (flow: displacement t0 -> t1, [2, H, W]).
+
+    p is accepted for a uniform signature; polarity is ignored."""
+    if t1_us <= t0_us:
+        raise ValueError(f"t1_us ({t1_us}) must be after t0_us ({t0_us})")
+    t = np.asarray(t_us, np.int64)
+    keep = (t >= t0_us) & (t <= t1_us)
+    xs, ys, t = np.asarray(x)[keep], np.asarray(y)[keep], t[keep]
+    xi, yi = _event_pixels(xs, ys, height, width)
+    alpha = (t - t0_us) / float(t1_us - t0_us)
+    flow = np.asarray(flow, np.float64)
+    xw = xs.astype(np.float64) - alpha * flow[0, yi, xi]
+    yw = ys.astype(np.float64) - alpha * flow[1, yi, xi]
+    return _splat(xw, yw, height, width)
+
+
+def _variance_ratio(x, y, t_us, p, flow, rectified: bool, **kw) -> float:
+    warped = iwe(x, y, t_us, p, flow, **kw)
+    plain = iwe(x, y, t_us, p, np.zeros_like(np.asarray(flow, np.float64)), **kw)
+    if rectified:
+        if warped.sum() == 0 or plain.sum() == 0:
+            return float("nan")
+        warped, plain = warped / warped.sum(), plain / plain.sum()
+    base = plain.var()
+    return float(warped.var() / base) if base > 0 else float("nan")
+
+
+def fwl(x, y, t_us, p, flow, *, t0_us: int, t1_us: int, height: int, width: int) -> float:
+    """Flow Warp Loss (Stoffregen et al.): var(IWE(flow)) / var(IWE(0))."""
+    return _variance_ratio(x, y, t_us, p, flow, False, t0_us=t0_us, t1_us=t1_us, height=height,
+                           width=width)
+
+
+def rfwl(x, y, t_us, p, flow, *, t0_us: int, t1_us: int, height: int, width: int) -> float:
+    """Rectified FWL (EVA-Flow): var(I/ΣI) with flow over the same without; 1 for zero flow."""
+    return _variance_ratio(x, y, t_us, p, flow, True, t0_us=t0_us, t1_us=t1_us, height=height,
+                           width=width)
+
+
+# -- files ---------------------------------------------------------------------------------------
+
+def evaluate_files(flows_path, gt_path) -> dict:
+    """Score a flows file against a ground-truth file, frames matched by (t_us, window_start_us).
+
+    Returns {"overall": metrics, "per_bin": {bin index: metrics}, "frames", "unmatched_flows",
+    "unmatched_gt", "tau_us", paths}. Metrics pool all valid pixels of the matched frames. Frames
+    at t_us == window_start_us (zero flow by definition) are left out of both sides."""
+    from .flowio import read_flow_file
+
+    pred, gt = read_flow_file(flows_path), read_flow_file(gt_path)
+    if pred.flow.shape[-2:] != gt.flow.shape[-2:]:
+        raise EvaedgeError(f"{flows_path}: flow is {pred.flow.shape[-1]}x{pred.flow.shape[-2]} but "
+                           f"{gt_path} is {gt.flow.shape[-1]}x{gt.flow.shape[-2]}")
+    pairs = _match_frames(pred, gt)
+    if not pairs:
+        raise EvaedgeError(f"{flows_path}: no frame matches {gt_path} by (t_us, window_start_us)")
+    tau_us = int(gt.attrs["tau_us"])
+    bin_index = gt.bin_index
+    pooled, per_bin = None, {}
+    for i, k in pairs:
+        sums = error_sums(pred.flow[i], gt.flow[k], None if gt.valid is None else gt.valid[k])
+        b = int(bin_index[k])
+        per_bin[b] = sums if b not in per_bin else _add(per_bin[b], sums)
+        pooled = sums if pooled is None else _add(pooled, sums)
+    counts = np.bincount([int(bin_index[k]) for _, k in pairs])
+    return {
+        "flows": str(flows_path), "gt": str(gt_path), "tau_us": tau_us, "frames": len(pairs),
+        "unmatched_flows": _nonzero_frames(pred) - len(pairs),
+        "unmatched_gt": _nonzero_frames(gt) - len(pairs),
+        "overall": metrics_from_sums(pooled),
+        "per_bin": {b: {"frames": int(counts[b]), **metrics_from_sums(s)}
+                    for b, s in sorted(per_bin.items())},
+    }
+
+
+def _match_frames(pred, gt) -> list[tuple[int, int]]:
+    index = {(int(t), int(w)): k for k, (t, w) in enumerate(zip(gt.t_us, gt.window_start_us))
+             if t != w}
+    return [(i, index[(int(t), int(w))]) for i, (t, w) in enumerate(zip(pred.t_us, pred.window_start_us))
+            if (int(t), int(w)) in index]
+
+
+def _nonzero_frames(f) -> int:
+    return int(np.count_nonzero(f.t_us != f.window_start_us))
+
+
+def _add(a: dict, b: dict) -> dict:
+    return {k: a[k] + b[k] for k in a}

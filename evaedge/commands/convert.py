@@ -1,8 +1,81 @@
-"""`evaedge convert` (issue 6)."""
+"""`evaedge convert`: any supported recording to the DSEC layout (or the C runtime's bindump)."""
 
-from ._common import not_done
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from ._common import duration_us
 
 
-def convert() -> None:
-    """Not implemented yet (issue 6)."""
-    not_done(6, "convert")
+def convert(
+    source: Annotated[Path, typer.Argument(help="Event recording in any supported format (RAW EVT 2/3, DAT, AEDAT 4, ECD events.txt, MVSEC, DSEC layout).")],
+    out: Annotated[Path, typer.Argument(help="Output file: DSEC-layout .h5, or a bindump with --to bin (the default for a .bin name).")],
+    crop: Annotated[Optional[str], typer.Option("--crop", metavar="X,Y,W,H", help="Keep the W×H window at (X, Y) of the sensor, shifted to the origin.")] = None,
+    downscale: Annotated[int, typer.Option("--downscale", min=1, help="Integer factor K: x // K, y // K on a ceil(W/K)×ceil(H/K) sensor (after --crop).")] = 1,
+    to: Annotated[Optional[str], typer.Option("--to", help="Output format: h5 (DSEC layout) or bin (bindump for the C runtime); default from OUT's extension.")] = None,
+    chunk_us: Annotated[int, typer.Option("--chunk", parser=duration_us, metavar="DURATION", help="Events are converted in slices of this length (memory bound), e.g. 1s.")] = 1_000_000,
+) -> None:
+    """Convert SOURCE to OUT chunk by chunk (memory stays bounded). The DSEC layout gets
+    ms_to_idx and t_offset (kept from a DSEC source, else the first event's time) and the sensor
+    size as width/height attributes."""
+    from ..events import open_events
+    from ..events.transform import SpatialTransform, parse_crop
+
+    kind = _output_kind(out, to)
+    try:
+        window = parse_crop(crop) if crop else None
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--crop") from None
+    with open_events(source) as src:
+        transform = SpatialTransform(src.width, src.height, window, downscale)
+        width, height = transform.out_size
+        t_offset = getattr(src, "t_offset_us", src.t_start_us)
+        written = _write(src, out, kind, transform, width, height, t_offset, chunk_us)
+    span_ms = (src.t_end_us - src.t_start_us) / 1e3
+    typer.echo(f"wrote {out}: {written} of {src.num_events} events, {width}x{height} "
+               f"(from {src.width}x{src.height}), {span_ms:.1f} ms from {src.t_start_us} µs"
+               + (f", t_offset {t_offset} µs" if kind == "h5" else ""))
+
+
+def _output_kind(out: Path, to: str | None) -> str:
+    kind = to or ("bin" if out.suffix.lower() == ".bin" else "h5")
+    if kind not in ("h5", "bin"):
+        raise typer.BadParameter(f"--to must be h5 or bin, got {to!r}", param_hint="--to")
+    return kind
+
+
+def _write(src, out, kind, transform, width, height, t_offset, chunk_us) -> int:
+    from ..events.bindump import BinDumpWriter
+    from ..events.dsec import DsecWriter
+
+    writer = DsecWriter(out, width, height, t_offset) if kind == "h5" \
+        else BinDumpWriter(out, width, height)
+    with writer, _progress(src.t_end_us - src.t_start_us) as advance:
+        for chunk in src.chunks(chunk_us):
+            writer.append(transform(chunk))
+            advance(chunk_us)
+    return writer.count
+
+
+class _progress:
+    """A rich progress bar over recording time, on stderr."""
+
+    def __init__(self, total_us: int):
+        self.total_us = max(1, int(total_us))
+
+    def __enter__(self):
+        from rich.console import Console
+        from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, \
+            TimeRemainingColumn
+
+        self.bar = Progress(TextColumn("convert"), BarColumn(), TaskProgressColumn(),
+                            TimeRemainingColumn(), transient=True, console=Console(stderr=True))
+        self.bar.__enter__()
+        task = self.bar.add_task("convert", total=self.total_us)
+        return lambda step_us: self.bar.advance(task, step_us)
+
+    def __exit__(self, *exc) -> None:
+        self.bar.__exit__(*exc)

@@ -1,8 +1,73 @@
-"""`evaedge export` (issue 4)."""
+"""`evaedge export CKPT`: the per-bin step graph as one ONNX file, checked against PyTorch."""
 
-from ._common import not_done
+from __future__ import annotations
+
+from enum import Enum
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from ._common import require_extra
 
 
-def export() -> None:
-    """Not implemented yet (issue 4)."""
-    not_done(4, "export")
+class Precision(str, Enum):
+    fp32 = "fp32"
+    int8 = "int8"
+
+
+def _default_output(checkpoint: Path, precision: str) -> Path:
+    return checkpoint.with_name(checkpoint.stem + (".int8" if precision == "int8" else "") + ".onnx")
+
+
+def export(
+    checkpoint: Annotated[Path, typer.Argument(help="An evaedge checkpoint (.pt) from `evaedge train`.")],
+    output: Annotated[Optional[Path], typer.Option(
+        "-o", "--output", help="Output .onnx file (default: CKPT with .onnx, or .int8.onnx).")] = None,
+    height: Annotated[Optional[int], typer.Option(
+        help="Input height, a multiple of 32 (default: the training height, padded up to one).")] = None,
+    width: Annotated[Optional[int], typer.Option(
+        help="Input width, a multiple of 32 (default: the training width, padded up to one).")] = None,
+    precision: Annotated[Precision, typer.Option(
+        help="fp32, or int8: static QDQ quantization of the convs (uint8 activations, int8 "
+             "weights), calibrated on real UVG bins; about 1.4x faster on x86. fp16 is not "
+             "offered: it does not speed up x86 CPUs (onnxruntime inserts casts).")] = Precision.fp32,
+    opset: Annotated[int, typer.Option(help="ONNX opset (>= 16).")] = 17,
+    dynamic: Annotated[bool, typer.Option(
+        "--dynamic", help="Symbolic H and W: one file for every sensor size (multiples of 32).")] = False,
+    calibration: Annotated[Optional[Path], typer.Option(
+        help="int8: calibrate on this recording (any supported format) instead of a synth one.")] = None,
+    no_simplify: Annotated[bool, typer.Option(
+        "--no-simplify", help="Skip graph simplification (onnxslim).")] = False,
+) -> None:
+    """Export the per-bin step graph (contract in DESIGN.md) and check it.
+
+    Prints the contract, node counts before and after simplification, the parity check (the ONNX step loop in onnxruntime against the PyTorch window forward over two chained windows; fp32 must agree within 1e-4 px or nothing is written) and MACs per step counted from the graph.
+    """
+    require_extra("export")
+    from ..export import export_step_graph
+    from .inspect import contract_lines, describe
+
+    out = output or _default_output(checkpoint, precision.value)
+    report = export_step_graph(
+        checkpoint, out, height=height, width=width, precision=precision.value, opset=opset,
+        dynamic=dynamic, calibration=calibration,
+        simplifier="none" if no_simplify else "onnxslim", log=lambda m: typer.echo(f"  .. {m}", err=True))
+    for line in _report_lines(report):
+        typer.echo(line)
+    typer.echo("\n".join(contract_lines(describe(out))[:5]))
+
+
+def _report_lines(report) -> list[str]:
+    macs = report.macs
+    agree = (macs.conv_macs - report.torch_macs) / max(report.torch_macs, 1)
+    simplified = ("not simplified" if report.simplifier == "none" else
+                  f"-> {report.nodes_after} after {report.simplifier} ({report.simplify_s:.2f} s)")
+    lines = [f"wrote {report.path} in {report.total_s:.1f} s",
+             f"  graph     {report.nodes_before} nodes traced ({report.export_s:.2f} s, opset "
+             f"{report.opset}), {simplified}"]
+    lines += [f"  {p.line()}  [ok <= 1e-4]" for p in report.parity]
+    lines.append(f"  MACs      {macs.summary()}; PyTorch count {report.torch_macs:,} ({agree:+.2%})")
+    if report.int8 is not None:
+        lines.append(f"  {report.int8.line()}")
+    return lines

@@ -1,8 +1,37 @@
-"""`evaedge profile` (issue 5)."""
+"""`evaedge profile`: where a step model's time goes, per stage, and its MAC rate."""
 
-from ._common import not_done
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
 
 
-def profile() -> None:
-    """Not implemented yet (issue 5)."""
-    not_done(5, "profile")
+def profile(
+    model: Annotated[Optional[Path], typer.Argument(help="Step model (.onnx); default: the embedded one.")] = None,
+    steps: Annotated[int, typer.Option("--steps", min=2, help="Timed bins (after the warm-up).")] = 100,
+    threads: Annotated[Optional[int], typer.Option("--threads", min=1, help="onnxruntime intra-op threads (default: physical cores).")] = None,
+    json_out: Annotated[bool, typer.Option("--json", help="Print the report as JSON (for scripts).")] = False,
+    height: Annotated[Optional[int], typer.Option("--height", help="Input height for a dynamic model (default 480).")] = None,
+    width: Annotated[Optional[int], typer.Option("--width", help="Input width for a dynamic model (default 640).")] = None,
+    event_rate: Annotated[float, typer.Option("--event-rate", help="Events per second in the generated recording.")] = 2e6,
+    warmup: Annotated[int, typer.Option("--warmup", min=0, help="Untimed steps first.")] = 10,
+) -> None:
+    """Run a random recording of STEPS bins through read -> UVG -> model -> flows.h5 and report
+    p50/p90/p99/max per stage, end-to-end latency, bins/s, real-time factor and GMAC/s against a
+    float32 matmul measured in the same process."""
+    from rich.console import Console
+
+    from ..runtime import Runtime, resolve_model_path
+    from ..runtime.profile import profile_model
+
+    runtime = Runtime(resolve_model_path(model), threads=threads)
+    with Console(stderr=True).status(f"profiling {steps} steps ..."):
+        report = profile_model(runtime, steps=steps, height=height, width=width,
+                               event_rate=event_rate, warmup=warmup)
+    if json_out:
+        typer.echo(report.to_json())
+    else:
+        for line in report.lines():
+            typer.echo(line)

@@ -1,8 +1,74 @@
-"""`evaedge synth` (issue 2)."""
+"""`evaedge synth`: a synthetic event recording with time-dense ground-truth flow."""
 
-from ._common import not_done
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from ..units import format_duration
+from ._common import duration_us
+
+MOTION_HELP = ("linear: constant camera translation; curved: accelerating, turning translation; "
+               "rotation: camera rotation and zoom about a point; mixed: independent objects "
+               "over a moving background, with occlusion.")
 
 
-def synth() -> None:
-    """Not implemented yet (issue 2)."""
-    not_done(2, "synth")
+def synth(
+    out_dir: Annotated[Path, typer.Argument(help="Output folder: events.h5 and flow_gt.h5 are written here.")],
+    seconds: Annotated[float, typer.Option("--seconds", help="Length to cover with ground-truth windows, rounded down to whole windows (events run τ beyond, to complete the last bin).")] = 0.5,
+    height: Annotated[int, typer.Option("--height", help="Sensor height (px).")] = 240,
+    width: Annotated[int, typer.Option("--width", help="Sensor width (px).")] = 320,
+    seed: Annotated[int, typer.Option("--seed", help="Random seed: the same seed and options give identical files.")] = 0,
+    motion: Annotated[str, typer.Option("--motion", metavar="linear|curved|rotation|mixed", help=MOTION_HELP)] = "mixed",
+    tau_us: Annotated[int, typer.Option("--tau", parser=duration_us, metavar="DURATION", help="Bin spacing τ, e.g. 5ms.")] = "5ms",
+    bins: Annotated[int, typer.Option("--bins", help="Bins per window N (window = (N−1)·τ).")] = 21,
+    speed: Annotated[Optional[float], typer.Option("--speed", help="Typical peak image speed, px/s (default: half the width per second).")] = None,
+    objects: Annotated[Optional[int], typer.Option("--objects", help="Moving objects in --motion mixed (default: 2 to 5 at random).")] = None,
+    noise_rate: Annotated[float, typer.Option("--noise-rate", help="Background-activity noise, events per pixel per second.")] = 0.1,
+    contrast: Annotated[float, typer.Option("--contrast", help="Mean contrast threshold (log intensity).")] = 0.2,
+    contrast_std: Annotated[float, typer.Option("--contrast-std", help="Pixel-to-pixel threshold mismatch (std).")] = 0.03,
+    refractory_us: Annotated[int, typer.Option("--refractory", parser=duration_us, metavar="DURATION", help="Refractory period after an event, e.g. 100us.")] = "100us",
+    t0_us: Annotated[int, typer.Option("--t0-us", help="Absolute start time in µs (the DSEC t_offset).")] = 0,
+) -> None:
+    """Render a moving textured scene, simulate an event camera on it, and write OUT_DIR/events.h5
+    (DSEC layout) and OUT_DIR/flow_gt.h5 (flow from each window start to every bin centre, with a
+    validity mask). Windows start at --t0-us and every (N−1)·τ after, as `evaedge run` lays them out."""
+    from ..events.synth import SynthConfig, synthesize
+
+    config = SynthConfig(seconds=seconds, height=height, width=width, seed=seed, motion=motion,
+                         tau_us=tau_us, bins=bins, t0_us=t0_us, speed_px_s=speed, objects=objects,
+                         contrast=contrast, contrast_std=contrast_std,
+                         refractory_us=float(refractory_us), noise_rate_hz=noise_rate)
+    with _progress(config.num_windows + 1) as on_progress:
+        result = synthesize(out_dir, config, progress=on_progress)
+    covered_s = result.duration_us / 1e6
+    typer.echo(f"wrote {result.events_path}: {result.num_events} events over {covered_s:.3f} s "
+               f"({width}x{height}, motion {motion}, seed {seed})")
+    typer.echo(f"wrote {result.flow_path}: {result.num_frames} flow frames, τ = "
+               f"{format_duration(tau_us)}, {bins} bins per window")
+    typer.echo(f"{result.wall_s:.2f} s: {result.events_per_s / 1e6:.2f} M events/s, "
+               f"{covered_s / result.wall_s:.2f} s of recording per second")
+
+
+class _progress:
+    """A rich progress bar over windows, on stderr."""
+
+    def __init__(self, total: int):
+        self.total, self.bar = total, None
+
+    def __enter__(self):
+        from rich.console import Console
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, \
+            TimeRemainingColumn
+
+        self.bar = Progress(TextColumn("synth"), BarColumn(), MofNCompleteColumn(),
+                            TextColumn("windows"), TimeRemainingColumn(), transient=True,
+                            console=Console(stderr=True))
+        self.bar.__enter__()
+        self.task = self.bar.add_task("synth", total=self.total)
+        return lambda done, total: self.bar.update(self.task, completed=done)
+
+    def __exit__(self, *exc) -> None:
+        self.bar.__exit__(*exc)

@@ -1,8 +1,55 @@
-"""`evaedge train` (issue 3)."""
+"""`evaedge train DATA... --preset P --steps N --out CKPT` (torch; extra `train`)."""
 
-from ._common import not_done
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from ._common import duration_us, require_extra
 
 
-def train() -> None:
-    """Not implemented yet (issue 3)."""
-    not_done(3, "train")
+def _parse_crop(text: str) -> tuple[int, int]:
+    try:
+        h, w = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise typer.BadParameter(f"{text!r}: expected HxW, e.g. 128x160") from None
+    if h <= 0 or w <= 0 or h % 32 or w % 32:
+        raise typer.BadParameter(f"{text!r}: crop height and width must be positive multiples of 32")
+    return h, w
+
+
+def train(
+    data: Annotated[list[Path], typer.Argument(help="synth recording dirs (events.h5 + flow_gt.h5) "
+                                               "or DSEC-layout sequence dirs (events.h5 + flow PNGs)")],
+    preset: Annotated[str, typer.Option(help="model preset: dsec, small or tiny (see `evaedge models`)")],
+    steps: Annotated[int, typer.Option(min=1, help="optimizer steps to train to (total, also on --resume)")],
+    out: Annotated[Path, typer.Option(help="checkpoint path (written atomically every --ckpt-every steps)")],
+    batch: Annotated[int, typer.Option(min=1, help="windows per step (per process under torchrun)")] = 4,
+    lr: Annotated[float, typer.Option(help="Adam learning rate (warm-up, then cosine to 5 %)")] = 5e-4,
+    crop: Annotated[str, typer.Option(help="random crop HxW (multiples of 32)")] = "128x160",
+    bins: Annotated[Optional[int], typer.Option(min=2, help="bins per window [preset's]")] = None,
+    tau: Annotated[Optional[str], typer.Option(help="bin spacing τ, e.g. 5ms [preset's]")] = None,
+    val: Annotated[Optional[list[Path]], typer.Option(help="held-out data for validation EPE "
+                                                      "(repeat the option for several)")] = None,
+    ckpt_every: Annotated[int, typer.Option(min=1, help="checkpoint (and validate) every K steps")] = 500,
+    resume: Annotated[bool, typer.Option(help="continue from --out if it exists")] = False,
+    all_bins_loss: Annotated[bool, typer.Option(help="L1 on every bin's flow, not only the last "
+                                                "(needs time-dense GT: synth)")] = False,
+    seed: Annotated[int, typer.Option(help="random seed (weights, batches)")] = 0,
+    threads: Annotated[Optional[int], typer.Option(min=1, help="torch intra-op threads")] = None,
+    time_limit: Annotated[Optional[str], typer.Option(help="stop after this much training time "
+                                                      "(e.g. 2700s); the learning-rate "
+                                                      "schedule then follows the clock")] = None,
+) -> None:
+    """Train EVA-Flow (L1 on the final flow, Adam, crop + flip); resumable; DDP under torchrun."""
+    require_extra("train")
+    from ..models.commands_train import run_training
+
+    run_training(data=[str(p) for p in data], preset=preset, steps=steps, out=str(out), batch=batch,
+                 lr=lr, crop=_parse_crop(crop), bins=bins,
+                 tau_us=duration_us(tau) if tau is not None else None,
+                 val=[str(p) for p in val or []], ckpt_every=ckpt_every, resume=resume,
+                 all_bins_loss=all_bins_loss, seed=seed, threads=threads,
+                 time_limit_s=duration_us(time_limit) / 1e6 if time_limit else 0.0)

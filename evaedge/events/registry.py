@@ -1,4 +1,18 @@
-"""Pick the reader for a file by its content (magic bytes) first and its extension second."""
+"""Pick the reader for a file by its content (magic bytes, header) first and its extension second.
+
+Content decides whenever it can: a RAW file named `.dat` is read as RAW. The extension is only
+used when the content matches nothing, to say what the file was expected to be.
+
+| content                                   | format                   | reader          |
+|-------------------------------------------|--------------------------|-----------------|
+| HDF5 with `events/{x,y,t,p}`              | DSEC layout              | DsecReader      |
+| HDF5 with `davis/left/events`             | MVSEC                    | MvsecReader     |
+| `#!AER-DAT4.0`                            | iniVation AEDAT 4.0      | Aedat4Reader    |
+| `%` header with `evt` / `format` line     | Prophesee RAW EVT 2.0/3.0| RawReader       |
+| `%` header otherwise, then type + size 8  | Prophesee DAT            | DatReader       |
+| `EVEDGEB1`                                | evaedge bindump          | BinDumpReader   |
+| text lines `t x y p`                      | ECD events.txt           | EcdReader       |
+"""
 
 from __future__ import annotations
 
@@ -8,24 +22,113 @@ from ..errors import EvaedgeError
 from .array import EventArray
 from .source import EventSource
 
+_HDF5 = b"\x89HDF\r\n\x1a\n"
+_HEAD_BYTES = 1 << 16
+_KNOWN_OTHER = {
+    b"#!AER-DAT2.0": "AEDAT 2.0", b"#!AER-DAT3.1": "AEDAT 3.1", b"Event Stream": "Event Stream (.es)",
+    b"\x89MCAP0\r\n": "MCAP (ROS 2 bag)", b"SQLite format 3": "SQLite (ROS 2 bag)",
+}
+_EXTENSIONS = {".h5": "an HDF5 (DSEC) file", ".hdf5": "an HDF5 (DSEC / MVSEC) file",
+               ".raw": "a Prophesee RAW file", ".dat": "a Prophesee DAT file",
+               ".aedat4": "an AEDAT 4.0 file", ".txt": "an ECD events.txt file",
+               ".bin": "an evaedge bindump"}
+
+
+def detect_format(path: str | os.PathLike) -> str:
+    """One of "dsec", "mvsec", "aedat4", "raw", "dat", "bindump", "ecd"; EvaedgeError otherwise."""
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise EvaedgeError(f"{path}: no such file")
+    if os.path.isdir(path):
+        raise EvaedgeError(f"{path}: is a directory, expected an event file")
+    with open(path, "rb") as f:
+        head = f.read(_HEAD_BYTES)
+    if not head:
+        raise EvaedgeError(f"{path}: empty file")
+    kind = _by_content(path, head)
+    if kind is None:
+        raise EvaedgeError(_unknown_message(path, head))
+    return kind
+
+
+def _by_content(path: str, head: bytes) -> str | None:
+    if head.startswith(_HDF5):
+        return _hdf5_kind(path)
+    if head.startswith(b"#!AER-DAT4.0"):
+        return "aedat4"
+    if head.startswith(b"EVEDGEB1"):
+        return "bindump"
+    if head.startswith(b"%"):
+        from .prophesee_header import read_header
+        header = read_header(path, head)
+        if header.evt_version:
+            return "raw"
+        if "Version" in header.keys or "Data" in header.keys:
+            return "dat"  # a DAT header; DatReader checks the event type and size after it
+        raise EvaedgeError(f"{path}: Prophesee '%' header with neither an '% evt' / '% format' "
+                           f"line (RAW) nor '% Version' (DAT)")
+    from .ecd import looks_like_ecd
+    return "ecd" if looks_like_ecd(head) else None
+
+
+def _hdf5_kind(path: str) -> str:
+    import h5py
+    try:
+        with h5py.File(path, "r") as f:
+            if "events" in f and "t" in f["events"]:
+                return "dsec"
+            if "davis" in f:
+                return "mvsec"
+            if "CD" in f and "events" in f["CD"]:
+                raise EvaedgeError(f"{path}: Prophesee HDF5 (ECF-compressed CD/events) is not "
+                                   f"supported; export it to RAW or DAT with Metavision")
+            keys = ", ".join(sorted(f.keys())[:8]) or "none"
+    except OSError as exc:
+        raise EvaedgeError(f"{path}: HDF5 file that cannot be opened, truncated or corrupt "
+                           f"({exc})") from None
+    raise EvaedgeError(f"{path}: HDF5 file without events/x,y,t,p (DSEC) or davis/left/events "
+                       f"(MVSEC); top-level keys: {keys}")
+
+
+def _unknown_message(path: str, head: bytes) -> str:
+    for magic, name in _KNOWN_OTHER.items():
+        if head.startswith(magic):
+            return f"{path}: {name} files are not supported"
+    ext = os.path.splitext(path)[1].lower()
+    shown = head[:16]
+    if ext in _EXTENSIONS:
+        return (f"{path}: named like {_EXTENSIONS[ext]}, but its content is not one "
+                f"(starts with {shown!r})")
+    return f"{path}: unknown event file format (starts with {shown!r})"
+
 
 def open_events(path: str | os.PathLike) -> EventSource:
     """Open any supported recording for chunked reading by time."""
     path = os.fspath(path)
-    if not os.path.exists(path):
-        raise EvaedgeError(f"{path}: no such file")
-    if _is_hdf5(path):
+    kind = detect_format(path)
+    if kind == "dsec":
         from .dsec import DsecReader
         return DsecReader(path)
-    raise EvaedgeError(f"{path}: unknown event file format")
+    if kind == "mvsec":
+        from .mvsec import MvsecReader
+        return MvsecReader(path)
+    if kind == "aedat4":
+        from .aedat4 import Aedat4Reader
+        return Aedat4Reader(path)
+    if kind == "raw":
+        from .raw import RawReader
+        return RawReader(path)
+    if kind == "dat":
+        from .dat import DatReader
+        return DatReader(path)
+    if kind == "bindump":
+        from .bindump import BinDumpReader
+        return BinDumpReader(path)
+    from .ecd import EcdReader
+    return EcdReader(path)
 
 
 def read_events(path: str | os.PathLike) -> EventArray:
     """Read a whole recording into memory (for small files; use open_events for large ones)."""
     with open_events(path) as source:
         return source.read_all()
-
-
-def _is_hdf5(path: str) -> bool:
-    with open(path, "rb") as f:
-        return f.read(8) == b"\x89HDF\r\n\x1a\n"

@@ -1,0 +1,222 @@
+"""Export-side measurements behind the choices in evaedge/export (needs the export extra).
+
+Sections (pick with --sections; all by default):
+  export    export time: TorchScript (dynamo=False) vs dynamo (external_data=False), fixed size
+  simplify  node count and step latency: raw vs onnxsim vs onnxslim (fixed and dynamic graphs)
+  dynamic   step latency of a --dynamic export against a fixed-size export at the same size
+  int8      int8 (QDQ, QUInt8 activations / QInt8 weights) vs fp32: speed ratio and flow error,
+            convs only vs every op onnxruntime quantizes; calibrated on synth UVG bins
+  warp      the feature warp as one GridSample node vs the gather form, whole-step latency
+  full      `export_step_graph` end to end (dsec at 480x640: the 60 s budget)
+
+Latency protocol (ONNX-NOTES.md): warm-up steps, then a real rollout (evolving states, resets at
+window starts); variants interleaved step by step because the machine is shared; min, p50 and p90
+reported (the minimum is the least disturbed by other load; ratios are given for p50 and min).
+
+    nice -n 10 python benchmarks/bench_export.py --preset small --sections simplify,dynamic,int8,warp
+    nice -n 10 python benchmarks/bench_export.py --ckpt models/evaflow-small-synth.pt --sections int8
+    nice -n 10 python benchmarks/bench_export.py --preset dsec --height 480 --width 640 --sections full
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+import torch
+
+from evaedge.export import export_model, export_step_graph
+from evaedge.export.metadata import build_contract, write_metadata
+from evaedge.export.onnx_export import export_onnx
+from evaedge.export.parity import (check_parity, iter_steps, ort_session, rollout, session_contract,
+                                   window_resets)
+from evaedge.export.simplify import node_count, simplify
+from evaedge.export.timing import step_latency_ms
+from evaedge.export.wrapper import StepGraph
+from evaedge.onnxmacs import count_graph_macs
+
+
+def parse_args():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--preset", default="small", help="random-weight preset (ignored with --ckpt)")
+    ap.add_argument("--ckpt", type=Path, help="a trained checkpoint instead of a random preset")
+    ap.add_argument("--height", type=int, help="graph size (default: training size, padded to /32)")
+    ap.add_argument("--width", type=int)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--steps", type=int, default=40, help="timed steps per variant")
+    ap.add_argument("--warmup", type=int, default=10)
+    ap.add_argument("--sections", default="export,simplify,dynamic,int8,warp")
+    return ap.parse_args()
+
+
+def load_model(args, warp: str | None = None):
+    from evaedge.models import EvaFlow, get_preset, load_checkpoint
+
+    if args.ckpt:
+        model = load_checkpoint(args.ckpt)
+        if warp:
+            for level in model.levels:
+                level.warp.mode = warp
+        return model.eval()
+    torch.manual_seed(0)
+    config = get_preset(args.preset)
+    return EvaFlow(config.replace(warp=warp) if warp else config).eval()
+
+
+def size_of(args, model) -> tuple[int, int]:
+    cfg = model.config
+    pad = lambda s: -(-s // 32) * 32  # noqa: E731
+    return args.height or pad(cfg.height), args.width or pad(cfg.width)
+
+
+def save_graph(model, proto, path, height, width, dynamic) -> Path:
+    """Write `proto` with the contract metadata, so the parity/timing helpers can read it."""
+    contract = build_contract(model, height=height, width=width, dynamic=dynamic, precision="fp32",
+                              macs_per_step=count_graph_macs(proto, height, width).conv_macs)
+    write_metadata(proto, contract)
+    onnx.save(proto, str(path))
+    return Path(path)
+
+
+def latency(paths: dict[str, Path], args, height, width) -> dict[str, np.ndarray]:
+    sessions = {name: ort_session(p, args.threads) for name, p in paths.items()}
+    contract = session_contract(next(iter(sessions.values())))
+    return step_latency_ms(sessions, contract, height, width, warmup=args.warmup, steps=args.steps)
+
+
+def show(label: str, times: np.ndarray, base: np.ndarray | None = None) -> None:
+    """p50/p90 and the minimum: on a shared machine the minimum is the least disturbed figure."""
+    p50, p90 = np.percentile(times, [50, 90])
+    ratio = (f"  speed-up vs first: p50 x{np.median(base) / p50:.2f}, min x{base.min() / times.min():.2f}"
+             if base is not None else "")
+    print(f"  {label:<14s} min {times.min():7.2f}  p50 {p50:7.2f}  p90 {p90:7.2f} ms{ratio}")
+
+
+def section_export(args, work):
+    model = load_model(args)
+    h, w = size_of(args, model)
+    print(f"[export] {model.config.name} at {h}x{w}, fixed size, opset 18 (dynamo needs >= 18)")
+    for exporter in ("torchscript", "dynamo", "torchscript"):
+        t0 = time.perf_counter()
+        try:
+            proto = export_onnx(StepGraph(model), h, w, opset=18, exporter=exporter)
+        except ImportError as exc:  # dynamo needs onnxscript, not a dependency of evaedge
+            print(f"  {exporter:<12s} skipped: {exc}")
+            continue
+        print(f"  {exporter:<12s} {time.perf_counter() - t0:6.2f} s, {node_count(proto)} nodes, "
+              f"{len(proto.SerializeToString()) / 1e6:.2f} MB in one file")
+
+
+def section_simplify(args, work):
+    model = load_model(args)
+    h, w = size_of(args, model)
+    for dynamic in (False, True):
+        print(f"[simplify] {model.config.name} at {h}x{w}, {'dynamic' if dynamic else 'fixed'}")
+        raw = export_onnx(StepGraph(model), h, w, dynamic=dynamic)
+        paths = {}
+        for backend in ("none", "onnxsim", "onnxslim"):
+            t0 = time.perf_counter()
+            proto = simplify(onnx.ModelProto.FromString(raw.SerializeToString()), backend)
+            took = time.perf_counter() - t0
+            paths[backend] = save_graph(model, proto, work / f"{backend}{dynamic}.onnx", h, w, dynamic)
+            parity = check_parity(model, paths[backend], h, w).max_abs_px
+            print(f"  {backend:<9s} {node_count(proto):5d} nodes ({took:5.2f} s), parity {parity:.1e} px")
+        times = latency(paths, args, h, w)
+        for name, t in times.items():
+            show(name, t, times["none"])
+
+
+def section_dynamic(args, work):
+    model = load_model(args)
+    h, w = size_of(args, model)
+    print(f"[dynamic] {model.config.name}: --dynamic vs fixed export, both run at {h}x{w}")
+    paths = {}
+    for dynamic in (False, True):
+        report = export_model(model, work / f"dyn{dynamic}.onnx", height=h, width=w, dynamic=dynamic)
+        paths["dynamic" if dynamic else "fixed"] = report.path
+        print(f"  {'dynamic' if dynamic else 'fixed':<8s} {report.nodes_after} nodes, "
+              f"parity {report.max_parity_px:.1e} px")
+    times = latency(paths, args, h, w)
+    for name, t in times.items():
+        show(name, t, times["fixed"])
+
+
+def section_int8(args, work):
+    from evaedge.export.calibration import synth_bins
+    from evaedge.export.quantize import _quantize
+
+    model = load_model(args)
+    h, w = size_of(args, model)
+    fp32 = export_model(model, work / "fp32.onnx", height=h, width=w).path
+    s32 = ort_session(fp32, args.threads)
+    contract = session_contract(s32)
+    n = contract.bins_per_window
+    bins = synth_bins(contract, 3 * (n - 1) + 1, h, w)
+    split = 2 * (n - 1)
+    feeds = [f for f, _ in iter_steps(s32, bins[:split], window_resets(split, n), contract)]
+    ev, resets = bins[split:], window_resets(len(bins) - split, n)
+    ref = rollout(s32, ev, resets, contract)[1:]
+    print(f"[int8] {model.config.name} at {h}x{w}: calibrated on {split} synth bins, error on the next "
+          f"window ({len(ev) - 1} bins); fp32 mean |flow| {np.sqrt((ref ** 2).sum(1)).mean():.3f} px")
+    paths = {"fp32": fp32}
+    for name, ops in (("int8 conv", ("Conv",)), ("int8 conv+relu", ("Conv", "Relu")),
+                      ("int8 all ops", None)):
+        path = work / f"{name.replace(' ', '_')}.onnx"
+        _quantize(fp32, path, feeds, ops, True)
+        paths[name] = path
+        ours = rollout(ort_session(path, args.threads), ev, resets, contract)[1:]
+        epe = np.sqrt(((ours - ref) ** 2).sum(1)).mean((1, 2))
+        print(f"  {name:<14s} EPE vs fp32: mean {epe.mean():.4f} px, last bin {epe[-1]:.4f} px")
+    times = latency(paths, args, h, w)
+    for name, t in times.items():
+        show(name, t, times["fp32"])
+
+
+def section_warp(args, work):
+    paths, h, w = {}, None, None
+    for warp in ("grid_sample", "gather"):
+        model = load_model(args, warp)
+        h, w = size_of(args, model)
+        paths[warp] = export_model(model, work / f"{warp}.onnx", height=h, width=w).path
+    print(f"[warp] {model.config.name} at {h}x{w}: GridSample node vs gather form (same numbers)")
+    times = latency(paths, args, h, w)
+    for name, t in times.items():
+        show(name, t, times["grid_sample"])
+
+
+def section_full(args, work):
+    from evaedge.models import save_checkpoint
+
+    model = load_model(args)
+    ckpt = args.ckpt
+    if ckpt is None:
+        ckpt = work / "m.pt"
+        save_checkpoint(ckpt, model)
+    h, w = size_of(args, model)
+    for dynamic in (False, True):
+        t0 = time.perf_counter()
+        r = export_step_graph(ckpt, work / f"full{dynamic}.onnx", height=h, width=w, dynamic=dynamic)
+        print(f"[full] {model.config.name} {h}x{w} {'dynamic' if dynamic else 'fixed'}: "
+              f"{time.perf_counter() - t0:.1f} s (trace {r.export_s:.1f} s, simplify {r.simplify_s:.1f} s,"
+              f" parity {r.parity_s:.1f} s), {r.nodes_before} -> {r.nodes_after} nodes, "
+              f"parity {r.max_parity_px:.1e} px, {r.macs.summary()}, PyTorch {r.torch_macs:,} MACs")
+
+
+def main():
+    args = parse_args()
+    torch.set_num_threads(args.threads)
+    print(f"# torch {torch.__version__}, onnx {onnx.__version__}, onnxruntime {ort.__version__}, "
+          f"{platform.processor() or platform.machine()}, {args.threads} threads, {args.steps} steps")
+    with tempfile.TemporaryDirectory() as work:
+        for name in args.sections.split(","):
+            globals()[f"section_{name.strip()}"](args, Path(work))
+
+
+if __name__ == "__main__":
+    main()

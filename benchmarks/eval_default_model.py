@@ -1,0 +1,134 @@
+"""Accuracy of a checkpoint on unseen synth recordings, with PyTorch (the reference figures).
+
+For each recording (made here if absent, seeds never used in training) and each window:
+final-bin EPE against the zero-flow EPE, 1PE/3PE; intermediate-bin EPE against linear
+interpolation of the final flow (j/(N−1)·F, with the predicted and with the true final flow);
+RFWL of the predicted and the true final flow over the window's events.
+
+    python benchmarks/eval_default_model.py models/evaflow-small-synth.pt [--work out/eval] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import numpy as np
+import torch
+
+from evaedge.events import open_events
+from evaedge.events.synth import synthesize
+from evaedge.metrics import npe, rfwl
+from evaedge.models import load_checkpoint
+from evaedge.models.data import load_windows
+from evaedge.models.train import pad_to_32
+
+# (name, motion, seed, seconds): seeds disjoint from scripts/train_default.sh
+EVAL_SETS = [("mixed_1000", "mixed", 1000, 2.0), ("curved_1001", "curved", 1001, 2.0),
+             ("linear_1002", "linear", 1002, 1.0), ("rotation_1003", "rotation", 1003, 1.0)]
+
+
+def make_recording(work, name, motion, seed, seconds, meta):
+    path = os.path.join(work, name)
+    if not os.path.exists(os.path.join(path, "flow_gt.h5")):
+        synthesize(path, seconds=seconds, motion=motion, seed=seed, height=meta["height"],
+                   width=meta["width"], tau_us=meta["tau_us"], bins=meta["bins"])
+    return path
+
+
+def _epe_map(a, b):
+    return np.linalg.norm(a - b, axis=0)
+
+
+def evaluate_recording(model, path, meta) -> dict:
+    n, tau = meta["bins"], meta["tau_us"]
+    data = load_windows([path], bins=n, tau_us=tau, dense=True)
+    h, w = data.size
+    sums = {k: 0.0 for k in ("final", "zero", "inter", "interp_pred", "interp_gt", "rfwl_pred",
+                             "rfwl_gt")}
+    counts = {"final": 0, "inter": 0, "rfwl": 0}
+    per_bin = np.zeros(n)
+    per_bin_count = np.zeros(n)
+    one_pe, three_pe = [], []
+    with open_events(os.path.join(path, "events.h5")) as src:
+        for k in range(len(data)):
+            bins = torch.from_numpy(data.bins[k:k + 1].astype(np.float32))
+            with torch.no_grad():
+                pred = model(pad_to_32(bins))[0, :, :, :h, :w].numpy()
+            gt = data.flows[k].astype(np.float32)  # [N-1,2,H,W] for bins 1..N-1
+            valid = data.valid[k]
+            final_pred, final_gt, v = pred[-1], gt[-1], valid[-1]
+            sums["final"] += _epe_map(final_pred, final_gt)[v].sum()
+            sums["zero"] += np.linalg.norm(final_gt, axis=0)[v].sum()
+            counts["final"] += int(v.sum())
+            one_pe.append(npe(final_pred, final_gt, v, 1))
+            three_pe.append(npe(final_pred, final_gt, v, 3))
+            for j in range(1, n):
+                e = _epe_map(pred[j], gt[j - 1])[valid[j - 1]]
+                per_bin[j] += e.sum()
+                per_bin_count[j] += e.size
+                if j < n - 1:
+                    vj = valid[j - 1]
+                    sums["inter"] += e.sum()
+                    sums["interp_pred"] += _epe_map(j / (n - 1) * final_pred, gt[j - 1])[vj].sum()
+                    sums["interp_gt"] += _epe_map(j / (n - 1) * final_gt, gt[j - 1])[vj].sum()
+                    counts["inter"] += int(vj.sum())
+            t0 = int(data.sources[k].rsplit("@", 1)[1])
+            t1 = t0 + (n - 1) * tau
+            ev = src.read(t0, t1 + 1)
+            if len(ev):
+                kw = dict(t0_us=t0, t1_us=t1, height=h, width=w)
+                sums["rfwl_pred"] += rfwl(ev.x, ev.y, ev.t_us, ev.p, final_pred, **kw)
+                sums["rfwl_gt"] += rfwl(ev.x, ev.y, ev.t_us, ev.p, final_gt, **kw)
+                counts["rfwl"] += 1
+    f, i = max(counts["final"], 1), max(counts["inter"], 1)
+    r = max(counts["rfwl"], 1)
+    return {"windows": len(data), "final_epe": sums["final"] / f, "zero_epe": sums["zero"] / f,
+            "final_ratio": sums["final"] / max(sums["zero"], 1e-9),
+            "final_1pe": float(np.mean(one_pe)), "final_3pe": float(np.mean(three_pe)),
+            "inter_epe": sums["inter"] / i, "inter_interp_pred_epe": sums["interp_pred"] / i,
+            "inter_interp_gt_epe": sums["interp_gt"] / i,
+            "rfwl_pred": sums["rfwl_pred"] / r, "rfwl_gt": sums["rfwl_gt"] / r,
+            "per_bin_epe": [round(float(per_bin[j] / max(per_bin_count[j], 1)), 4)
+                            for j in range(1, n)]}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("checkpoint")
+    parser.add_argument("--work", default="out/eval", help="where the eval recordings are kept")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--json", action="store_true", help="print JSON only")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    model = load_checkpoint(args.checkpoint)
+    meta = model.meta
+    results, t0 = {}, time.perf_counter()
+    for name, motion, seed, seconds in EVAL_SETS:
+        path = make_recording(args.work, name, motion, seed, seconds, meta)
+        results[name] = evaluate_recording(model, path, meta)
+    report = {"checkpoint": args.checkpoint, "preset": meta.get("preset"), "bins": meta["bins"],
+              "tau_us": meta["tau_us"], "size": f"{meta['height']}x{meta['width']}",
+              "torch": torch.__version__, "seconds": round(time.perf_counter() - t0, 1),
+              "results": results}
+    if args.json:
+        print(json.dumps(report, indent=2))
+        return
+    print(f"{args.checkpoint}: preset {meta.get('preset')}, {meta['bins']} bins, τ {meta['tau_us']} µs, "
+          f"{meta['height']}x{meta['width']}")
+    print("| recording | windows | final EPE | zero-flow EPE | ratio | 1PE % | 3PE % | "
+          "intermediate EPE | interp. of pred. final | interp. of true final | RFWL pred | RFWL GT |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for name, r in results.items():
+        print(f"| {name} | {r['windows']} | {r['final_epe']:.3f} | {r['zero_epe']:.3f} | "
+              f"{r['final_ratio']:.2f} | {r['final_1pe']:.1f} | {r['final_3pe']:.1f} | "
+              f"{r['inter_epe']:.3f} | {r['inter_interp_pred_epe']:.3f} | "
+              f"{r['inter_interp_gt_epe']:.3f} | {r['rfwl_pred']:.3f} | {r['rfwl_gt']:.3f} |")
+    for name, r in results.items():
+        print(f"{name} per-bin EPE (bins 1..N-1): {r['per_bin_epe']}")
+
+
+if __name__ == "__main__":
+    main()

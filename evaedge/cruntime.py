@@ -1,0 +1,333 @@
+"""ctypes binding of the C runtime (runtime/build/libevaedge.so), for tests and benchmarks.
+
+Mirrors the Python runtime's shapes: `CRuntime(path)` ~ `Runtime`, `CFlowStream` ~ `FlowStream`
+(push/advance_to/flush/reset -> list of frames), `CUVGStream` ~ `uvg.UVGStream`. No torch.
+The library is found at $EVAEDGE_C_LIB or runtime/build/libevaedge.so (built by scripts/build_c.sh).
+Also reads the flow dump written by runtime/examples/run_events (`read_flow_dump`).
+"""
+
+from __future__ import annotations
+
+import ctypes as C
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import EvaedgeError
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_LIBRARY = REPO_ROOT / "runtime" / "build" / "libevaedge.so"
+FLOW_DUMP_MAGIC = b"EVEFLOW1"
+
+
+class CRuntimeError(EvaedgeError):
+    """A C call returned a status other than EVAEDGE_OK; `status` holds its name."""
+
+    def __init__(self, status: str, message: str):
+        super().__init__(f"{status}: {message}")
+        self.status = status
+
+
+class _Events(C.Structure):
+    _fields_ = [("x", C.POINTER(C.c_uint16)), ("y", C.POINTER(C.c_uint16)),
+                ("t_us", C.POINTER(C.c_int64)), ("p", C.POINTER(C.c_uint8)), ("count", C.c_size_t)]
+
+
+class _Frame(C.Structure):
+    _fields_ = [("ready", C.c_int32), ("bin_in_window", C.c_int32), ("bin_index", C.c_int64),
+                ("t_us", C.c_int64), ("window_start_us", C.c_int64), ("step_ns", C.c_int64),
+                ("ort_ns", C.c_int64)]
+
+
+class _RuntimeConfig(C.Structure):
+    _fields_ = [("intra_op_threads", C.c_int32), ("allow_spinning", C.c_int32)]
+
+
+class _ModelInfo(C.Structure):
+    _fields_ = [("height", C.c_int32), ("width", C.c_int32), ("size_multiple", C.c_int32),
+                ("tau_us", C.c_int64), ("bins_per_window", C.c_int32), ("num_states", C.c_int32),
+                ("macs_per_step", C.c_int64), ("normalization", C.c_char_p),
+                ("precision", C.c_char_p), ("preset", C.c_char_p)]
+
+
+class _UvgConfig(C.Structure):
+    _fields_ = [("t0_us", C.c_int64), ("tau_us", C.c_int64), ("height", C.c_int32),
+                ("width", C.c_int32), ("normalize", C.c_int32)]
+
+
+class _StreamConfig(C.Structure):
+    _fields_ = [("has_t0", C.c_int32), ("t0_us", C.c_int64), ("height", C.c_int32),
+                ("width", C.c_int32), ("tau_us", C.c_int64), ("bins_per_window", C.c_int32),
+                ("backwards_error", C.c_int32)]
+
+
+_P = C.c_void_p
+_SIGNATURES = {
+    "evaedge_last_error": (C.c_char_p, []),
+    "evaedge_status_name": (C.c_char_p, [C.c_int]),
+    "evaedge_version": (C.c_char_p, []),
+    "evaedge_ort_version": (C.c_char_p, []),
+    "evaedge_runtime_create": (C.c_int, [C.c_char_p, C.POINTER(_RuntimeConfig), C.POINTER(_P)]),
+    "evaedge_runtime_destroy": (None, [_P]),
+    "evaedge_runtime_info": (C.c_int, [_P, C.POINTER(_ModelInfo)]),
+    "evaedge_uvg_create": (C.c_int, [C.POINTER(_UvgConfig), C.POINTER(_P)]),
+    "evaedge_uvg_destroy": (None, [_P]),
+    "evaedge_uvg_push": (C.c_int, [_P, C.POINTER(_Events), C.POINTER(C.c_size_t),
+                                   C.POINTER(_Frame), _P, C.c_size_t]),
+    "evaedge_uvg_advance_to": (C.c_int, [_P, C.c_int64, C.POINTER(_Frame), _P, C.c_size_t]),
+    "evaedge_uvg_flush": (C.c_int, [_P, C.POINTER(_Frame), _P, C.c_size_t]),
+    "evaedge_stream_create": (C.c_int, [_P, C.POINTER(_StreamConfig), C.POINTER(_P)]),
+    "evaedge_stream_destroy": (None, [_P]),
+    "evaedge_stream_flow_shape": (C.c_int, [_P, C.POINTER(C.c_size_t * 3)]),
+    "evaedge_stream_push": (C.c_int, [_P, C.POINTER(_Events), C.POINTER(C.c_size_t),
+                                      C.POINTER(_Frame), _P, C.c_size_t]),
+    "evaedge_stream_advance_to": (C.c_int, [_P, C.c_int64, C.POINTER(_Frame), _P, C.c_size_t]),
+    "evaedge_stream_flush": (C.c_int, [_P, C.POINTER(_Frame), _P, C.c_size_t]),
+    "evaedge_stream_reset": (C.c_int, [_P, C.POINTER(C.c_int64)]),
+    "evaedge_stream_step": (C.c_int, [_P, _P, C.c_size_t, C.c_int, C.POINTER(_Frame), _P,
+                                      C.c_size_t]),
+}
+_lib = None
+
+
+def library_path() -> Path:
+    return Path(os.environ.get("EVAEDGE_C_LIB") or DEFAULT_LIBRARY)
+
+
+def load_library():
+    """The loaded libevaedge.so (once per process), with argument types declared."""
+    global _lib
+    if _lib is None:
+        path = library_path()
+        if not path.is_file():
+            raise EvaedgeError(f"{path}: the C runtime is not built (run scripts/build_c.sh)")
+        lib = C.CDLL(str(path))
+        for name, (res, args) in _SIGNATURES.items():
+            fn = getattr(lib, name)
+            fn.restype, fn.argtypes = res, args
+        _lib = lib
+    return _lib
+
+
+def _check(status: int) -> None:
+    if status != 0:
+        lib = load_library()
+        raise CRuntimeError(lib.evaedge_status_name(status).decode(),
+                            lib.evaedge_last_error().decode(errors="replace"))
+
+
+def versions() -> tuple[str, str]:
+    lib = load_library()
+    return lib.evaedge_version().decode(), lib.evaedge_ort_version().decode()
+
+
+@dataclass
+class CFrame:
+    """One frame from the C stream (flow is a copy, float32 [2,H,W])."""
+
+    t_us: int
+    window_start_us: int
+    flow: np.ndarray
+    bin_index: int  # position in the window, 1 .. N-1
+    step_ns: int
+    ort_ns: int
+
+
+class _Events_:
+    """Contiguous typed copies of an event chunk, kept alive while C reads them."""
+
+    def __init__(self, x, y, t_us, p):
+        self.x = np.ascontiguousarray(x, np.uint16)
+        self.y = np.ascontiguousarray(y, np.uint16)
+        self.t = np.ascontiguousarray(t_us, np.int64)
+        self.p = np.ascontiguousarray(np.asarray(p) > 0, np.uint8)
+        self.n = int(self.t.shape[0])
+
+    def at(self, offset: int) -> _Events:
+        def ptr(a, ctype):
+            return a[offset:].ctypes.data_as(C.POINTER(ctype)) if self.n else None
+        return _Events(ptr(self.x, C.c_uint16), ptr(self.y, C.c_uint16), ptr(self.t, C.c_int64),
+                       ptr(self.p, C.c_uint8), self.n - offset)
+
+
+class CRuntime:
+    """A model loaded by the C runtime: `.info` (dict), `.path`; free with close() or `with`."""
+
+    def __init__(self, model_path, threads: int = 0, allow_spinning: bool = False):
+        self._lib = load_library()
+        self.path = os.fspath(model_path)
+        self._h = _P()
+        cfg = _RuntimeConfig(int(threads), int(allow_spinning))
+        _check(self._lib.evaedge_runtime_create(self.path.encode(), C.byref(cfg), C.byref(self._h)))
+        info = _ModelInfo()
+        _check(self._lib.evaedge_runtime_info(self._h, C.byref(info)))
+        self.info = {f: getattr(info, f) for f, _ in _ModelInfo._fields_}
+        for key in ("normalization", "precision", "preset"):
+            self.info[key] = self.info[key].decode()
+
+    def close(self) -> None:
+        if self._h:
+            self._lib.evaedge_runtime_destroy(self._h)
+            self._h = _P()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __del__(self):
+        self.close()
+
+
+class CFlowStream:
+    """The C stream, with FlowStream's calls: push/advance_to/flush return lists of CFrame."""
+
+    def __init__(self, runtime: CRuntime, t0_us: int | None = None, height: int = 0, width: int = 0,
+                 tau_us: int | None = None, bins: int | None = None, backwards: str = "reset"):
+        self._lib, self.runtime = runtime._lib, runtime
+        cfg = _StreamConfig(int(t0_us is not None), int(t0_us or 0), int(height or 0), int(width or 0),
+                            int(tau_us or 0), int(bins or 0), int(backwards == "error"))
+        self._h = _P()
+        _check(self._lib.evaedge_stream_create(runtime._h, C.byref(cfg), C.byref(self._h)))
+        shape = (C.c_size_t * 3)()
+        _check(self._lib.evaedge_stream_flow_shape(self._h, C.byref(shape)))
+        self.flow_shape = tuple(shape)
+        self._flow = np.zeros(self.flow_shape, np.float32)
+        self._frame = _Frame()
+
+    def _out(self):
+        return C.byref(self._frame), self._flow.ctypes.data, self._flow.size
+
+    def _take(self) -> CFrame:
+        f = self._frame
+        return CFrame(f.t_us, f.window_start_us, self._flow.copy(), f.bin_in_window, f.step_ns, f.ort_ns)
+
+    def push(self, x, y, t_us, p) -> list[CFrame]:
+        ev, frames, offset = _Events_(x, y, t_us, p), [], 0
+        used = C.c_size_t()
+        while True:
+            chunk = ev.at(offset)
+            _check(self._lib.evaedge_stream_push(self._h, C.byref(chunk), C.byref(used), *self._out()))
+            offset += used.value
+            if self._frame.ready:
+                frames.append(self._take())
+            elif offset >= ev.n:
+                return frames
+
+    def _drain(self, call, *args) -> list[CFrame]:
+        frames = []
+        while True:
+            _check(call(self._h, *args, *self._out()))
+            if not self._frame.ready:
+                return frames
+            frames.append(self._take())
+
+    def advance_to(self, t_us: int) -> list[CFrame]:
+        return self._drain(self._lib.evaedge_stream_advance_to, C.c_int64(int(t_us)))
+
+    def flush(self) -> list[CFrame]:
+        return self._drain(self._lib.evaedge_stream_flush)
+
+    def reset(self, t0_us: int | None = None) -> None:
+        t0 = None if t0_us is None else C.byref(C.c_int64(int(t0_us)))
+        _check(self._lib.evaedge_stream_reset(self._h, t0))
+
+    def step(self, bin: np.ndarray, reset: bool) -> np.ndarray:
+        """Low level: one step on a caller-built bin [H,W] (the stream's recurrent state moves on)."""
+        b = np.ascontiguousarray(bin, np.float32)
+        _check(self._lib.evaedge_stream_step(self._h, b.ctypes.data, b.size, int(bool(reset)),
+                                             *self._out()))
+        return self._flow.copy()
+
+    def close(self) -> None:
+        if self._h:
+            self._lib.evaedge_stream_destroy(self._h)
+            self._h = _P()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __del__(self):
+        self.close()
+
+
+class CUVGStream:
+    """The C UVG builder with UVGStream's calls: push/advance_to/flush -> [(t_us, bin [H,W])]."""
+
+    def __init__(self, t0_us: int, tau_us: int, height: int, width: int, normalize: str = "bin"):
+        self._lib = load_library()
+        modes = {"bin": 0, "none": 1}
+        if normalize not in modes:
+            raise ValueError(f"normalize must be 'bin' or 'none', got {normalize!r}")
+        cfg = _UvgConfig(int(t0_us), int(tau_us), int(height), int(width), modes[normalize])
+        self._h = _P()
+        _check(self._lib.evaedge_uvg_create(C.byref(cfg), C.byref(self._h)))
+        self._bin = np.zeros((height, width), np.float32)
+        self._frame = _Frame()
+
+    def _out(self):
+        return C.byref(self._frame), self._bin.ctypes.data, self._bin.size
+
+    def push(self, x, y, t_us, p) -> list[tuple[int, np.ndarray]]:
+        ev, out, offset = _Events_(x, y, t_us, p), [], 0
+        used = C.c_size_t()
+        while True:
+            chunk = ev.at(offset)
+            _check(self._lib.evaedge_uvg_push(self._h, C.byref(chunk), C.byref(used), *self._out()))
+            offset += used.value
+            if self._frame.ready:
+                out.append((self._frame.t_us, self._bin.copy()))
+            elif offset >= ev.n:
+                return out
+
+    def _drain(self, call, *args):
+        out = []
+        while True:
+            _check(call(self._h, *args, *self._out()))
+            if not self._frame.ready:
+                return out
+            out.append((self._frame.t_us, self._bin.copy()))
+
+    def advance_to(self, t_us: int):
+        return self._drain(self._lib.evaedge_uvg_advance_to, C.c_int64(int(t_us)))
+
+    def flush(self):
+        return self._drain(self._lib.evaedge_uvg_flush)
+
+    def close(self) -> None:
+        if self._h:
+            self._lib.evaedge_uvg_destroy(self._h)
+            self._h = _P()
+
+    def __del__(self):
+        self.close()
+
+
+@dataclass
+class FlowDump:
+    flow: np.ndarray  # float32 [K,2,H,W]
+    t_us: np.ndarray  # int64 [K]
+    window_start_us: np.ndarray  # int64 [K]
+
+
+def read_flow_dump(path) -> FlowDump:
+    """Read run_events' output: b"EVEFLOW1", uint32 H, uint32 W, uint64 K, then K records of
+    (int64 t_us, int64 window_start_us, float32 flow[2][H][W]), little-endian."""
+    path = os.fspath(path)
+    with open(path, "rb") as f:
+        head = f.read(24)
+        if len(head) < 24 or head[:8] != FLOW_DUMP_MAGIC:
+            raise EvaedgeError(f"{path}: not an evaedge flow dump (magic {FLOW_DUMP_MAGIC!r})")
+        h, w = (int(v) for v in np.frombuffer(head, "<u4", 2, 8))
+        k = int(np.frombuffer(head, "<u8", 1, 16)[0])
+        rec = np.dtype([("t_us", "<i8"), ("window_start_us", "<i8"), ("flow", "<f4", (2, h, w))])
+        data = np.fromfile(f, rec, k)
+    if data.shape[0] != k:
+        raise EvaedgeError(f"{path}: truncated ({data.shape[0]} of {k} frames)")
+    return FlowDump(data["flow"], data["t_us"], data["window_start_us"])

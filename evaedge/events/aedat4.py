@@ -1,0 +1,207 @@
+"""iniVation AEDAT 4.0 (`.aedat4`, DV): the events stream (frames, IMU, triggers are skipped).
+
+Layout (FORMATS.md §3.8, aestream/faery `src/aedat/`): magic `#!AER-DAT4.0\\r\\n`, uint32 L, an
+IOHeader flatbuffer (compression enum, file_data_position, XML description naming each stream's
+`typeIdentifier`, `sizeX`, `sizeY`); then packets {int32 stream id, uint32 size, payload}
+compressed as a whole (LZ4 frame or zstd) up to `file_data_position` (the FileDataTable). A
+decompressed EVTS payload is a size-prefixed flatbuffer `EventPacket { elements: [Event] }`,
+Event = struct {int64 t (absolute µs), int16 x, int16 y, bool on} (16 bytes).
+
+Decompression uses the optional extra `formats` (PyPI `lz4` for the LZ4 frame format, `zstandard`
+for zstd): no numpy decoder exists for them and both libraries are fast C bindings.
+The first EVTS stream is read. Sensor size from `sizeX`/`sizeY` (events outside: error).
+Time: packets are in time order in DV files; a backward step inside or between packets (never
+seen in DV files) is clamped to the running maximum, with its size reported if above 1 s.
+A file that ends inside a packet keeps the complete packets, with a TruncatedFileWarning.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+import xml.etree.ElementTree as ET
+
+import numpy as np
+
+from ..errors import EvaedgeError
+from .scan import Decoded, ScannedSource, read_exact
+
+MAGIC = b"#!AER-DAT4.0\r\n"
+_COMPRESSION = {0: None, 1: "lz4", 2: "lz4", 3: "zstd", 4: "zstd"}
+_EVENT = np.dtype([("t", "<i8"), ("x", "<i2"), ("y", "<i2"), ("on", "u1"), ("_pad", "V3")])
+_MAX_BACKSTEP_US = 1_000_000
+
+
+class Aedat4Reader(ScannedSource):
+    """An open AEDAT 4.0 file; one pass on open indexes the event packets."""
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = os.fspath(path)
+        self._read_header()
+        self._decompress = _decompressor(self.path, self.compression)
+        self._index()
+
+    def _read_header(self) -> None:
+        with open(self.path, "rb") as f:
+            head = f.read(len(MAGIC) + 4)
+            if len(head) < len(MAGIC) + 4 or not head.startswith(MAGIC):
+                raise EvaedgeError(f"{self.path}: not an AEDAT 4.0 file (bad magic)")
+            (length,) = struct.unpack("<I", head[len(MAGIC):])
+            buf = f.read(length)
+        if len(buf) < length:
+            raise EvaedgeError(f"{self.path}: truncated inside the AEDAT 4.0 header")
+        table = _root_table(buf, 0, self.path)
+        code = table.scalar(0, "<i", 0)
+        if code not in _COMPRESSION:
+            raise EvaedgeError(f"{self.path}: unknown AEDAT 4.0 compression code {code}")
+        self.compression = _COMPRESSION[code]
+        self.file_data_position = table.scalar(1, "<q", -1)
+        self.description = table.string(2) or ""
+        self._data_start = len(MAGIC) + 4 + length
+        self.stream_id, self.declared_size = _events_stream(self.description, self.path)
+        self.size_origin = "AEDAT 4.0 description (sizeX, sizeY)"
+
+    def _packets(self):
+        """(offset of payload, size) of each packet of the events stream, in file order."""
+        end = os.path.getsize(self.path)
+        if self.file_data_position > 0:
+            if self.file_data_position > end:
+                self._warn_truncated("ends before its file data table")
+            end = min(end, self.file_data_position)
+        with open(self.path, "rb") as f:
+            pos = self._data_start
+            while pos + 8 <= end:
+                f.seek(pos)
+                stream, size = struct.unpack("<iI", f.read(8))
+                if pos + 8 + size > end:
+                    self._warn_truncated(f"ends inside a packet at byte {pos}")
+                    return
+                if stream == self.stream_id:
+                    yield pos + 8, size
+                pos += 8 + size
+            if pos < end:
+                self._warn_truncated(f"ends inside a packet header at byte {pos}")
+
+    def _scan(self):
+        t_max = -1  # running maximum before each packet, kept in its handle
+        for offset, size in self._packets():
+            handle = (offset, size, t_max)
+            dec = self._decode(handle, scanning=True)
+            t_max = max(t_max, int(dec.t_us[-1])) if len(dec) else t_max
+            yield handle, dec
+
+    def _decode(self, handle, scanning: bool = False) -> Decoded:
+        offset, size, t_before = handle
+        payload = self._decompress(read_exact(self.path, offset, size))
+        ev = _event_packet(payload, self.path, offset)
+        t = ev["t"].astype(np.int64)
+        if t.size:
+            t[0] = max(t[0], t_before)
+            np.maximum.accumulate(t, out=t)
+            if scanning:
+                self._check_backstep(ev["t"], t)
+        x, y = ev["x"], ev["y"]
+        if x.size and (int(x.min()) < 0 or int(y.min()) < 0):
+            raise EvaedgeError(f"{self.path}: negative event coordinate in the packet at byte "
+                               f"{offset}")
+        return Decoded(x.astype(np.uint16), y.astype(np.uint16), t, ev["on"].astype(np.uint8))
+
+    def _check_backstep(self, raw: np.ndarray, t: np.ndarray) -> None:
+        """Clamping a few µs is a recovery; a jump back of more than 1 s is not one recording."""
+        back = int((t - raw).max())
+        if back > _MAX_BACKSTEP_US:
+            raise EvaedgeError(f"{self.path}: event time steps back by {back} µs "
+                               f"(more than 1 s: not one recording?)")
+
+
+class _Table:
+    """A flatbuffer table: fields read through its vtable."""
+
+    def __init__(self, buf: bytes, pos: int, path: str):
+        self.buf, self.pos, self.path = buf, pos, path
+        try:
+            (soff,) = struct.unpack_from("<i", buf, pos)
+            self.vt = pos - soff
+            self.vt_size, _ = struct.unpack_from("<HH", buf, self.vt)
+        except struct.error:
+            raise EvaedgeError(f"{path}: corrupt AEDAT 4.0 flatbuffer") from None
+
+    def field(self, i: int) -> int:
+        """Absolute position of field i, or 0 if absent."""
+        if 4 + 2 * i + 2 > self.vt_size:
+            return 0
+        (off,) = struct.unpack_from("<H", self.buf, self.vt + 4 + 2 * i)
+        return self.pos + off if off else 0
+
+    def scalar(self, i: int, fmt: str, default):
+        at = self.field(i)
+        return struct.unpack_from(fmt, self.buf, at)[0] if at else default
+
+    def indirect(self, i: int) -> int:
+        at = self.field(i)
+        return at + struct.unpack_from("<I", self.buf, at)[0] if at else 0
+
+    def string(self, i: int) -> str | None:
+        at = self.indirect(i)
+        if not at:
+            return None
+        (n,) = struct.unpack_from("<I", self.buf, at)
+        return self.buf[at + 4:at + 4 + n].decode("utf-8", "replace")
+
+
+def _root_table(buf: bytes, start: int, path: str) -> _Table:
+    try:
+        (root,) = struct.unpack_from("<I", buf, start)
+    except struct.error:
+        raise EvaedgeError(f"{path}: corrupt AEDAT 4.0 flatbuffer (too short)") from None
+    return _Table(buf, start + root, path)
+
+
+def _event_packet(payload: bytes, path: str, offset: int) -> np.ndarray:
+    """The Event structs of a size-prefixed EVTS flatbuffer (a zero-copy view)."""
+    if len(payload) < 12 or payload[8:12] != b"EVTS":
+        raise EvaedgeError(f"{path}: packet at byte {offset} of the events stream is not an "
+                           f"EventPacket (identifier {payload[8:12]!r})")
+    table = _root_table(payload, 4, path)
+    vec = table.indirect(0)
+    if not vec:
+        return np.zeros(0, _EVENT)
+    try:
+        (n,) = struct.unpack_from("<I", payload, vec)
+        return np.frombuffer(payload, _EVENT, count=n, offset=vec + 4)
+    except (struct.error, ValueError):
+        raise EvaedgeError(f"{path}: corrupt EventPacket at byte {offset}") from None
+
+
+def _events_stream(description: str, path: str) -> tuple[int, tuple[int, int] | None]:
+    """Stream id and (sizeX, sizeY) of the first EVTS stream in the XML description."""
+    try:
+        root = ET.fromstring(description.strip("\x00 \n"))
+    except ET.ParseError as exc:
+        raise EvaedgeError(f"{path}: unreadable AEDAT 4.0 description ({exc})") from None
+    streams = []
+    for node in root.iter("node"):
+        attrs = {a.get("key"): a.text for a in node.iter("attr")}
+        if attrs.get("typeIdentifier") == "EVTS" and node.get("name", "").isdigit():
+            size = None
+            if attrs.get("sizeX") and attrs.get("sizeY"):
+                size = (int(attrs["sizeX"]), int(attrs["sizeY"]))
+            streams.append((int(node.get("name")), size))
+    if not streams:
+        raise EvaedgeError(f"{path}: AEDAT 4.0 file without an events (EVTS) stream")
+    return min(streams)
+
+
+def _decompressor(path: str, kind: str | None):
+    if kind is None:
+        return lambda data: data
+    try:
+        if kind == "lz4":
+            import lz4.frame
+            return lz4.frame.decompress
+        import zstandard
+        return lambda data: zstandard.ZstdDecompressor().decompressobj().decompress(data)
+    except ImportError:
+        lib = "lz4" if kind == "lz4" else "zstandard"
+        raise EvaedgeError(f"{path}: AEDAT 4.0 {kind.upper()} packets need the '{lib}' package: "
+                           f"pip install 'evaedge[formats]'") from None

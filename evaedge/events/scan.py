@@ -1,0 +1,183 @@
+"""Chunked reading for formats that carry no time index (RAW, DAT, AEDAT 4, text, MVSEC).
+
+One pass on open decodes the file block by block (bounded memory) and records, per block, how to
+decode it again (byte offset, decoder state at its start) and its time range. `read(t0, t1)` then
+decodes only the blocks that overlap [t0, t1). Decoded blocks stay in a small LRU cache, so a small
+file is decoded once and `read_all()` costs nothing more.
+
+The scan also enforces what every reader promises: time never decreases (each decoder carries its
+state across blocks and applies its documented policy), and every event lies inside the sensor.
+When the format declares the sensor size, an event outside it is an `EvaedgeError`; when it does
+not, the size is max+1 of the coordinates seen (or a dataset's known size if the events fit it).
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections import OrderedDict
+from dataclasses import dataclass
+from typing import Any, Iterator
+
+import numpy as np
+
+from ..errors import EvaedgeError
+from .array import EventArray
+from .source import EventSource
+
+CACHE_BYTES = 256 << 20  # decoded events kept for re-reads (13 bytes per event)
+
+
+class TruncatedFileWarning(UserWarning):
+    """The file ends inside a record; the complete events before it were kept."""
+
+
+@dataclass
+class Block:
+    handle: Any  # whatever the reader needs to decode this block again
+    t_first_us: int
+    t_last_us: int
+    count: int
+
+
+@dataclass
+class Decoded:
+    """One decoded block: x, y (uint16), t_us (int64, non-decreasing), p (uint8 0/1)."""
+    x: np.ndarray
+    y: np.ndarray
+    t_us: np.ndarray
+    p: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.t_us.size)
+
+    @property
+    def nbytes(self) -> int:
+        return self.x.nbytes + self.y.nbytes + self.t_us.nbytes + self.p.nbytes
+
+
+class ScannedSource(EventSource):
+    """Subclasses set `path`, `declared_size` ((width, height) or None), optionally `known_size`
+    (used when the events fit it, e.g. 240×180 for ECD), implement `_scan()` (yield (handle,
+    Decoded) in file order) and `_decode(handle)`, then call `_index()`."""
+
+    declared_size: tuple[int, int] | None = None
+    known_size: tuple[int, int] | None = None
+    size_origin: str = "header"
+
+    def _index(self) -> None:
+        self._blocks: list[Block] = []
+        self._cache: OrderedDict[int, Decoded] = OrderedDict()
+        self._cache_bytes = 0
+        max_x = max_y = -1
+        last_t = None
+        for handle, dec in self._scan():
+            if len(dec) == 0:
+                continue
+            self._check_block(dec, last_t)
+            last_t = int(dec.t_us[-1])
+            max_x, max_y = max(max_x, int(dec.x.max())), max(max_y, int(dec.y.max()))
+            self._check_inside(max_x, max_y)
+            self._blocks.append(Block(handle, int(dec.t_us[0]), last_t, len(dec)))
+            self._remember(len(self._blocks) - 1, dec)
+        if not self._blocks:
+            raise EvaedgeError(f"{self.path}: contains no events")
+        self._set_size(max_x, max_y)
+        self.num_events = sum(b.count for b in self._blocks)
+        self.t_start_us = self._blocks[0].t_first_us
+        self.t_end_us = self._blocks[-1].t_last_us + 1
+        self._firsts = np.array([b.t_first_us for b in self._blocks], np.int64)
+        self._lasts = np.array([b.t_last_us for b in self._blocks], np.int64)
+
+    def _check_block(self, dec: Decoded, last_t: int | None) -> None:
+        """Decoders guarantee monotonic time; this guards against a decoder bug, never silent."""
+        back = np.flatnonzero(np.diff(dec.t_us) < 0)
+        if back.size or (last_t is not None and dec.t_us[0] < last_t):
+            at = int(back[0]) + 1 if back.size else 0
+            raise EvaedgeError(f"{self.path}: event time decreases (event {at} of block "
+                               f"{len(self._blocks)})")
+
+    def _check_inside(self, max_x: int, max_y: int) -> None:
+        if self.declared_size is None:
+            return
+        w, h = self.declared_size
+        if max_x >= w or max_y >= h:
+            raise EvaedgeError(f"{self.path}: events outside the {w}x{h} sensor declared by the "
+                               f"{self.size_origin} (max x = {max_x}, max y = {max_y})")
+
+    def _set_size(self, max_x: int, max_y: int) -> None:
+        if self.declared_size is not None:
+            self.width, self.height = self.declared_size
+        elif self.known_size and max_x < self.known_size[0] and max_y < self.known_size[1]:
+            self.width, self.height = self.known_size
+            self.size_origin = "format"
+        else:
+            self.width, self.height = max_x + 1, max_y + 1
+            self.size_origin = "data"
+
+    def _remember(self, i: int, dec: Decoded) -> None:
+        self._cache[i] = dec
+        self._cache.move_to_end(i)
+        self._cache_bytes += dec.nbytes
+        while self._cache_bytes > CACHE_BYTES and len(self._cache) > 1:
+            _, old = self._cache.popitem(last=False)
+            self._cache_bytes -= old.nbytes
+
+    def _block(self, i: int) -> Decoded:
+        if i in self._cache:
+            self._cache.move_to_end(i)
+            return self._cache[i]
+        dec = self._decode(self._blocks[i].handle)
+        self._remember(i, dec)
+        return dec
+
+    def read(self, t0_us: int, t1_us: int) -> EventArray:
+        """Events with t0 <= t < t1: decodes only the blocks whose time range overlaps."""
+        lo = int(np.searchsorted(self._lasts, t0_us, side="left"))
+        hi = int(np.searchsorted(self._firsts, t1_us, side="left"))
+        parts = []
+        for i in range(lo, hi):
+            dec = self._block(i)
+            a, b = np.searchsorted(dec.t_us, [t0_us, t1_us], side="left")
+            if b > a:
+                parts.append(EventArray(dec.x[a:b], dec.y[a:b], dec.t_us[a:b], dec.p[a:b],
+                                        self.width, self.height))
+        if len(parts) == 1:
+            return parts[0]
+        return EventArray.concatenate(parts, self.width, self.height)
+
+    # -- for subclasses -----------------------------------------------------------------------
+
+    def _scan(self) -> Iterator[tuple[Any, Decoded]]:
+        raise NotImplementedError
+
+    def _decode(self, handle: Any) -> Decoded:
+        raise NotImplementedError
+
+    def _warn_truncated(self, what: str) -> None:
+        warnings.warn(f"{self.path}: {what}; the complete events before it were kept",
+                      TruncatedFileWarning, stacklevel=4)
+
+
+def read_exact(path: str, offset: int, nbytes: int) -> bytes:
+    with open(path, "rb") as f:
+        f.seek(offset)
+        data = f.read(nbytes)
+    if len(data) != nbytes:
+        raise EvaedgeError(f"{path}: file changed while reading (expected {nbytes} bytes at "
+                           f"offset {offset})")
+    return data
+
+
+def byte_blocks(path: str, start: int, end: int, block_bytes: int,
+                unit: int) -> Iterator[tuple[int, bytes]]:
+    """(offset, bytes) blocks of [start, end), each a whole number of `unit`-byte words."""
+    block_bytes = max(unit, block_bytes - block_bytes % unit)
+    with open(path, "rb") as f:
+        f.seek(start)
+        pos = start
+        while pos < end:
+            data = f.read(min(block_bytes, end - pos))
+            if not data:
+                break
+            yield pos, data
+            pos += len(data)

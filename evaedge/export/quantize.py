@@ -1,0 +1,100 @@
+"""int8: onnxruntime static QDQ quantization, calibrated on real UVG bins through the step loop.
+
+Activations QUInt8 and weights QInt8 (per channel): the only combination whose convs onnxruntime
+fuses on x86 (signed activations made the model slower here). Calibration feeds are the inputs the
+fp32 graph sees in a real rollout (evolving states), not zero states.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import onnx
+
+from ..contract import Contract
+from .calibration import recording_bins, synth_bins
+from .metadata import write_metadata
+from .parity import iter_steps, ort_session, rollout, window_resets
+from .timing import step_latency_ms
+
+OP_TYPES = ("Conv", "Relu")  # measured (benchmarks/bench_export.py): every op was less accurate
+CALIBRATION_WINDOWS = 2
+
+
+@dataclass(frozen=True)
+class Int8Report:
+    contract: Contract
+    source: str
+    calibration_bins: int
+    eval_bins: int
+    mean_error_px: float  # mean over the window's bins of the EPE int8 vs fp32
+    last_error_px: float  # the same at the window's last bin (its final flow)
+    fp32_mean_flow_px: float
+    fp32_ms: float
+    int8_ms: float
+
+    @property
+    def speed_ratio(self) -> float:
+        return self.fp32_ms / self.int8_ms
+
+    def line(self) -> str:
+        return (f"int8 vs fp32 over a {self.eval_bins}-bin window: EPE mean {self.mean_error_px:.4f} px, "
+                f"last bin {self.last_error_px:.4f} px (fp32 mean |flow| {self.fp32_mean_flow_px:.3f} px); "
+                f"step {self.fp32_ms:.2f} -> {self.int8_ms:.2f} ms ({self.speed_ratio:.2f}x); "
+                f"calibrated on {self.calibration_bins} bins of {self.source}")
+
+
+class _Feeds:
+    """onnxruntime CalibrationDataReader over recorded step inputs."""
+
+    def __init__(self, feeds: list[dict]):
+        self._feeds = iter(feeds)
+
+    def get_next(self):
+        return next(self._feeds, None)
+
+
+def quantize_step_graph(fp32_path, out_path, contract: Contract, height: int, width: int, *,
+                        calibration=None, work_dir, op_types=OP_TYPES, per_channel: bool = True
+                        ) -> Int8Report:
+    """Write the int8 graph of `fp32_path` to `out_path` and measure it against fp32."""
+    n = contract.bins_per_window
+    count = (CALIBRATION_WINDOWS + 1) * (n - 1) + 1  # calibration windows, then one to evaluate
+    if calibration is None:
+        bins, source = synth_bins(contract, count, height, width), "a synth recording"
+    else:
+        bins, source = recording_bins(calibration, contract, count, height, width), str(calibration)
+    split = CALIBRATION_WINDOWS * (n - 1)
+    fp32 = ort_session(fp32_path)
+    feeds = [f for f, _ in iter_steps(fp32, bins[:split], window_resets(split, n), contract)]
+    quantized = Path(work_dir) / "int8.onnx"
+    _quantize(fp32_path, quantized, feeds, op_types, per_channel)
+    int8_contract = dataclasses.replace(contract, precision="int8")
+    proto = onnx.load(str(quantized))
+    write_metadata(proto, int8_contract)
+    onnx.save(proto, str(out_path))
+    return _evaluate(fp32, ort_session(out_path), bins[split:], int8_contract, source, split,
+                     height, width)
+
+
+def _quantize(fp32_path, out_path, feeds, op_types, per_channel) -> None:
+    from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
+
+    quantize_static(
+        str(fp32_path), str(out_path), _Feeds(feeds), quant_format=QuantFormat.QDQ,
+        activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8, per_channel=per_channel,
+        op_types_to_quantize=list(op_types) if op_types else None,
+        calibrate_method=CalibrationMethod.MinMax)
+
+
+def _evaluate(fp32, int8, bins, contract, source, calibration_bins, height, width) -> Int8Report:
+    resets = window_resets(len(bins), contract.bins_per_window)
+    ref, ours = rollout(fp32, bins, resets, contract)[1:], rollout(int8, bins, resets, contract)[1:]
+    epe = np.sqrt(((ours - ref) ** 2).sum(axis=1)).mean(axis=(1, 2))  # per bin
+    times = step_latency_ms({"fp32": fp32, "int8": int8}, contract, height, width)
+    return Int8Report(contract, source, calibration_bins, len(bins), float(epe.mean()),
+                      float(epe[-1]), float(np.sqrt((ref ** 2).sum(axis=1)).mean()),
+                      float(np.median(times["fp32"])), float(np.median(times["int8"])))

@@ -1,0 +1,65 @@
+"""The `evaedge train` command body: load data, build the Trainer, show progress."""
+
+from __future__ import annotations
+
+import time
+
+import torch
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+from .config import get_preset
+from .data import load_windows
+from .train import Trainer, TrainOptions, init_distributed
+
+
+def run_training(*, data, preset, steps, out, batch, lr, crop, bins, tau_us, val, ckpt_every,
+                 resume, all_bins_loss, seed, threads, time_limit_s=0.0) -> None:
+    if threads:
+        torch.set_num_threads(threads)
+    rank, world = init_distributed()
+    console = Console(stderr=True, quiet=rank != 0)
+    config = get_preset(preset)
+    config = config.replace(bins=bins or config.bins, tau_us=tau_us or config.tau_us)
+    t0 = time.perf_counter()
+    train_set = _load(console, data, config, all_bins_loss, "train data")
+    val_set = _load(console, val, config, False, "val data") if val else None
+    console.print(f"{len(train_set)} training windows {train_set.size[0]}x{train_set.size[1]}, "
+                  f"{config.bins} bins, τ = {config.tau_us} µs"
+                  + (f"; {len(val_set)} validation windows" if val_set else "")
+                  + f"; precomputed in {time.perf_counter() - t0:.1f} s; {world} process(es)")
+    opts = TrainOptions(steps=steps, out=out, batch=batch, lr=lr, crop=crop,
+                        all_bins_loss=all_bins_loss, ckpt_every=ckpt_every, resume=resume,
+                        seed=seed, data=tuple(data), warmup=min(100, max(steps // 10, 1)),
+                        time_limit_s=time_limit_s)
+    trainer = Trainer(config, train_set, opts, val_set, log=console.print)
+    if trainer.step:
+        console.print(f"resumed {out} at step {trainer.step}")
+    columns = (TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(),
+               TextColumn("loss {task.fields[loss]:.4f}  {task.fields[rate]:.1f} samples/s"),
+               TimeRemainingColumn())
+    plain = not console.is_terminal  # a log file: a line every 50 steps instead of a live bar
+    with Progress(*columns, console=console, disable=rank != 0 or plain) as bar:
+        task = bar.add_task("train", total=steps, completed=trainer.step, loss=float("nan"), rate=0.0)
+
+        def on_step(step, loss, rate):
+            bar.update(task, completed=step, loss=loss, rate=rate)
+            if plain and step % 50 == 0:
+                console.print(f"step {step}/{steps}  loss {loss:.4f}  {rate:.1f} samples/s")
+
+        trainer.run(on_step)
+    console.print(f"wrote {out} (step {trainer.step}, {trainer.elapsed_s:.0f} s of training)")
+    if world > 1:
+        torch.distributed.destroy_process_group()
+
+
+def _load(console, paths, config, dense, label):
+    with Progress(TextColumn(f"[bold]{label}" + " {task.fields[name]}"), BarColumn(),
+                  MofNCompleteColumn(), console=console) as bar:
+        task = bar.add_task(label, total=None, name="")
+
+        def progress(name, done, total):
+            bar.update(task, completed=done, total=total, name=name)
+
+        return load_windows(paths, bins=config.bins, tau_us=config.tau_us,
+                            normalize=config.normalization, dense=dense, progress=progress)

@@ -1,0 +1,82 @@
+"""Model configurations: frozen dataclasses and the named presets (dsec, small, tiny)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+
+from ..errors import EvaedgeError
+
+LEVELS = (32, 16, 8)  # SMR levels, coarse to fine (feature strides)
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Everything that fixes the network's shapes, plus the bin timing it is trained for.
+
+    enc_channels: encoder widths at strides 2, 4, 8, 16, 32 (the last three are the pyramid).
+    enc_blocks: residual blocks (two 3×3 convs each) after the strided conv at each stride.
+    hidden: ConvGRU hidden widths at strides 32, 16, 8. head: FlowHead hidden width per level.
+    upsample: "convex" (RAFT-style learned 3×3 convex combination, ×8) or "bilinear".
+    warp: "gather" (fast in onnxruntime) or "grid_sample" (same numbers).
+    """
+
+    name: str = "custom"
+    enc_channels: tuple[int, int, int, int, int] = (16, 24, 32, 48, 64)
+    enc_blocks: tuple[int, int, int, int, int] = (0, 0, 1, 0, 0)
+    hidden: tuple[int, int, int] = (64, 48, 32)
+    head: tuple[int, int, int] = (64, 48, 32)
+    upsample: str = "convex"
+    mask_channels: int = 64
+    warp: str = "gather"
+    bins: int = 11
+    tau_us: int = 5000
+    normalization: str = "bin"
+    height: int = 240  # nominal resolution (MACs are reported here)
+    width: int = 320
+
+    def __post_init__(self):
+        if self.upsample not in ("convex", "bilinear"):
+            raise EvaedgeError(f"config: upsample must be convex or bilinear, not {self.upsample!r}")
+        if self.warp not in ("gather", "grid_sample"):
+            raise EvaedgeError(f"config: warp must be gather or grid_sample, not {self.warp!r}")
+        if self.bins < 2:
+            raise EvaedgeError(f"config: bins must be >= 2, not {self.bins}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict, source: str = "config") -> "ModelConfig":
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise EvaedgeError(f"{source}: unknown model config keys {unknown}")
+        values = {k: tuple(v) if isinstance(v, (list, tuple)) else v for k, v in data.items()}
+        return cls(**values)
+
+    def replace(self, **changes) -> "ModelConfig":
+        return ModelConfig.from_dict({**self.to_dict(), **changes})
+
+
+PRESETS: dict[str, ModelConfig] = {
+    # The paper's scale: ≈5.0 M parameters, ≈16.8 GMAC per bin step at 480×640, 21 bins / 5 ms.
+    "dsec": ModelConfig(name="dsec", enc_channels=(32, 64, 96, 128, 128), enc_blocks=(1, 2, 1, 1, 0),
+                        hidden=(96, 96, 128), head=(96, 96, 96), mask_channels=128,
+                        bins=21, tau_us=5000, height=480, width=640),
+    # Trainable on two CPU cores in well under an hour.
+    "small": ModelConfig(name="small", enc_channels=(16, 24, 32, 40, 48), enc_blocks=(0, 0, 1, 0, 0),
+                         hidden=(48, 40, 40), head=(32, 32, 32), mask_channels=32,
+                         bins=11, tau_us=5000, height=240, width=320),
+    # For tests: tiny and fast at 64×96.
+    "tiny": ModelConfig(name="tiny", enc_channels=(4, 8, 8, 8, 8), enc_blocks=(0, 0, 0, 0, 0),
+                        hidden=(8, 8, 8), head=(8, 8, 8), mask_channels=8,
+                        bins=5, tau_us=5000, height=64, width=96),
+}
+
+
+def get_preset(name: str) -> ModelConfig:
+    """The named preset; EvaedgeError listing the known names otherwise."""
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise EvaedgeError(f"unknown preset {name!r}; known: {', '.join(PRESETS)}") from None

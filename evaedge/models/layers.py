@@ -1,0 +1,119 @@
+"""Building blocks: encoder (feature pyramid), ConvGRU, FlowHead, ×8 flow upsampling."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+def conv3x3(cin: int, cout: int, stride: int = 1) -> nn.Conv2d:
+    return nn.Conv2d(cin, cout, 3, stride=stride, padding=1)
+
+
+class ResBlock(nn.Module):
+    """x + conv(relu(conv(x))), then ReLU. No normalisation: batch/time independent, folds in ONNX."""
+
+    def __init__(self, channels: int):
+        super().__init__()
+        self.conv1 = conv3x3(channels, channels)
+        self.conv2 = conv3x3(channels, channels)
+
+    def forward(self, x):
+        return F.relu(x + self.conv2(F.relu(self.conv1(x))))
+
+
+class Encoder(nn.Module):
+    """One UVG bin [B,1,H,W] -> pyramid (f32 [B,C5,H/32,W/32], f16, f8), coarse first."""
+
+    def __init__(self, channels, blocks):
+        super().__init__()
+        stages, cin = [], 1
+        for cout, nblocks in zip(channels, blocks):
+            layers = [conv3x3(cin, cout, stride=2), nn.ReLU()]
+            layers += [ResBlock(cout) for _ in range(nblocks)]
+            stages.append(nn.Sequential(*layers))
+            cin = cout
+        self.stages = nn.ModuleList(stages)
+
+    def forward(self, x):
+        feats = []
+        for stage in self.stages:
+            x = stage(x)
+            feats.append(x)
+        return feats[4], feats[3], feats[2]
+
+
+class ConvGRU(nn.Module):
+    """h' = (1−z)·h + z·tanh(Conv([r·h, x])), z, r = σ(Conv([h, x])) (one fused conv for z and r)."""
+
+    def __init__(self, hidden: int, inputs: int):
+        super().__init__()
+        self.hidden = hidden
+        self.convzr = conv3x3(hidden + inputs, 2 * hidden)
+        self.convq = conv3x3(hidden + inputs, hidden)
+
+    def forward(self, h, x):
+        zr = torch.sigmoid(self.convzr(torch.cat((h, x), dim=1)))
+        z, r = zr[:, :self.hidden], zr[:, self.hidden:]
+        q = torch.tanh(self.convq(torch.cat((r * h, x), dim=1)))
+        return h + z * (q - h)
+
+
+class FlowHead(nn.Module):
+    """Hidden state -> residual flow [B,2,h,w] (two convs, as the paper)."""
+
+    def __init__(self, hidden: int, mid: int):
+        super().__init__()
+        self.conv1 = conv3x3(hidden, mid)
+        self.conv2 = conv3x3(mid, 2)
+
+    def forward(self, h):
+        return self.conv2(F.relu(self.conv1(h)))
+
+
+def upsample2(x: torch.Tensor) -> torch.Tensor:
+    """Bilinear ×2 (one ONNX Resize)."""
+    return F.interpolate(x, scale_factor=2.0, mode="bilinear", align_corners=False)
+
+
+class ConvexUpsampler(nn.Module):
+    """Flow at 1/8 [B,2,h,w] -> full resolution [B,2,8h,8w] by a learned convex combination of
+    each coarse pixel's 3×3 neighbourhood (RAFT). The neighbourhood is nine padded slices and the
+    result a PixelShuffle (DepthToSpace), all plain ONNX ops (no Im2Col)."""
+
+    factor = 8
+
+    def __init__(self, hidden: int, mid: int):
+        super().__init__()
+        self.conv1 = conv3x3(hidden, mid)
+        self.conv2 = nn.Conv2d(mid, 9 * self.factor ** 2, 1)
+
+    def forward(self, flow, h):
+        b, _, hh, ww = flow.shape
+        r2 = self.factor ** 2
+        # 0.25 scales the mask logits as RAFT does, which keeps early training stable
+        mask = 0.25 * self.conv2(F.relu(self.conv1(h)))
+        mask = mask.view(b, 9, r2, hh, ww)
+        if torch.onnx.is_in_onnx_export():  # onnxruntime's Softmax off the last axis is ~8x slower
+            mask = torch.exp(mask - mask.amax(dim=1, keepdim=True))
+            mask = mask / mask.sum(dim=1, keepdim=True)
+        else:
+            mask = torch.softmax(mask, dim=1)
+        padded = F.pad(flow * self.factor, (1, 1, 1, 1), mode="replicate")
+        up = 0
+        for k in range(9):
+            dy, dx = divmod(k, 3)
+            shifted = padded[:, :, dy:dy + hh, dx:dx + ww]  # [B,2,h,w]
+            up = up + mask[:, k].unsqueeze(1) * shifted.unsqueeze(2)  # [B,2,r2,h,w]
+        return F.pixel_shuffle(up.reshape(b, 2 * r2, hh, ww), self.factor)
+
+
+class BilinearUpsampler(nn.Module):
+    """Flow at 1/8 -> full resolution, bilinear ×8 (values scaled by 8)."""
+
+    factor = 8
+
+    def forward(self, flow, h):
+        return self.factor * F.interpolate(flow, scale_factor=float(self.factor), mode="bilinear",
+                                           align_corners=False)

@@ -1,0 +1,229 @@
+"""Training loop: Adam, L1 on the final flow (optionally on every bin), crop + flip, checkpoints.
+
+Runs data-parallel under `torchrun --nproc_per_node N` (DDP; gloo on CPU, nccl on GPU): every
+process samples its own batches, rank 0 writes checkpoints and shows progress.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from ..errors import EvaedgeError
+from .checkpoint import read_checkpoint, save_checkpoint
+from .config import ModelConfig
+from .data import WindowSet
+from .evaflow import EvaFlow
+
+
+@dataclass(frozen=True)
+class TrainOptions:
+    steps: int
+    out: str
+    batch: int = 4
+    lr: float = 5e-4
+    crop: tuple[int, int] = (128, 160)
+    all_bins_loss: bool = False
+    ckpt_every: int = 500
+    val_every: int = 0  # 0: at each checkpoint
+    resume: bool = False
+    seed: int = 0
+    warmup: int = 100
+    data: tuple[str, ...] = ()
+    time_limit_s: float = 0.0  # > 0: stop after this much training time; the schedule follows it
+
+
+# --- batches ----------------------------------------------------------------------------------
+
+def sample_batch(data: WindowSet, batch: int, crop, rng: np.random.Generator):
+    """Random windows, random crop (multiple of 32), horizontal flip with u negated."""
+    h, w = data.size
+    ch, cw = crop
+    if ch > h or cw > w:
+        raise EvaedgeError(f"crop {ch}x{cw} is larger than the data ({h}x{w})")
+    idx = rng.integers(0, len(data), batch)
+    bins, flows, valid = [], [], []
+    for k in idx:
+        y0, x0 = rng.integers(0, h - ch + 1), rng.integers(0, w - cw + 1)
+        b = data.bins[k, :, y0:y0 + ch, x0:x0 + cw].astype(np.float32)
+        f = data.flows[k, :, :, y0:y0 + ch, x0:x0 + cw].astype(np.float32)
+        v = data.valid[k, :, y0:y0 + ch, x0:x0 + cw]
+        if rng.random() < 0.5:
+            b, f, v = b[..., ::-1], f[..., ::-1] * np.array([-1, 1], np.float32)[:, None, None], v[..., ::-1]
+        bins.append(b), flows.append(f), valid.append(v)
+    return (torch.from_numpy(np.ascontiguousarray(np.stack(bins))),
+            torch.from_numpy(np.ascontiguousarray(np.stack(flows))),
+            torch.from_numpy(np.ascontiguousarray(np.stack(valid))))
+
+
+def flow_loss(pred, gt, valid, gt_bins, all_bins: bool):
+    """Mean over valid pixels of |F − F_gt|_1 (u and v summed), on the last bin or all GT bins."""
+    if not all_bins:
+        pred, gt, valid = pred[:, -1:], gt[:, -1:], valid[:, -1:]
+    else:
+        pred = pred[:, list(gt_bins)]
+    err = (pred - gt).abs().sum(dim=2)
+    mask = valid.to(err.dtype)
+    return (err * mask).sum() / mask.sum().clamp(min=1.0)
+
+
+# --- evaluation --------------------------------------------------------------------------------
+
+def pad_to_32(bins: torch.Tensor) -> torch.Tensor:
+    """Zero-pad H, W (bottom/right) up to multiples of 32, as the runtime does."""
+    h, w = bins.shape[-2:]
+    return F.pad(bins, (0, -w % 32, 0, -h % 32))
+
+
+@torch.no_grad()
+def final_epe(model, data: WindowSet, batch: int = 4) -> float:
+    """Mean final-bin EPE over valid pixels of all windows (full frames, padded to /32)."""
+    model.eval()
+    total, count = 0.0, 0
+    h, w = data.size
+    for s in range(0, len(data), batch):
+        bins = torch.from_numpy(data.bins[s:s + batch].astype(np.float32))
+        pred = model(pad_to_32(bins))[:, -1, :, :h, :w]
+        gt = torch.from_numpy(data.flows[s:s + batch, -1].astype(np.float32))
+        valid = torch.from_numpy(data.valid[s:s + batch, -1])
+        epe = torch.linalg.vector_norm(pred - gt, dim=1)
+        total += float(epe[valid].sum())
+        count += int(valid.sum())
+    return total / max(count, 1)
+
+
+# --- the loop ----------------------------------------------------------------------------------
+
+def progress_of(step: int, elapsed_s: float, opts: TrainOptions) -> float:
+    """Fraction of the run done: by steps, or by time if a time limit comes first."""
+    frac = (step - opts.warmup) / max(opts.steps - opts.warmup, 1)
+    if opts.time_limit_s > 0:
+        frac = max(frac, elapsed_s / opts.time_limit_s)
+    return frac
+
+
+def lr_at(step: int, opts: TrainOptions, elapsed_s: float = 0.0) -> float:
+    """Linear warm-up, then cosine decay to 5 % of the base rate (over steps or the time limit)."""
+    if step < opts.warmup:
+        return opts.lr * (step + 1) / opts.warmup
+    frac = progress_of(step, elapsed_s, opts)
+    return opts.lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(frac, 1.0))))
+
+
+class Trainer:
+    """Holds model, optimizer and data; `run()` trains to opts.steps from the current step."""
+
+    def __init__(self, config: ModelConfig, train: WindowSet, opts: TrainOptions,
+                 val: WindowSet | None = None, log=print):
+        self.opts, self.train, self.val, self.log = opts, train, val, log
+        self.rank, self.world = _dist_info()
+        torch.manual_seed(opts.seed)
+        self.model = EvaFlow(config)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=opts.lr)
+        self.step, self.elapsed_s, self.history = 0, 0.0, []
+        if opts.resume and os.path.exists(opts.out):
+            self._resume()
+        self.net = self.model
+        if self.world > 1:
+            self.net = torch.nn.parallel.DistributedDataParallel(self.model)
+        self.rng = np.random.default_rng([opts.seed, self.rank, self.step])
+
+    def _resume(self):
+        data = read_checkpoint(self.opts.out)
+        if data.get("config") != self.model.config.to_dict():
+            raise EvaedgeError(f"{self.opts.out}: --resume checkpoint has a different model config")
+        self.model.load_state_dict(data["model"])
+        state = data.get("train") or {}
+        if "optimizer" in state:
+            self.optimizer.load_state_dict(state["optimizer"])
+        self.step = int(state.get("step", data["meta"].get("step", 0)))
+        self.elapsed_s = float(state.get("elapsed_s", 0.0))
+        self.history = list(state.get("history", []))
+
+    def train_step(self) -> float:
+        self.net.train()
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr_at(self.step, self.opts, self.elapsed_s)
+        bins, gt, valid = sample_batch(self.train, self.opts.batch, self.opts.crop, self.rng)
+        pred = self.net(bins)
+        loss = flow_loss(pred, gt, valid, self.train.gt_bins, self.opts.all_bins_loss)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.model.parameters(), 1.0)
+        self.optimizer.step()
+        self.step += 1
+        return float(loss.detach())
+
+    def checkpoint(self, loss: float | None) -> dict:
+        """Validate (if val data) and save atomically (rank 0 only); returns the logged record."""
+        record = {"step": self.step, "loss": loss, "elapsed_s": round(self.elapsed_s, 1)}
+        if self.val is not None and self.rank == 0:
+            record["val_epe"] = final_epe(self.model, self.val)
+        self.history.append(record)
+        if self.rank == 0:
+            meta = {"data": list(self.opts.data), "step": self.step,
+                    "train_seconds": round(self.elapsed_s, 1), "all_bins_loss": self.opts.all_bins_loss,
+                    "crop": list(self.opts.crop), "batch": self.opts.batch * self.world,
+                    "lr": self.opts.lr, "history": self.history}
+            train_state = {"optimizer": self.optimizer.state_dict(), "step": self.step,
+                           "elapsed_s": self.elapsed_s, "history": self.history}
+            save_checkpoint(self.opts.out, self.model, meta, train_state)
+        return record
+
+    def run(self, on_step=None):
+        """Train to opts.steps. on_step(step, loss, samples_per_s) after each step (rank 0)."""
+        ema, t_last = None, time.perf_counter()
+        while self.step < self.opts.steps and not self._out_of_time():
+            loss = self.train_step()
+            now = time.perf_counter()
+            self.elapsed_s += now - t_last
+            rate = self.opts.batch * self.world / max(now - t_last, 1e-9)
+            t_last = now
+            ema = loss if ema is None else 0.98 * ema + 0.02 * loss
+            if on_step is not None and self.rank == 0:
+                on_step(self.step, ema, rate)
+            last = self.step == self.opts.steps or self._out_of_time()
+            if self.step % self.opts.ckpt_every == 0 or last:
+                record = self.checkpoint(ema)
+                self.log(_format_record(record))
+                t_last = time.perf_counter()  # validation time is not training time
+        return self.history
+
+    def _out_of_time(self) -> bool:
+        """Under DDP all ranks must stop together: rank 0's clock decides."""
+        if self.opts.time_limit_s <= 0:
+            return False
+        stop = torch.tensor([float(self.elapsed_s >= self.opts.time_limit_s)])
+        if self.world > 1:
+            torch.distributed.broadcast(stop, 0)
+        return bool(stop.item())
+
+
+def _format_record(r: dict) -> str:
+    parts = [f"step {r['step']}", f"loss {r['loss']:.4f}" if r["loss"] is not None else "",
+             f"val EPE {r['val_epe']:.3f}" if "val_epe" in r else "", f"{r['elapsed_s']:.0f} s"]
+    return "  ".join(p for p in parts if p)
+
+
+# --- distributed -------------------------------------------------------------------------------
+
+def _dist_info() -> tuple[int, int]:
+    if torch.distributed.is_available() and torch.distributed.is_initialized():
+        return torch.distributed.get_rank(), torch.distributed.get_world_size()
+    return 0, 1
+
+
+def init_distributed() -> tuple[int, int]:
+    """Join the torchrun process group if launched by torchrun (gloo on CPU); (rank, world)."""
+    if int(os.environ.get("WORLD_SIZE", "1")) <= 1:
+        return 0, 1
+    if not torch.distributed.is_initialized():
+        backend = "nccl" if torch.cuda.is_available() else "gloo"
+        torch.distributed.init_process_group(backend)
+    return _dist_info()

@@ -1,0 +1,170 @@
+"""A recording through the runtime: chunked reading -> FlowStream -> flows.h5 (+ PNGs).
+
+Memory is bounded by one read chunk and one frame, whatever the recording's length. The file is
+written under a temporary name and renamed only when the whole recording went through, so a bad
+recording never leaves a half-written flows.h5.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from time import perf_counter
+
+import numpy as np
+
+from ..errors import EvaedgeError
+from ..flowio import FlowWriter
+from .profile import StageTimer
+from .session import Runtime
+from .stream import FlowFrame, FlowStream
+
+READ_CHUNK_US = 50_000  # 50 ms per read: ~250k events at DSEC rates, a few MB
+PACKET_US = 1_000  # pushed to the stream 1 ms at a time, like a camera's USB packets
+
+
+@dataclass
+class RunResult:
+    frames: int
+    bins: int
+    windows: int
+    resets: int
+    wall_s: float
+    t0_us: int
+    t_end_us: int
+    tau_us: int
+    bins_per_window: int
+    out_path: str | None
+    sensor: tuple[int, int]
+    model_input: tuple[int, int]
+    latencies_s: list[float] = field(default_factory=list)
+    timer: StageTimer | None = None
+    pngs: list[str] = field(default_factory=list)
+
+
+def recording_start_us(source) -> int:
+    """Where windows start by default: `t_offset` for the DSEC layout, else the first event."""
+    return int(getattr(source, "t_offset_us", source.t_start_us))
+
+
+def run_attrs(runtime: Runtime, stream: FlowStream, source) -> dict:
+    attrs = {f"model.{k}": v for k, v in runtime.contract.to_metadata().items()}
+    attrs.update(tau_us=stream.tau_us, bins_per_window=stream.bins, model=os.fspath(runtime.path),
+                 model_tau_us=runtime.contract.tau_us, events=os.fspath(source.path),
+                 height=stream.height, width=stream.width)
+    return attrs
+
+
+def run_recording(runtime: Runtime, source, *, out_path=None, tau_us: int | None = None,
+                  bins: int | None = None, start_us: int | None = None, end_us: int | None = None,
+                  viz_dir=None, viz_all: bool = False, timer: StageTimer | None = None,
+                  on_progress=None, chunk_us: int = READ_CHUNK_US,
+                  packet_us: int = PACKET_US) -> RunResult:
+    """Stream `source` (an EventSource) through `runtime`; write flows to `out_path` if given."""
+    if source.num_events == 0:
+        raise EvaedgeError(f"{source.path}: the recording has no events")
+    t0 = recording_start_us(source) if start_us is None else int(start_us)
+    end = source.t_end_us if end_us is None else int(end_us)
+    stream = FlowStream(runtime, t0, source.height, source.width, tau_us, bins,
+                        backwards="error", timer=timer)
+    result = RunResult(0, 0, 0, 0, 0.0, t0, end, stream.tau_us, stream.bins,
+                       None if out_path is None else os.fspath(out_path),
+                       (stream.height, stream.width), (stream.model_height, stream.model_width),
+                       timer=timer)
+    writer = None if out_path is None else FlowWriter(out_path, stream.height, stream.width,
+                                                      run_attrs(runtime, stream, source))
+    try:
+        _stream_all(source, stream, writer, result, viz_dir, viz_all, on_progress, chunk_us,
+                    packet_us)
+    except BaseException:
+        if writer is not None:
+            writer.close(ok=False)
+        raise
+    if writer is not None:
+        writer.close(ok=True)
+    return result
+
+
+def _stream_all(source, stream, writer, result, viz_dir, viz_all, on_progress, chunk_us,
+                packet_us) -> None:
+    t_begin = perf_counter()
+    last_t = None
+    # bin 0 (centred at t0) already sees events from t0 − τ
+    for chunk, chunk_end_us in _timed_chunks(source, chunk_us, result.t0_us - stream.tau_us,
+                                             result.t_end_us, result.timer):
+        last_t = _check_order(source.path, chunk.t_us, last_t)
+        for packet in _packets(chunk, packet_us):
+            _emit(stream.push(packet.x, packet.y, packet.t_us, packet.p), writer, result,
+                  viz_dir, viz_all)
+        if on_progress is not None:
+            on_progress(chunk_end_us=chunk_end_us, result=result, wall_s=perf_counter() - t_begin)
+    _emit(stream.flush(), writer, result, viz_dir, viz_all)
+    result.wall_s = perf_counter() - t_begin
+    result.bins, result.resets = stream.bins_stepped, stream.resets
+    if result.frames == 0:
+        raise EvaedgeError(
+            f"{source.path}: no flow frame: the events from the window start {result.t0_us} us "
+            f"do not span two bins of {stream.tau_us} us")
+
+
+def _timed_chunks(source, chunk_us, start_us, end_us, timer):
+    t = start_us
+    while t < end_us:
+        t_read = perf_counter()
+        t1 = min(t + chunk_us, end_us)
+        try:
+            chunk = source.read(t, t1)
+        except EvaedgeError:
+            raise
+        except (OSError, RuntimeError, ValueError, KeyError) as exc:
+            raise EvaedgeError(f"{source.path}: cannot read events at {t} us, truncated or corrupt "
+                               f"({exc})") from None
+        if timer is not None:
+            timer.add("read", perf_counter() - t_read)
+        yield chunk, t1
+        t = t1
+
+
+def _check_order(path, t_us: np.ndarray, last_t: int | None) -> int | None:
+    if t_us.size == 0:
+        return last_t
+    d = np.diff(t_us)
+    if (last_t is not None and t_us[0] < last_t) or (d.size and d.min() < 0):
+        raise EvaedgeError(f"{path}: event time goes backwards")
+    return int(t_us[-1])
+
+
+def _packets(chunk, packet_us: int):
+    """Slices of ≤ packet_us of events (one searchsorted over the chunk)."""
+    n = len(chunk)
+    if n == 0:
+        return
+    t = chunk.t_us
+    edges = np.arange(int(t[0]) - int(t[0]) % packet_us + packet_us, int(t[-1]) + 1, packet_us)
+    cuts = [0] + np.searchsorted(t, edges, side="left").tolist() + [n]
+    for lo, hi in zip(cuts[:-1], cuts[1:]):
+        if hi > lo:
+            yield chunk[lo:hi]
+
+
+def _emit(frames: list[FlowFrame], writer, result: RunResult, viz_dir, viz_all) -> None:
+    for frame in frames:
+        result.frames += 1
+        result.latencies_s.append(frame.latency_s)
+        final = frame.bin_index == result.bins_per_window - 1
+        result.windows += final
+        if writer is not None:
+            t = perf_counter()
+            writer.append(frame.flow, frame.t_us, frame.window_start_us)
+            if result.timer is not None:
+                result.timer.add("write", perf_counter() - t)
+        if viz_dir is not None and (final or viz_all):
+            result.pngs.append(_write_png(viz_dir, frame))
+
+
+def _write_png(viz_dir, frame: FlowFrame) -> str:
+    from ..viz import flow_to_color, write_png
+
+    path = os.path.join(os.fspath(viz_dir), f"flow_{frame.t_us}.png")
+    write_png(path, flow_to_color(frame.flow))
+    return path

@@ -1,0 +1,184 @@
+"""Runtime: one onnxruntime session for an evaedge step graph, and its pure per-bin `step`.
+
+Session options (measured on this 2-core machine, see ONNX-NOTES.md and benchmarks/bench_runtime.py):
+intra-op threads = physical cores (1 -> 2 threads halves a step), sequential execution (the
+parallel executor was 2x slower on this chain-shaped graph), and no spinning between steps (same
+latency; the idle busy-wait between bins would otherwise burn a core the UVG builder needs).
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import onnxruntime as ort
+
+from ..contract import (INPUT_BIN, INPUT_RESET, OUTPUT_FLOW, Contract, state_input_name,
+                        state_output_name)
+from ..errors import ContractError, EvaedgeError
+
+State = dict[str, np.ndarray]
+
+
+def physical_cores() -> int:
+    """Physical cores available to this process (hyper-threads do not help a conv graph)."""
+    allowed = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
+    cores, proc, phys = set(), None, "0"
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                key, _, value = line.partition(":")
+                key, value = key.strip(), value.strip()
+                if key == "processor":
+                    proc = int(value)
+                elif key == "physical id":
+                    phys = value
+                elif key == "core id" and (allowed is None or proc in allowed):
+                    cores.add((phys, value))
+    except OSError:
+        pass
+    return len(cores) or (len(allowed) if allowed else os.cpu_count() or 1)
+
+
+def session_options(threads: int) -> ort.SessionOptions:
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = threads
+    opts.inter_op_num_threads = 1
+    opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    opts.add_session_config_entry("session.inter_op.allow_spinning", "0")
+    opts.log_severity_level = 3
+    return opts
+
+
+def _open_session(path: str, threads: int) -> ort.InferenceSession:
+    if not os.path.isfile(path):
+        raise EvaedgeError(f"{path}: no such model file")
+    try:
+        return ort.InferenceSession(path, session_options(threads),
+                                    providers=["CPUExecutionProvider"])
+    except Exception as exc:  # onnxruntime's error classes derive from Exception only
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise EvaedgeError(f"{path}: not a loadable ONNX model ({first[:200]})") from None
+
+
+class Runtime:
+    """An evaedge step graph in onnxruntime; the contract comes from the model's metadata alone."""
+
+    def __init__(self, model_path: str | os.PathLike, threads: int | None = None):
+        self.path = os.fspath(model_path)
+        self.threads = int(threads) if threads else physical_cores()
+        if self.threads < 1:
+            raise ValueError("threads must be >= 1")
+        self.session = _open_session(self.path, self.threads)
+        meta = self.session.get_modelmeta().custom_metadata_map
+        self.contract: Contract = Contract.from_metadata(meta, self.path)
+        self.state_names = self.contract.state_names
+        _check_graph(self.session, self.contract, self.path)
+        self._outputs = [OUTPUT_FLOW] + [state_output_name(s) for s in self.state_names]
+        self._shapes: dict[tuple[int, int], dict[str, tuple]] = {}
+
+    def input_size(self, height: int | None = None, width: int | None = None) -> tuple[int, int]:
+        """The model input size (H, W); a dynamic model needs a size that is a multiple of 32."""
+        c = self.contract
+        if not c.dynamic:
+            if height is not None and (height, width) != (c.height, c.width):
+                raise ValueError(f"{self.path}: fixed-size model is {c.height}x{c.width}, "
+                                 f"not {height}x{width}")
+            return c.height, c.width
+        if height is None or width is None:
+            raise ValueError(f"{self.path}: dynamic model: give height and width")
+        if height % c.size_multiple or width % c.size_multiple or height <= 0 or width <= 0:
+            raise ValueError(f"{self.path}: dynamic model needs H and W multiples of "
+                             f"{c.size_multiple}, got {height}x{width} (pad the bin)")
+        return height, width
+
+    def state_shapes(self, height: int | None = None, width: int | None = None):
+        size = self.input_size(height, width)
+        if size not in self._shapes:
+            self._shapes[size] = {s: self.contract.state_shape(s, *size) for s in self.state_names}
+        return self._shapes[size]
+
+    def initial_state(self, height: int | None = None, width: int | None = None) -> State:
+        """The zero state (dict name -> float32 array) at the model's (or the given) input size."""
+        return {s: np.zeros(shape, np.float32) for s, shape in self.state_shapes(height, width).items()}
+
+    def step(self, bin: np.ndarray, state: State, reset: bool | float = False):
+        """One bin: `bin` float32 [H,W], [1,H,W] or [1,1,H,W] -> (flow float32 [2,H,W], new state).
+
+        Pure: `bin` and `state` are never modified; the returned state arrays are onnxruntime's
+        outputs, meant to be passed straight back in (no copies)."""
+        b = self._check_bin(bin)
+        shapes = self.state_shapes(b.shape[2], b.shape[3])
+        feeds = {INPUT_BIN: b, INPUT_RESET: np.full(1, 1.0 if reset else 0.0, np.float32)}
+        for name, shape in shapes.items():
+            feeds[state_input_name(name)] = self._check_state(state, name, shape)
+        outs = self.session.run(self._outputs, feeds)
+        return outs[0][0], dict(zip(self.state_names, outs[1:]))
+
+    def stream(self, t0_us: int | None = None, height: int | None = None, width: int | None = None,
+               **options):
+        """A FlowStream on this runtime (events in, flow frames out); see FlowStream."""
+        from .stream import FlowStream
+
+        return FlowStream(self, t0_us, height, width, **options)
+
+    def _check_bin(self, bin) -> np.ndarray:
+        if not isinstance(bin, np.ndarray) or bin.dtype != np.float32:
+            raise ValueError(f"bin must be a float32 numpy array of shape [1,1,H,W], "
+                             f"got {getattr(bin, 'dtype', type(bin).__name__)}")
+        if bin.ndim < 2 or bin.ndim > 4 or any(d != 1 for d in bin.shape[:-2]):
+            raise ValueError(f"bin must have shape [1,1,H,W] (or [H,W]), got {list(bin.shape)}")
+        b = bin.reshape(1, 1, *bin.shape[-2:])
+        c = self.contract
+        if not c.dynamic and b.shape[2:] != (c.height, c.width):
+            raise ValueError(f"bin must have shape [1,1,{c.height},{c.width}], got {list(bin.shape)}")
+        self.input_size(*b.shape[2:])  # dynamic: multiple-of-32 check
+        return np.ascontiguousarray(b)
+
+    @staticmethod
+    def _check_state(state: State, name: str, shape: tuple) -> np.ndarray:
+        if name not in state:
+            raise ValueError(f"state is missing '{name}' (expected float32 {list(shape)})")
+        value = state[name]
+        if not isinstance(value, np.ndarray) or value.dtype != np.float32 or value.shape != shape:
+            got = (f"{value.dtype} {list(value.shape)}" if isinstance(value, np.ndarray)
+                   else type(value).__name__)
+            raise ValueError(f"state '{name}' must be float32 {list(shape)}, got {got}")
+        return np.ascontiguousarray(value)
+
+    def __repr__(self) -> str:
+        c = self.contract
+        size = "dynamic" if c.dynamic else f"{c.height}x{c.width}"
+        return (f"Runtime({self.path!r}, {size}, tau={c.tau_us}us, N={c.bins_per_window}, "
+                f"threads={self.threads})")
+
+
+def _check_graph(session: ort.InferenceSession, contract: Contract, path: str) -> None:
+    """The graph's I/O must be exactly what the metadata promises (names, float32, fixed dims)."""
+    inputs = {i.name: i for i in session.get_inputs()}
+    outputs = {o.name: o for o in session.get_outputs()}
+    want_in = [INPUT_BIN, INPUT_RESET] + [state_input_name(s) for s in contract.state_names]
+    want_out = [OUTPUT_FLOW] + [state_output_name(s) for s in contract.state_names]
+    missing = [n for n in want_in if n not in inputs] + [n for n in want_out if n not in outputs]
+    extra = [n for n in inputs if n not in want_in]
+    if missing or extra:
+        what = "; ".join(([f"missing {', '.join(missing)}"] if missing else [])
+                         + ([f"unexpected inputs {', '.join(extra)}"] if extra else []))
+        raise ContractError(f"{path}: graph I/O does not match its contract ({what})")
+    for name in want_in + want_out:
+        arg = inputs.get(name) or outputs[name]
+        if arg.type != "tensor(float)":
+            raise ContractError(f"{path}: '{name}' is {arg.type}, the contract says float32")
+    if contract.dynamic:
+        return
+    H, W = contract.height, contract.width
+    expected = {INPUT_BIN: (1, 1, H, W), INPUT_RESET: (1,), OUTPUT_FLOW: (1, 2, H, W)}
+    for s in contract.state_names:
+        expected[state_input_name(s)] = expected[state_output_name(s)] = contract.state_shape(s)
+    for name, shape in expected.items():
+        dims = tuple((inputs.get(name) or outputs[name]).shape)
+        if len(dims) != len(shape) or any(isinstance(d, int) and d != e for d, e in zip(dims, shape)):
+            raise ContractError(f"{path}: '{name}' has shape {list(dims)} in the graph but "
+                                f"{list(shape)} by its contract metadata")

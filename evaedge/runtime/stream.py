@@ -1,0 +1,194 @@
+"""FlowStream: events in, anytime flow out. Owns the recurrent state and a UVGStream.
+
+Window chaining (DESIGN.md): the first bin of a stream is stepped with reset=1 and its flow
+dropped (the incoming state is zero); it starts the window. After N−1 further bins, the last bin of
+the window is also the first of the next: one reset=1 step gives the window's final flow (from the
+incoming state) and starts the next window. So a frame comes out every τ without a gap, labelled
+(t_us, window_start_us), bin_index 1..N−1.
+
+A time jump (an event earlier than the one before it, or a gap longer than one window) ends the
+current segment — its pending bins are flushed — and starts a fresh one at the event after the jump.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from time import perf_counter
+
+import numpy as np
+
+from ..errors import EvaedgeError
+from ..uvg import UVGStream
+from .session import Runtime
+
+
+@dataclass
+class FlowFrame:
+    """Flow from window_start_us to t_us (a bin centre), float32 [2,H,W] in pixels."""
+
+    t_us: int
+    window_start_us: int
+    flow: np.ndarray
+    bin_index: int  # position of the bin in its window, 1 .. N−1
+    latency_s: float = 0.0  # wall time from the push() that completed this bin to this flow
+
+
+class FlowStream:
+    """Push event chunks as they arrive; get FlowFrames for every bin they complete."""
+
+    def __init__(self, runtime: Runtime, t0_us: int | None = None, height: int | None = None,
+                 width: int | None = None, tau_us: int | None = None, bins: int | None = None, *,
+                 backwards: str = "reset", timer=None):
+        c = runtime.contract
+        self.runtime = runtime
+        self.tau_us = int(tau_us or c.tau_us)
+        self.bins = int(bins or c.bins_per_window)
+        if self.tau_us <= 0 or self.bins < 2:
+            raise ValueError("need tau_us > 0 and bins >= 2")
+        if c.normalization == "window":
+            raise EvaedgeError(f"{runtime.path}: model uses window normalisation, which needs the "
+                               "whole window before its first bin; streaming needs a per-bin model")
+        if backwards not in ("reset", "error"):
+            raise ValueError("backwards must be 'reset' or 'error'")
+        self.height, self.width = (int(height or c.height or 0), int(width or c.width or 0))
+        if not self.height or not self.width:
+            raise ValueError("a dynamic model needs the sensor height and width")
+        self.model_height, self.model_width = _model_size(runtime, self.height, self.width)
+        self.padded = (self.model_height, self.model_width) != (self.height, self.width)
+        self._pad = np.zeros((self.model_height, self.model_width), np.float32) if self.padded else None
+        self.backwards = backwards
+        self.timer = timer
+        self.bins_stepped = 0
+        self.frames_emitted = 0
+        self.resets = 0
+        self.reset(t0_us)
+
+    @property
+    def window_us(self) -> int:
+        return (self.bins - 1) * self.tau_us
+
+    def reset(self, t0_us: int | None = None) -> None:
+        """Forget state and pending events; the next segment starts at t0_us (or the next event)."""
+        self._t0_us = None if t0_us is None else int(t0_us)
+        self._uvg = None
+        self._state = None
+        self._window_start_us = None
+        self._next_index = 1
+        self._last_t_us = None
+
+    def push(self, x, y, t_us, p) -> list[FlowFrame]:
+        """Add events (in time order); returns the frames of every bin they complete."""
+        arrival = perf_counter()
+        x, y, p = np.asarray(x), np.asarray(y), np.asarray(p)
+        t_us = np.asarray(t_us, np.int64)
+        frames: list[FlowFrame] = []
+        if t_us.size == 0:
+            return frames
+        cuts = self._jumps(t_us)
+        for lo, hi in zip([0] + cuts, cuts + [t_us.size]):
+            if lo > 0 or self._is_jump(self._last_t_us, int(t_us[0])):
+                frames += self._end_segment(arrival)
+                self._t0_us = int(t_us[lo])
+            if self._uvg is None:
+                self._start(int(t_us[lo]))
+            frames += self._uvg_push(arrival, x[lo:hi], y[lo:hi], t_us[lo:hi], p[lo:hi])
+            self._last_t_us = int(t_us[hi - 1])
+        return frames
+
+    def advance_to(self, t_us: int) -> list[FlowFrame]:
+        """The sensor was quiet until t_us: emit the bins that time has completed."""
+        if self._uvg is None:
+            return []
+        arrival = perf_counter()
+        return self._run_bins(self._uvg.advance_to(int(t_us)), arrival)
+
+    def flush(self) -> list[FlowFrame]:
+        """End of stream: emit the remaining bins (centre <= last event) and reset."""
+        return self._end_segment(perf_counter())
+
+    # -- internals -------------------------------------------------------------------------
+    def _start(self, first_t_us: int) -> None:
+        t0 = first_t_us if self._t0_us is None else self._t0_us
+        self._uvg = UVGStream(t0, self.tau_us, self.height, self.width,
+                              normalize=self.runtime.contract.normalization)
+        self._t0_us = t0
+
+    def _end_segment(self, arrival: float) -> list[FlowFrame]:
+        frames = self._run_bins(self._uvg.flush(), arrival) if self._uvg is not None else []
+        had = self._uvg is not None
+        self.reset()
+        self.resets += had
+        return frames
+
+    def _is_jump(self, prev: int | None, t: int) -> bool:
+        if prev is None:
+            return False
+        if t < prev and self.backwards == "error":
+            raise EvaedgeError(f"event time goes backwards ({t} us after {prev} us)")
+        return t < prev or t - prev > self.window_us
+
+    def _jumps(self, t_us: np.ndarray) -> list[int]:
+        d = np.diff(t_us)
+        back = np.flatnonzero(d < 0)
+        if back.size and self.backwards == "error":
+            i = int(back[0])
+            raise EvaedgeError(f"event time goes backwards ({t_us[i + 1]} us after {t_us[i]} us)")
+        return (np.flatnonzero((d < 0) | (d > self.window_us)) + 1).tolist()
+
+    def _uvg_push(self, arrival, x, y, t_us, p) -> list[FlowFrame]:
+        t = perf_counter()
+        ready = self._uvg.push(x, y, t_us, p)
+        if self.timer is not None:
+            self.timer.add("uvg", perf_counter() - t)
+        return self._run_bins(ready, arrival)
+
+    def _run_bins(self, ready, arrival: float) -> list[FlowFrame]:
+        frames = []
+        for t_j, b in ready:
+            frame = self._step(int(t_j), b)
+            if frame is not None:
+                frame.latency_s = perf_counter() - arrival
+                frames.append(frame)
+        self.frames_emitted += len(frames)
+        return frames
+
+    def _step(self, t_j: int, b: np.ndarray) -> FlowFrame | None:
+        first = self._window_start_us is None
+        index = 0 if first else self._next_index
+        reset = first or index == self.bins - 1
+        state = self._state or self.runtime.initial_state(self.model_height, self.model_width)
+        t = perf_counter()
+        flow, self._state = self.runtime.step(self._model_bin(b), state, reset)
+        if self.timer is not None:
+            self.timer.add("inference", perf_counter() - t)
+        self.bins_stepped += 1
+        frame = None
+        if not first:
+            frame = FlowFrame(t_j, self._window_start_us, self._crop(flow), index)
+        if reset:
+            self._window_start_us, self._next_index = t_j, 1
+        else:
+            self._next_index += 1
+        return frame
+
+    def _model_bin(self, b: np.ndarray) -> np.ndarray:
+        if self._pad is None:
+            return b
+        self._pad[: self.height, : self.width] = b  # the padding stays zero, as an empty bin's
+        return self._pad
+
+    def _crop(self, flow: np.ndarray) -> np.ndarray:
+        return flow[:, : self.height, : self.width] if self.padded else flow
+
+
+def _model_size(runtime: Runtime, height: int, width: int) -> tuple[int, int]:
+    """Model input size for this sensor; a fixed model larger than the sensor is zero-padded."""
+    c = runtime.contract
+    if c.dynamic:
+        return c.resolve_size(height, width)
+    if height > c.height or width > c.width:
+        raise EvaedgeError(
+            f"{runtime.path}: fixed-size model is {c.height}x{c.width} (HxW) but the events are "
+            f"{height}x{width}: crop or downscale the recording (evaedge convert IN OUT.h5 --crop ... "
+            f"/ --downscale K) or export a model with --dynamic")
+    return c.height, c.width

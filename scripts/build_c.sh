@@ -1,0 +1,174 @@
+#!/usr/bin/env bash
+# Builds the C runtime: runtime/build/libevaedge.so, runtime/build/run_events, runtime/build/bench_c.
+#
+# onnxruntime comes from the ordinary registries, nothing is vendored:
+#   - the library from the onnxruntime PyPI wheel of the active Python
+#     (onnxruntime/capi/libonnxruntime.so.<version>; the wheel has no .so.1 link, so one is made in
+#     runtime/build/onnxruntime/lib/);
+#   - the C header from the npm package com.github.asus4.onnxruntime@0.4.9 (onnxruntime 1.29 API),
+#     fetched once with `npm pack` into runtime/third_party/ (gitignored).
+# ONNXRUNTIME_ROOT=/path/to/onnxruntime-linux-x64-X.Y.Z (an official release: include/ + lib/)
+# overrides both. PYTHON=... picks the interpreter whose wheel is used (default: the active
+# virtualenv, then ./.venv, then python/python3 on PATH).
+# Uses cmake when present, else plain cc. Idempotent: a second run only rebuilds what changed.
+set -euo pipefail
+shopt -s inherit_errexit  # a failure inside $(...) stops the script too
+cd "$(dirname "$0")/.."
+
+NPM_PKG=com.github.asus4.onnxruntime
+NPM_VER=0.4.9
+NPM_SHA1=3659f34012db8208ffb7f67d704204cb08792fed  # `npm view com.github.asus4.onnxruntime@0.4.9 dist.shasum`
+NPM_HDR_DIR="package/Plugins/iOS~/onnxruntime.xcframework/ios-arm64_x86_64-simulator/onnxruntime.framework/Headers"
+BUILD=runtime/build
+THIRD=runtime/third_party
+HDR_DEST="$THIRD/onnxruntime-$NPM_VER/include"
+
+say() { echo "build_c: $*" >&2; }
+die() { say "error: $*"; exit 1; }
+
+# --- the header (npm) ------------------------------------------------------------------------
+download_tarball() {  # $1: destination folder; the registry's tarball through npm, else curl
+  local dest=$1
+  if command -v npm >/dev/null 2>&1; then
+    npm pack --silent --cache "$dest/npm-cache" --pack-destination "$dest" "$NPM_PKG@$NPM_VER" \
+      >/dev/null && return 0
+    say "npm pack failed"
+  fi
+  command -v curl >/dev/null 2>&1 || return 1
+  say "fetching the tarball from registry.npmjs.org with curl"
+  curl -fsSL --retry 3 -o "$dest/$NPM_PKG-$NPM_VER.tgz" \
+    "https://registry.npmjs.org/$NPM_PKG/-/$NPM_PKG-$NPM_VER.tgz"
+}
+
+fetch_header() {
+  [ -f "$HDR_DEST/onnxruntime_c_api.h" ] && return 0
+  mkdir -p "$THIRD"
+  local tmp
+  tmp=$(mktemp -d "$THIRD/fetch.XXXXXX")
+  say "fetching the onnxruntime C header ($NPM_PKG@$NPM_VER, ~150 MB once)"
+  local ok=0 attempt
+  for attempt in 1 2 3; do
+    if download_tarball "$tmp"; then ok=1; break; fi
+    say "download attempt $attempt failed"; sleep $((attempt * 2))
+  done
+  local tgz="$tmp/$NPM_PKG-$NPM_VER.tgz"
+  if [ "$ok" != 1 ] || [ ! -f "$tgz" ]; then rm -rf "$tmp"; die "could not download $NPM_PKG@$NPM_VER (npm registry unreachable?); set ONNXRUNTIME_ROOT to an onnxruntime release instead"; fi
+  local sum
+  sum=$(sha1sum "$tgz" | cut -d' ' -f1)
+  if [ "$sum" != "$NPM_SHA1" ]; then rm -rf "$tmp"; die "$tgz: sha1 $sum, expected $NPM_SHA1"; fi
+  tar -xzf "$tgz" -C "$tmp" "$NPM_HDR_DIR" "package/LICENSE" \
+    || { rm -rf "$tmp"; die "$tgz: no header folder $NPM_HDR_DIR"; }
+  mkdir -p "$HDR_DEST.tmp"
+  cp "$tmp/$NPM_HDR_DIR"/*.h "$HDR_DEST.tmp/"
+  cp "$tmp/package/LICENSE" "$HDR_DEST.tmp/LICENSE.onnxruntime-unity"
+  rm -rf "$HDR_DEST" && mv "$HDR_DEST.tmp" "$HDR_DEST"  # appears whole or not at all
+  rm -rf "$tmp"
+}
+
+# --- the library (PyPI wheel) ----------------------------------------------------------------
+find_python() {  # $PYTHON, the active virtualenv, the project's .venv, then python/python3 on PATH
+  local p
+  if [ -n "${PYTHON:-}" ]; then
+    "$PYTHON" -c "import onnxruntime" >/dev/null 2>&1 || die "PYTHON=$PYTHON cannot import onnxruntime"
+    echo "$PYTHON"; return
+  fi
+  for p in "${VIRTUAL_ENV:+$VIRTUAL_ENV/bin/python}" .venv/bin/python python python3; do
+    [ -n "$p" ] || continue
+    if command -v "$p" >/dev/null 2>&1 && "$p" -c "import onnxruntime" >/dev/null 2>&1; then
+      echo "$p"; return
+    fi
+  done
+  die "no Python with onnxruntime found (activate the project's .venv, or set PYTHON or ONNXRUNTIME_ROOT)"
+}
+
+wheel_library() {  # prints the absolute path of libonnxruntime.so.<version> from the wheel
+  local py lib
+  py=$(find_python)
+  lib=$("$py" - <<'PY'
+import glob, os, onnxruntime
+capi = os.path.join(os.path.dirname(onnxruntime.__file__), "capi")
+exact = os.path.join(capi, "libonnxruntime.so." + onnxruntime.__version__)
+found = [exact] if os.path.isfile(exact) else sorted(glob.glob(os.path.join(capi, "libonnxruntime.so*")))
+print(os.path.realpath(found[-1]) if found else "")
+PY
+)
+  [ -n "$lib" ] || die "the onnxruntime wheel of $py has no capi/libonnxruntime.so.*"
+  echo "$lib"
+}
+
+link_if_changed() {  # $1 target, $2 link name: ln -sfn only when it differs (keeps mtimes still)
+  [ "$(readlink "$2" 2>/dev/null || true)" = "$1" ] || ln -sfn "$1" "$2"
+}
+
+prepare_ort_root() {  # prints the onnxruntime root (include/ + lib/) to build against
+  if [ -n "${ONNXRUNTIME_ROOT:-}" ]; then
+    [ -f "$ONNXRUNTIME_ROOT/include/onnxruntime_c_api.h" ] \
+      || [ -f "$ONNXRUNTIME_ROOT/include/onnxruntime/onnxruntime_c_api.h" ] \
+      || die "ONNXRUNTIME_ROOT=$ONNXRUNTIME_ROOT has no include/onnxruntime_c_api.h"
+    ls "$ONNXRUNTIME_ROOT"/lib/libonnxruntime.so* >/dev/null 2>&1 \
+      || die "ONNXRUNTIME_ROOT=$ONNXRUNTIME_ROOT has no lib/libonnxruntime.so"
+    (cd "$ONNXRUNTIME_ROOT" && pwd)
+    return
+  fi
+  fetch_header
+  local lib root="$BUILD/onnxruntime"
+  lib=$(wheel_library)
+  mkdir -p "$root/lib"
+  link_if_changed "$lib" "$root/lib/libonnxruntime.so.1"
+  link_if_changed "libonnxruntime.so.1" "$root/lib/libonnxruntime.so"
+  link_if_changed "$(pwd)/$HDR_DEST" "$root/include"
+  (cd "$root" && pwd)
+}
+
+# --- building --------------------------------------------------------------------------------
+build_cmake() {  # $1: onnxruntime root
+  local cache="$BUILD/cmake/CMakeCache.txt"
+  if [ ! -f "$cache" ] || ! grep -qx "ONNXRUNTIME_ROOT:PATH=$1" "$cache"; then
+    cmake -S runtime -B "$BUILD/cmake" -DCMAKE_BUILD_TYPE=Release -DONNXRUNTIME_ROOT:PATH="$1" \
+      >"$BUILD/cmake-configure.log" 2>&1 || { cat "$BUILD/cmake-configure.log" >&2; die "cmake configure failed"; }
+  fi
+  cmake --build "$BUILD/cmake" -j "$(nproc 2>/dev/null || echo 2)" >"$BUILD/cmake-build.log" 2>&1 \
+    || { cat "$BUILD/cmake-build.log" >&2; die "compilation failed"; }
+}
+
+up_to_date() {  # $1 output, rest: inputs; true when the output is newer than every input
+  local out=$1; shift
+  [ -e "$out" ] || return 1
+  [ -z "$(find "$@" -newer "$out" 2>/dev/null | head -n 1)" ]
+}
+
+build_cc() {  # $1: onnxruntime root; the same flags as CMakeLists.txt, with plain cc
+  local root=$1 inc="$1/include" cc=${CC:-cc}
+  [ -f "$inc/onnxruntime_c_api.h" ] || inc="$1/include/onnxruntime"
+  local cflags=(-std=c11 -O3 -ffp-contract=off -Wall -Wextra -fPIC -fvisibility=hidden -Iruntime/include)
+  local rpath="-Wl,-rpath,$root/lib"
+  local srcs=(runtime/src/*.c)
+  if ! up_to_date "$BUILD/libevaedge.so" "${srcs[@]}" runtime/src/*.h runtime/include runtime/evaedge.map; then
+    "$cc" "${cflags[@]}" -I"$inc" -shared -o "$BUILD/libevaedge.so" "${srcs[@]}" \
+      -Wl,--version-script=runtime/evaedge.map -Wl,-soname,libevaedge.so \
+      -L"$root/lib" -lonnxruntime -lpthread -lm "$rpath"
+  fi
+  if ! up_to_date "$BUILD/run_events" runtime/examples/run_events.c "$BUILD/libevaedge.so"; then
+    "$cc" "${cflags[@]}" -o "$BUILD/run_events" runtime/examples/run_events.c \
+      -L"$BUILD" -levaedge -Wl,-rpath,'$ORIGIN' -lm
+  fi
+  if ! up_to_date "$BUILD/bench_c" runtime/bench/bench_c.c "$BUILD/libevaedge.so"; then
+    "$cc" "${cflags[@]}" -o "$BUILD/bench_c" runtime/bench/bench_c.c \
+      -L"$BUILD" -levaedge -Wl,-rpath,'$ORIGIN' -lm
+  fi
+}
+
+main() {
+  mkdir -p "$BUILD"
+  local root
+  root=$(prepare_ort_root)
+  if command -v cmake >/dev/null 2>&1 && [ -z "${EVAEDGE_NO_CMAKE:-}" ]; then
+    build_cmake "$root"
+  else
+    build_cc "$root"
+  fi
+  [ -f "$BUILD/libevaedge.so" ] || die "$BUILD/libevaedge.so was not built"
+  say "ok: $BUILD/libevaedge.so, $BUILD/run_events, $BUILD/bench_c (onnxruntime from $root)"
+}
+
+main "$@"

@@ -1,0 +1,396 @@
+"""The C runtime (runtime/, libevaedge.so) through ctypes and through its example program.
+
+Parity: the C UVG builder gives the very bins of evaedge.uvg (bit for bit), and the C stream the
+flows of evaedge.runtime.FlowStream (within 1e-5) on the same events and model. The library is
+built by scripts/build_c.sh (test.sh runs it first); if only the script is there, it is run here.
+"""
+
+from __future__ import annotations
+
+import ctypes as C
+import os
+import shutil
+import subprocess
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from evaedge import __version__
+from evaedge.runtime.session import Runtime
+from evaedge.runtime.stream import FlowStream
+from evaedge.uvg import UVGStream
+from fixtures.c_toy import toy_events
+
+pytestmark = pytest.mark.c
+
+REPO = Path(__file__).resolve().parents[1]
+BUILD_SCRIPT = REPO / "scripts" / "build_c.sh"
+BUILD = REPO / "runtime" / "build"
+PARITY_ATOL = 1e-5
+
+
+@pytest.fixture(scope="module")
+def cr():
+    """evaedge.cruntime with the library loaded (built first if missing)."""
+    if not BUILD_SCRIPT.exists():
+        pytest.skip("scripts/build_c.sh is absent: no C runtime in this tree")
+    from evaedge import cruntime
+
+    if not cruntime.library_path().is_file():
+        done = subprocess.run([str(BUILD_SCRIPT)], capture_output=True, text=True, timeout=600)
+        assert done.returncode == 0, f"scripts/build_c.sh failed:\n{done.stderr[-3000:]}"
+    cruntime.load_library()
+    return cruntime
+
+
+def _chunks(n: int, size: int):
+    return [slice(lo, lo + size) for lo in range(0, n, size)]
+
+
+def _push_all(stream, events, size):
+    x, y, t, p = events
+    out = []
+    for sl in _chunks(len(t), size):
+        out += stream.push(x[sl], y[sl], t[sl], p[sl])
+    return out + stream.flush()
+
+
+def _status(exc) -> str:
+    return exc.value.status
+
+
+# -- versions, symbols ---------------------------------------------------------------------------
+
+def test_versions(cr):
+    import onnxruntime
+
+    version, ort_version = cr.versions()
+    assert version == __version__
+    assert ort_version == onnxruntime.__version__  # built against the wheel of this environment
+
+
+def test_only_evaedge_symbols_are_exported(cr):
+    if shutil.which("nm") is None:
+        pytest.skip("nm is not installed")
+    out = subprocess.run(["nm", "-D", "--defined-only", str(cr.library_path())], capture_output=True,
+                         text=True, check=True).stdout
+    names = [line.split()[-1].split("@")[0] for line in out.splitlines() if line.strip()]
+    names = [n for n in names if n != "EVAEDGE_0"]  # the version node of evaedge.map
+    assert "evaedge_stream_push" in names and "evaedge_ort_version" in names
+    assert [n for n in names if not n.startswith("evaedge_")] == []
+
+
+# -- API errors ----------------------------------------------------------------------------------
+
+def test_bad_model_path(cr, tmp_path):
+    missing = tmp_path / "nope.onnx"
+    with pytest.raises(cr.CRuntimeError) as exc:
+        cr.CRuntime(missing)
+    assert _status(exc) == "EVAEDGE_ERR_IO" and str(missing) in str(exc.value)
+
+
+def test_not_an_onnx_file(cr, tmp_path):
+    junk = tmp_path / "junk.onnx"
+    junk.write_bytes(b"this is not a protobuf" * 10)
+    with pytest.raises(cr.CRuntimeError) as exc:
+        cr.CRuntime(junk)
+    assert _status(exc) == "EVAEDGE_ERR_MODEL" and "not a loadable ONNX model" in str(exc.value)
+
+
+def test_onnx_without_evaedge_metadata(cr, c_toy_models):
+    with pytest.raises(cr.CRuntimeError) as exc:
+        cr.CRuntime(c_toy_models["no_metadata"])
+    assert _status(exc) == "EVAEDGE_ERR_CONTRACT"
+    assert "not an evaedge step graph" in str(exc.value)
+
+
+@pytest.mark.parametrize("variant, words", [("bad_state", "'acc_in' has size 2"),
+                                            ("bad_names", "unexpected input acc_in")])
+def test_contract_that_the_graph_contradicts(cr, c_toy_models, variant, words):
+    with pytest.raises(cr.CRuntimeError) as exc:
+        cr.CRuntime(c_toy_models[variant])
+    assert _status(exc) == "EVAEDGE_ERR_CONTRACT" and words in str(exc.value)
+
+
+def test_missing_metadata_keys_are_named(cr, tmp_path):
+    from fixtures.c_toy import build_toy, toy_metadata
+
+    meta = toy_metadata(64, 96)
+    del meta["tau_us"], meta["params"]
+    path = tmp_path / "partial.onnx"
+    path.write_bytes(build_toy(64, 96, meta))
+    with pytest.raises(cr.CRuntimeError) as exc:
+        cr.CRuntime(path)
+    assert "metadata is missing tau_us, params" in str(exc.value)
+
+
+def test_null_handles_and_arguments(cr, c_toy_models):
+    lib = cr.load_library()
+    handle = C.c_void_p()
+    frame, used = cr._Frame(), C.c_size_t()
+    flow = np.zeros(10, np.float32)
+    assert lib.evaedge_runtime_create(None, None, C.byref(handle)) == 1
+    assert lib.evaedge_runtime_create(str(c_toy_models["fixed"]).encode(), None, None) == 1
+    assert lib.evaedge_runtime_info(None, None) == 1
+    assert lib.evaedge_stream_create(None, None, C.byref(handle)) == 1
+    assert handle.value is None  # *out is cleared on failure
+    assert lib.evaedge_stream_push(None, None, C.byref(used), C.byref(frame), flow.ctypes.data, 10) == 1
+    assert "NULL stream" in lib.evaedge_last_error().decode()
+    assert lib.evaedge_stream_flush(None, C.byref(frame), flow.ctypes.data, 10) == 1
+    assert lib.evaedge_stream_reset(None, None) == 1
+    assert lib.evaedge_uvg_create(None, C.byref(handle)) == 1
+    for destroy in (lib.evaedge_stream_destroy, lib.evaedge_runtime_destroy, lib.evaedge_uvg_destroy):
+        destroy(None)  # NULL is fine
+    assert lib.evaedge_status_name(4) == b"EVAEDGE_ERR_CONTRACT"
+
+
+def test_stream_argument_errors(cr, c_toy_models):
+    with cr.CRuntime(c_toy_models["dynamic"]) as rt:
+        with pytest.raises(cr.CRuntimeError, match="dynamic model needs the sensor"):
+            cr.CFlowStream(rt)
+    with cr.CRuntime(c_toy_models["fixed"]) as rt:
+        with pytest.raises(cr.CRuntimeError, match="fixed-size model is 64x96"):
+            cr.CFlowStream(rt, height=100, width=96)
+        stream = cr.CFlowStream(rt)  # a fixed model's size by default
+        assert stream.flow_shape == (2, 64, 96)
+        lib, frame, used = cr.load_library(), cr._Frame(), C.c_size_t()
+        small = np.zeros(2 * 64 * 96 - 1, np.float32)
+        ev = cr._Events_(np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1)).at(0)
+        st = lib.evaedge_stream_push(stream._h, C.byref(ev), C.byref(used), C.byref(frame),
+                                     small.ctypes.data, small.size)
+        assert lib.evaedge_status_name(st) == b"EVAEDGE_ERR_BUFFER"
+        with pytest.raises(cr.CRuntimeError) as exc:
+            stream.push([96], [0], [1000], [1])
+        assert _status(exc) == "EVAEDGE_ERR_EVENTS" and "outside the 96x64 sensor" in str(exc.value)
+        stream.close()
+
+
+def test_backwards_time_can_be_an_error(cr, c_toy_models):
+    with cr.CRuntime(c_toy_models["fixed"]) as rt:
+        stream = cr.CFlowStream(rt, backwards="error")
+        stream.push([1, 2], [1, 2], [10_000, 12_000], [1, 0])
+        with pytest.raises(cr.CRuntimeError, match="goes backwards"):
+            stream.push([3], [3], [11_000], [1])
+        stream.close()
+
+
+def test_last_error_is_per_thread(cr, tmp_path):
+    lib = cr.load_library()
+    with pytest.raises(cr.CRuntimeError):
+        cr.CRuntime(tmp_path / "main-thread.onnx")
+    seen = {}
+
+    def other():
+        seen["before"] = lib.evaedge_last_error().decode()
+        lib.evaedge_runtime_create(str(tmp_path / "other-thread.onnx").encode(), None,
+                                   C.byref(C.c_void_p()))
+        seen["after"] = lib.evaedge_last_error().decode()
+
+    worker = threading.Thread(target=other)
+    worker.start()
+    worker.join()
+    assert seen["before"] == "" and "other-thread.onnx" in seen["after"]
+    assert "main-thread.onnx" in lib.evaedge_last_error().decode()
+
+
+def test_runtime_info(cr, c_toy_models):
+    with cr.CRuntime(c_toy_models["dynamic"]) as rt:
+        info = rt.info
+    assert (info["height"], info["width"], info["size_multiple"]) == (0, 0, 32)
+    assert (info["tau_us"], info["bins_per_window"], info["num_states"]) == (5000, 5, 2)
+    assert (info["normalization"], info["preset"]) == ("bin", "c-toy")
+
+
+# -- UVG: bit for bit as evaedge.uvg ---------------------------------------------------------------
+
+@pytest.mark.parametrize("normalize", ["bin", "none"])
+@pytest.mark.parametrize("tau_us, chunk", [(5000, 997), (5000, 40_000), (7, 1500), (1_000_000, 4096)])
+def test_uvg_bins_equal_python(cr, normalize, tau_us, chunk):
+    """Same bins for any chunking; tau 1 s makes the int32 sums spill into doubles (exactness)."""
+    h, w, t0 = 30, 50, 1_000_000
+    x, y, t, p = toy_events(3, 40_000, h, w, t0 - 3_000, 200_000)  # some events before t0
+    py_bins = _push_all(UVGStream(t0, tau_us, h, w, normalize), (x, y, t, p), chunk)
+    c_bins = _push_all(cr.CUVGStream(t0, tau_us, h, w, normalize), (x, y, t, p), chunk)
+    assert [tb for tb, _ in c_bins] == [tb for tb, _ in py_bins] and len(py_bins) > 0
+    for (_, a), (_, b) in zip(py_bins, c_bins):
+        np.testing.assert_array_equal(b, a)
+
+
+def test_uvg_advance_to_and_late_events(cr):
+    py, c = UVGStream(0, 1000, 8, 8), cr.CUVGStream(0, 1000, 8, 8)
+    ev = ([1, 2, 3], [1, 2, 3], [100, 700, 900], [1, 0, 1])
+    assert len(py.push(*ev)) == len(c.push(*ev)) == 0
+    a, b = py.advance_to(4000), c.advance_to(4000)
+    assert [t for t, _ in b] == [t for t, _ in a] == [0, 1000, 2000, 3000]
+    for (_, u), (_, v) in zip(a, b):
+        np.testing.assert_array_equal(v, u)
+    with pytest.raises(cr.CRuntimeError, match="arrived after bin 3 was emitted"):
+        c.push([1], [1], [3500], [1])
+
+
+# -- the stream: the flows of evaedge.runtime.FlowStream -------------------------------------------
+
+def _compare_frames(py_frames, c_frames):
+    assert len(c_frames) == len(py_frames) > 0
+    worst = 0.0
+    for a, b in zip(py_frames, c_frames):
+        assert (b.t_us, b.window_start_us, b.bin_index) == (a.t_us, a.window_start_us, a.bin_index)
+        worst = max(worst, float(np.abs(b.flow - a.flow).max()))
+    assert worst <= PARITY_ATOL
+    return worst
+
+
+def test_stream_matches_python_on_toy_with_padding_and_jumps(cr, c_toy_models):
+    """50x70 sensor on a dynamic model (padded to 64x96); a backwards jump and a long gap."""
+    h, w = 50, 70
+    x, y, t, p = toy_events(1, 40_000, h, w, 1_000_000, 200_000)
+    t = t.copy()
+    t[12_000:] -= 50_000  # backwards: a new segment
+    t[16_000:] += 300_000  # a gap longer than a window: another
+    path = c_toy_models["dynamic"]
+    py = FlowStream(Runtime(path, threads=1), None, h, w)
+    with cr.CRuntime(path, threads=1) as rt:
+        c = cr.CFlowStream(rt, None, h, w)
+        _compare_frames(_push_all(py, (x, y, t, p), 2500), _push_all(c, (x, y, t, p), 2500))
+        c.close()
+
+
+def test_window_chaining_gives_the_toy_models_known_flows(cr, toy_onnx_dynamic):
+    """The other toy graph's flow is (sum of the window's bins, bins since its start): checks the
+    chaining without the Python runtime."""
+    from fixtures.toy_onnx import TOY_BINS, expected_toy_flows
+
+    h, w, t0, tau = 32, 64, 0, 5000
+    x, y, t, p = toy_events(5, 30_000, h, w, t0, 16 * tau)
+    bins = [b for _, b in _push_all(UVGStream(t0, tau, h, w), (x, y, t, p), 5000)]
+    with cr.CRuntime(toy_onnx_dynamic, threads=1) as rt:
+        c = cr.CFlowStream(rt, t0, h, w)
+        frames = _push_all(c, (x, y, t, p), 5000)
+        c.close()
+    expected = expected_toy_flows(np.stack(bins), TOY_BINS)
+    assert len(frames) == len(expected) == len(bins) - 1
+    for f, (j, start, flow) in zip(frames, expected):
+        assert (f.t_us, f.window_start_us) == (t0 + j * tau, t0 + start * tau)
+        np.testing.assert_allclose(f.flow, flow, atol=1e-5)
+
+
+def test_low_level_step_matches_runtime_step(cr, c_toy_models):
+    rng = np.random.default_rng(0)
+    path = c_toy_models["fixed"]
+    rt = Runtime(path, threads=1)
+    state = rt.initial_state()
+    with cr.CRuntime(path, threads=1) as crt:
+        stream = cr.CFlowStream(crt)
+        for k in range(6):
+            b = rng.standard_normal((64, 96)).astype(np.float32)
+            flow, state = rt.step(b, state, reset=k in (0, 3))
+            np.testing.assert_array_equal(stream.step(b, reset=k in (0, 3)), flow)
+        stream.close()
+
+
+def test_one_runtime_shared_by_threads(cr, c_toy_models):
+    h, w = 40, 60
+    events = toy_events(2, 20_000, h, w, 0, 100_000)
+    with cr.CRuntime(c_toy_models["dynamic"], threads=1) as rt:
+        alone = _push_all(cr.CFlowStream(rt, 0, h, w), events, 1000)
+        results = [None] * 3
+
+        def work(k):
+            s = cr.CFlowStream(rt, 0, h, w)
+            results[k] = _push_all(s, events, 777 + k)
+            s.close()
+
+        threads = [threading.Thread(target=work, args=(k,)) for k in range(3)]
+        for th in threads:
+            th.start()
+        for th in threads:
+            th.join()
+    for frames in results:
+        assert len(frames) == len(alone)
+        for a, b in zip(alone, frames):
+            np.testing.assert_array_equal(b.flow, a.flow)
+
+
+# -- the real tiny model on a synthetic recording ------------------------------------------------
+
+def _synth_events(synth_recording):
+    from evaedge.events.dsec import DsecReader
+
+    with DsecReader(synth_recording.events_path) as src:
+        return src.read_all(), src.t_offset_us
+
+
+@pytest.mark.parametrize("model, crop", [("tiny_onnx", None), ("tiny_onnx_dynamic", (50, 70))])
+def test_parity_with_python_on_synth_recording(cr, request, synth_recording, model, crop):
+    """The issue's check: same recording, same model, flows within 1e-5 (the crop pads 50x70)."""
+    path = request.getfixturevalue(model)
+    ev, t0 = _synth_events(synth_recording)
+    h, w = ev.height, ev.width
+    if crop:
+        h, w = crop
+        keep = (ev.y < h) & (ev.x < w)
+        ev = ev[keep]
+    events = (ev.x, ev.y, ev.t_us, ev.p)
+    py = FlowStream(Runtime(path, threads=2), t0, h, w)
+    with cr.CRuntime(path, threads=2) as rt:
+        c = cr.CFlowStream(rt, t0, h, w)
+        worst = _compare_frames(_push_all(py, events, 4096), _push_all(c, events, 4096))
+        c.close()
+    print(f"C vs Python max |flow difference| ({model}, {h}x{w}): {worst:.3g} px")
+
+
+# -- the example program -------------------------------------------------------------------------
+
+def _run_example(*args, timeout=120):
+    return subprocess.run([str(BUILD / "run_events"), *map(str, args)], capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def test_example_runs_on_tiny_model(cr, tmp_path, tiny_onnx, synth_recording):
+    from evaedge.events.bindump import write_bindump
+
+    ev, t0 = _synth_events(synth_recording)
+    dump, out = tmp_path / "events.bin", tmp_path / "flows.bin"
+    write_bindump(dump, ev)
+    done = _run_example(tiny_onnx, dump, "-o", out, "--chunk", 5000, "--t0-us", t0, "--threads", 2)
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.splitlines()
+    assert any(line.startswith("latency_ms mean=") for line in lines)
+    per_bin = [line for line in lines if line.startswith("bin ")]
+    flows = cr.read_flow_dump(out)
+    assert len(per_bin) == flows.flow.shape[0] > 0 and "step_ms=" in per_bin[0]
+    py = _push_all(FlowStream(Runtime(tiny_onnx, threads=2), t0, ev.height, ev.width),
+                   (ev.x, ev.y, ev.t_us, ev.p), 5000)
+    assert flows.t_us.tolist() == [f.t_us for f in py]
+    assert flows.window_start_us.tolist() == [f.window_start_us for f in py]
+    assert np.abs(flows.flow - np.stack([f.flow for f in py])).max() <= PARITY_ATOL
+    assert not (tmp_path / "flows.bin.tmp").exists()
+
+
+def test_example_errors(cr, tmp_path, c_toy_models):
+    bad = tmp_path / "bad.bin"
+    bad.write_bytes(b"NOTADUMP" + bytes(16))
+    out = tmp_path / "flows.bin"
+    cases = [((c_toy_models["fixed"], tmp_path / "missing.bin"), 1, "cannot open"),
+             ((c_toy_models["fixed"], bad, "-o", out), 1, "not an event dump"),
+             ((tmp_path / "missing.onnx", bad), 1, "not an event dump"),
+             ((c_toy_models["fixed"],), 2, "usage:")]
+    for args, rc, words in cases:
+        done = _run_example(*args)
+        assert done.returncode == rc and words in done.stderr, (args, done.stderr)
+        assert len(done.stderr.strip().splitlines()) == 1
+    assert not out.exists() and not Path(str(out) + ".tmp").exists()
+
+
+def test_example_reports_a_bad_model(cr, tmp_path, c_toy_models):
+    from evaedge.events.array import EventArray
+    from evaedge.events.bindump import write_bindump
+
+    dump = tmp_path / "e.bin"
+    write_bindump(dump, EventArray(np.array([1], np.uint16), np.array([1], np.uint16),
+                                   np.array([5], np.int64), np.array([1], np.uint8), 96, 64))
+    done = _run_example(c_toy_models["no_metadata"], dump, "-o", tmp_path / "f.bin")
+    assert done.returncode == 1 and "not an evaedge step graph" in done.stderr
+    assert os.listdir(tmp_path) == ["e.bin"]

@@ -1,0 +1,270 @@
+"""Training: data loading (synth, DSEC layout + flow PNGs), batches, loss, loop, CLI, DDP."""
+
+import os
+import re
+import shutil
+import struct
+import subprocess
+import sys
+import zlib
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from evaedge.errors import EvaedgeError  # noqa: E402
+from evaedge.models import get_preset, load_checkpoint  # noqa: E402
+from evaedge.models.data import WindowSet, load_windows  # noqa: E402
+from evaedge.models.pngflow import read_dsec_flow_png, read_flow_timestamps, read_png16  # noqa: E402
+from evaedge.models.train import (Trainer, TrainOptions, final_epe, flow_loss,  # noqa: E402
+                                  sample_batch)
+
+BINS, TAU_US, H, W = 5, 5000, 64, 96
+
+
+# --- a PNG encoder for the tests (every filter type), so the decoder is checked independently ----
+
+def _paeth(a, b, c):
+    p = a + b - c
+    pa, pb, pc = abs(p - a), abs(p - b), abs(p - c)
+    return a if pa <= pb and pa <= pc else (b if pb <= pc else c)
+
+
+def _filter_row(kind, row, prev, bpp):
+    out = bytearray(len(row))
+    for i, x in enumerate(row):
+        a = row[i - bpp] if i >= bpp else 0
+        b = prev[i]
+        c = prev[i - bpp] if i >= bpp else 0
+        pred = (0, a, b, (a + b) // 2, _paeth(a, b, c))[kind]
+        out[i] = (x - pred) & 255
+    return bytes([kind]) + bytes(out)
+
+
+def write_png16_rgb(path, img: np.ndarray, filters=(0, 1, 2, 3, 4)):
+    h, w, _ = img.shape
+    raw = img.astype(">u2").tobytes()
+    stride = w * 6
+    rows, prev = [], bytes(stride)
+    for y in range(h):
+        row = raw[y * stride:(y + 1) * stride]
+        rows.append(_filter_row(filters[y % len(filters)], row, prev, 6))
+        prev = row
+
+    def chunk(kind, body):
+        return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
+
+    data = (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 16, 2, 0, 0, 0))
+            + chunk(b"IDAT", zlib.compress(b"".join(rows))) + chunk(b"IEND", b""))
+    with open(path, "wb") as f:
+        f.write(data)
+
+
+def encode_dsec_flow(flow, valid):
+    img = np.zeros(flow.shape[1:] + (3,), np.uint16)
+    img[..., 0] = np.round(flow[0] * 128 + 2 ** 15)
+    img[..., 1] = np.round(flow[1] * 128 + 2 ** 15)
+    img[..., 2] = valid
+    return img
+
+
+def test_png_decoder_all_filters(tmp_path):
+    rng = np.random.default_rng(0)
+    img = rng.integers(0, 65536, (7, 5, 3), dtype=np.uint16)
+    img[3] = img[2]  # repeated rows exercise Up/Paeth ties
+    write_png16_rgb(tmp_path / "a.png", img)
+    assert np.array_equal(read_png16(tmp_path / "a.png"), img)
+
+
+def test_dsec_flow_png_values(tmp_path):
+    flow = np.array([[[1.5, -2.25], [0.0, 100.0]], [[-0.0078125, 3.0], [-50.5, 0.5]]], np.float32)
+    valid = np.array([[1, 0], [1, 1]], bool)
+    write_png16_rgb(tmp_path / "f.png", encode_dsec_flow(flow, valid))
+    got, got_valid = read_dsec_flow_png(tmp_path / "f.png")
+    assert np.array_equal(got, flow) and np.array_equal(got_valid, valid)
+
+
+def test_png_errors(tmp_path):
+    (tmp_path / "x.png").write_bytes(b"not png")
+    with pytest.raises(EvaedgeError, match="not a PNG"):
+        read_png16(tmp_path / "x.png")
+    write_png16_rgb(tmp_path / "t.png", np.zeros((4, 4, 3), np.uint16))
+    data = (tmp_path / "t.png").read_bytes()
+    (tmp_path / "t.png").write_bytes(data[:60])
+    with pytest.raises(EvaedgeError, match="t.png"):
+        read_png16(tmp_path / "t.png")
+
+
+def test_flow_timestamps(tmp_path):
+    path = tmp_path / "forward_timestamps.txt"
+    path.write_text("# from_timestamp_us, to_timestamp_us\n100, 200\n200, 300\n")
+    assert read_flow_timestamps(path).tolist() == [[100, 200], [200, 300]]
+    path.write_text("# x\n300, 200\n")
+    with pytest.raises(EvaedgeError, match="to_us > from_us"):
+        read_flow_timestamps(path)
+
+
+# --- data --------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def synth_dir(tmp_path_factory):
+    """A short synth recording at 64×96, 5 bins of 5 ms (8 windows)."""
+    synth = pytest.importorskip("evaedge.events.synth")
+    out = tmp_path_factory.mktemp("synth") / "rec"
+    synth.synthesize(out, seconds=0.16, height=H, width=W, seed=5, motion="mixed", tau_us=TAU_US,
+                     bins=BINS)
+    return out
+
+
+def test_synth_windows_dense_and_final(synth_dir):
+    from evaedge.flowio import read_flow_file
+
+    dense = load_windows([synth_dir], bins=BINS, tau_us=TAU_US, dense=True)
+    final = load_windows([synth_dir], bins=BINS, tau_us=TAU_US)
+    gt = read_flow_file(synth_dir / "flow_gt.h5")
+    assert dense.bins.shape == (8, BINS, H, W) and dense.gt_bins == (1, 2, 3, 4)
+    assert final.flows.shape == (8, 1, 2, H, W) and final.gt_bins == (4,)
+    assert np.array_equal(dense.flows[:, -1], final.flows[:, 0])
+    last = (gt.window_start_us == gt.window_start_us.min()) & (gt.bin_index == BINS - 1)
+    assert np.allclose(final.flows[0, 0], gt.flow[last][0], atol=0.02)
+    assert np.abs(dense.bins).max() > 0
+
+
+def test_synth_windows_wrong_tau(synth_dir):
+    with pytest.raises(EvaedgeError, match="tau_us"):
+        load_windows([synth_dir], bins=BINS, tau_us=2 * TAU_US)
+    with pytest.raises(EvaedgeError, match="training needs 9"):
+        load_windows([synth_dir], bins=9, tau_us=TAU_US)
+
+
+def _dsec_sequence(synth_dir, root):
+    """A DSEC-layout copy of the synth recording: events + final-flow PNGs + timestamps."""
+    from evaedge.flowio import read_flow_file
+
+    seq = root / "seq"
+    (seq / "flow" / "forward").mkdir(parents=True)
+    shutil.copy(synth_dir / "events.h5", seq / "events.h5")
+    gt = read_flow_file(synth_dir / "flow_gt.h5")
+    rows = []
+    for k in np.flatnonzero(gt.bin_index == BINS - 1):
+        write_png16_rgb(seq / "flow" / "forward" / f"{len(rows):06d}.png",
+                        encode_dsec_flow(gt.flow[k], gt.valid[k]), filters=(0, 2))
+        rows.append(f"{gt.window_start_us[k]}, {gt.t_us[k]}")
+    (seq / "flow" / "forward_timestamps.txt").write_text("# from_us, to_us\n" + "\n".join(rows) + "\n")
+    return seq
+
+
+def test_dsec_layout_windows_match_synth(synth_dir, tmp_path):
+    seq = _dsec_sequence(synth_dir, tmp_path)
+    dsec = load_windows([seq], bins=BINS, tau_us=TAU_US)
+    synth = load_windows([synth_dir], bins=BINS, tau_us=TAU_US)
+    assert np.array_equal(dsec.bins, synth.bins)
+    assert np.abs(dsec.flows.astype(np.float32) - synth.flows.astype(np.float32)).max() <= 0.01
+    with pytest.raises(EvaedgeError, match="--all-bins-loss"):
+        load_windows([seq], bins=BINS, tau_us=TAU_US, dense=True)
+    with pytest.raises(EvaedgeError, match="do not equal"):
+        load_windows([seq], bins=BINS + 2, tau_us=TAU_US)
+
+
+def test_unknown_data_dir(tmp_path):
+    with pytest.raises(EvaedgeError, match="neither a synth recording"):
+        load_windows([tmp_path], bins=BINS, tau_us=TAU_US)
+
+
+# --- batches and loss ------------------------------------------------------------------------
+
+def test_crop_and_flip_negate_u():
+    k, g = 3, 2
+    ramp = np.broadcast_to(np.arange(96, dtype=np.float16), (k, BINS, 64, 96))
+    flows = np.zeros((k, g, 2, 64, 96), np.float16)
+    flows[:, :, 0] = 1.0  # u = +1 in the original orientation
+    flows[:, :, 1] = 2.0
+    data = WindowSet(ramp.copy(), flows, np.ones((k, g, 64, 96), bool), (3, 4))
+    bins, gt, valid = sample_batch(data, 64, (32, 64), np.random.default_rng(0))
+    assert bins.shape == (64, BINS, 32, 64) and gt.shape == (64, g, 2, 32, 64)
+    flipped = bins[:, 0, 0, 0] > bins[:, 0, 0, 1]
+    assert 10 < int(flipped.sum()) < 54
+    assert torch.all(gt[flipped, :, 0] == -1) and torch.all(gt[~flipped, :, 0] == 1)
+    assert torch.all(gt[:, :, 1] == 2)
+    with pytest.raises(EvaedgeError, match="larger than the data"):
+        sample_batch(data, 1, (96, 96), np.random.default_rng(0))
+
+
+def test_flow_loss_ignores_invalid_pixels():
+    pred = torch.zeros(1, 3, 2, 4, 4)
+    gt = torch.ones(1, 2, 2, 4, 4)
+    valid = torch.ones(1, 2, 4, 4, dtype=torch.bool)
+    assert float(flow_loss(pred, gt, valid, (1, 2), all_bins=True)) == pytest.approx(2.0)
+    gt[:, 1, :, 0] = 100.0
+    valid[:, 1, 0] = False
+    assert float(flow_loss(pred, gt, valid, (1, 2), all_bins=False)) == pytest.approx(2.0)
+
+
+# --- the loop -----------------------------------------------------------------------------------
+
+def _opts(tmp_path, **kw):
+    base = dict(steps=60, out=str(tmp_path / "t.pt"), batch=2, lr=3e-3, crop=(64, 96),
+                ckpt_every=30, warmup=5, all_bins_loss=True)
+    return TrainOptions(**{**base, **kw})
+
+
+def test_tiny_training_loss_falls_and_resumes(synth_dir, tmp_path):
+    torch.set_num_threads(2)
+    data = load_windows([synth_dir], bins=BINS, tau_us=TAU_US, dense=True)
+    trainer = Trainer(get_preset("tiny"), data, _opts(tmp_path), val=data, log=lambda s: None)
+    before = final_epe(trainer.model, data)
+    history = trainer.run()
+    assert [r["step"] for r in history] == [30, 60]
+    assert history[-1]["val_epe"] < 0.8 * before
+    ckpt = load_checkpoint(tmp_path / "t.pt")
+    assert ckpt.meta["step"] == 60 and ckpt.meta["all_bins_loss"] is True
+    resumed = Trainer(get_preset("tiny"), data, _opts(tmp_path, steps=70, resume=True),
+                      log=lambda s: None)
+    assert resumed.step == 60 and resumed.optimizer.state  # Adam moments came back
+    resumed.run()
+    assert load_checkpoint(tmp_path / "t.pt").meta["step"] == 70
+
+
+def test_resume_refuses_other_config(synth_dir, tmp_path):
+    data = load_windows([synth_dir], bins=BINS, tau_us=TAU_US)
+    Trainer(get_preset("tiny"), data, _opts(tmp_path, steps=2, ckpt_every=2), log=lambda s: None).run()
+    with pytest.raises(EvaedgeError, match="different model config"):
+        Trainer(get_preset("tiny").replace(hidden=(8, 8, 16)), data,
+                _opts(tmp_path, steps=4, resume=True))
+
+
+# --- CLI and DDP ------------------------------------------------------------------------------
+
+def test_cli_train(synth_dir, tmp_path):
+    from typer.testing import CliRunner
+
+    from evaedge.cli import app
+
+    out = tmp_path / "cli.pt"
+    args = ["train", str(synth_dir), "--preset", "tiny", "--steps", "3", "--out", str(out),
+            "--crop", "64x96", "--bins", str(BINS), "--ckpt-every", "2", "--val", str(synth_dir)]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    model = load_checkpoint(out)
+    assert model.meta["step"] == 3 and model.meta["data"] == [str(synth_dir)]
+    assert "val_epe" in model.meta["history"][-1]
+    bad = CliRunner().invoke(app, args[:-2] + ["--crop", "60x96"])
+    assert bad.exit_code == 2 and "multiples of 32" in re.sub(r"[\s│╭╮╰╯─]+", " ", bad.output)
+    missing = CliRunner().invoke(app, ["train", str(tmp_path), "--preset", "tiny", "--steps", "1",
+                                       "--out", str(out)])
+    assert missing.exit_code == 1 and "neither a synth recording" in missing.output
+
+
+@pytest.mark.slow
+def test_ddp_two_cpu_processes(synth_dir, tmp_path):
+    out = tmp_path / "ddp.pt"
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+           "-m", "evaedge.cli", "train", str(synth_dir), "--preset", "tiny", "--steps", "4",
+           "--batch", "1", "--crop", "64x96", "--bins", str(BINS), "--ckpt-every", "2",
+           "--threads", "1", "--out", str(out)]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=env)
+    assert done.returncode == 0, done.stderr[-2000:]
+    model = load_checkpoint(out)
+    assert model.meta["step"] == 4 and model.meta["batch"] == 2  # 2 processes × batch 1
