@@ -6,6 +6,7 @@ Sections (pick with --sections; all by default):
   dynamic   step latency of a --dynamic export against a fixed-size export at the same size
   int8      int8 (QDQ, QUInt8 activations / QInt8 weights) vs fp32: speed ratio and flow error,
             convs only vs every op onnxruntime quantizes; calibrated on synth UVG bins
+  int8gt    fp32 and int8 final-bin EPE against ground truth on an unseen synth recording
   warp      the feature warp as one GridSample node vs the gather form, whole-step latency
   full      `export_step_graph` end to end (dsec at 480x640: the 60 s budget)
 
@@ -14,13 +15,15 @@ window starts); variants interleaved step by step because the machine is shared;
 reported (the minimum is the least disturbed by other load; ratios are given for p50 and min).
 
     nice -n 10 python benchmarks/bench_export.py --preset small --sections simplify,dynamic,int8,warp
-    nice -n 10 python benchmarks/bench_export.py --ckpt models/evaflow-small-synth.pt --sections int8
+    nice -n 10 python benchmarks/bench_export.py --preset small --clock cpu   # on a busy machine
+    nice -n 10 python benchmarks/bench_export.py --ckpt models/evaflow-small-synth.pt --sections int8,int8gt
     nice -n 10 python benchmarks/bench_export.py --preset dsec --height 480 --width 640 --sections full
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import tempfile
 import time
@@ -48,10 +51,13 @@ def parse_args():
     ap.add_argument("--ckpt", type=Path, help="a trained checkpoint instead of a random preset")
     ap.add_argument("--height", type=int, help="graph size (default: training size, padded to /32)")
     ap.add_argument("--width", type=int)
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=2, help="intra-op threads (--clock cpu: 1)")
+    ap.add_argument("--clock", choices=("wall", "cpu"), default="wall",
+                    help="cpu: 1-thread CPU time per step, robust to other load on the machine")
     ap.add_argument("--steps", type=int, default=40, help="timed steps per variant")
     ap.add_argument("--warmup", type=int, default=10)
     ap.add_argument("--sections", default="export,simplify,dynamic,int8,warp")
+    ap.add_argument("--gt-seconds", type=float, default=1.0, help="int8gt: synth recording length")
     return ap.parse_args()
 
 
@@ -87,7 +93,8 @@ def save_graph(model, proto, path, height, width, dynamic) -> Path:
 def latency(paths: dict[str, Path], args, height, width) -> dict[str, np.ndarray]:
     sessions = {name: ort_session(p, args.threads) for name, p in paths.items()}
     contract = session_contract(next(iter(sessions.values())))
-    return step_latency_ms(sessions, contract, height, width, warmup=args.warmup, steps=args.steps)
+    return step_latency_ms(sessions, contract, height, width, warmup=args.warmup, steps=args.steps,
+                           clock=args.clock)
 
 
 def show(label: str, times: np.ndarray, base: np.ndarray | None = None) -> None:
@@ -178,6 +185,44 @@ def section_int8(args, work):
         show(name, t, times["fp32"])
 
 
+def section_int8gt(args, work):
+    """Against ground truth on an unseen synth recording: final-bin EPE of fp32 and int8."""
+    from evaedge.events.synth import generate
+    from evaedge.export.parity import iter_steps
+    from evaedge.export.quantize import OP_TYPES
+    from evaedge.metrics import epe
+    from evaedge.uvg import unified_voxel_grid
+
+    model = load_model(args)
+    h, w = size_of(args, model)
+    n, tau = model.config.bins, model.config.tau_us
+    rh, rw = model.config.height, model.config.width  # recording at the training size, padded
+    paths = {}
+    for name, precision in (("fp32", "fp32"), ("int8", "int8")):
+        paths[name] = export_model(model, work / f"gt_{name}.onnx", height=h, width=w,
+                                   precision=precision).path
+    rec = generate(seconds=args.gt_seconds, height=rh, width=rw, seed=4242, motion="mixed",
+                   tau_us=tau, bins=n)
+    count = len(rec.gt.t_us) + 1
+    assert np.array_equal(rec.gt.t_us, rec.config.t0_us + tau * np.arange(1, count))  # frame i = bin i+1
+    bins = np.zeros((count, h, w), np.float32)
+    ev = rec.events
+    bins[:, :rh, :rw] = unified_voxel_grid(ev.x, ev.y, ev.t_us, ev.p, t0_us=rec.config.t0_us,
+                                           tau_us=tau, bins=count, height=rh, width=rw)
+    resets = window_resets(count, n)
+    last = np.flatnonzero((np.arange(1, count) % (n - 1)) == 0)  # frames ending a window
+    print(f"[int8gt] {model.config.name} {h}x{w} on unseen synth mixed ({args.gt_seconds} s, "
+          f"{len(last)} windows, seed 4242), int8 ops {OP_TYPES}")
+    zero = np.mean([epe(np.zeros_like(rec.gt.flow[i]), rec.gt.flow[i], rec.gt.valid[i]) for i in last])
+    print(f"  zero flow       final-bin EPE {zero:.4f} px")
+    for name, path in paths.items():
+        session = ort_session(path, args.threads)
+        flows = [f for _, f in iter_steps(session, bins, resets, session_contract(session))][1:]
+        errs = [epe(flows[i][:, :rh, :rw], rec.gt.flow[i], rec.gt.valid[i]) for i in range(len(flows))]
+        print(f"  {name:<14s}  final-bin EPE {np.mean([errs[i] for i in last]):.4f} px, "
+              f"all bins {np.mean(errs):.4f} px")
+
+
 def section_warp(args, work):
     paths, h, w = {}, None, None
     for warp in ("grid_sample", "gather"):
@@ -210,9 +255,12 @@ def section_full(args, work):
 
 def main():
     args = parse_args()
+    if args.clock == "cpu":
+        args.threads = 1
     torch.set_num_threads(args.threads)
     print(f"# torch {torch.__version__}, onnx {onnx.__version__}, onnxruntime {ort.__version__}, "
-          f"{platform.processor() or platform.machine()}, {args.threads} threads, {args.steps} steps")
+          f"{platform.processor() or platform.machine()}, {args.threads} threads, {args.steps} steps, "
+          f"{args.clock} clock, load average {os.getloadavg()[0]:.1f}")
     with tempfile.TemporaryDirectory() as work:
         for name in args.sections.split(","):
             globals()[f"section_{name.strip()}"](args, Path(work))

@@ -3,6 +3,7 @@
     nice -n 10 python benchmarks/bench_synth.py                      # 1 s at 240×320, all motions
     python benchmarks/bench_synth.py --motions curved --seconds 2 --write
     python benchmarks/bench_synth.py --rfwl-only --seconds 1         # ground-truth RFWL, curved
+    python benchmarks/bench_synth.py --stages --seconds 0.2          # per-stage CPU cost
 
 For each motion: wall and CPU time of `generate()` (events + time-dense ground truth in memory;
 with --write, `synthesize()` to files instead), events/s, seconds of recording per second, the event
@@ -53,6 +54,39 @@ def throughput(cfg: SynthConfig, write: bool) -> dict:
     return row
 
 
+def best_ms(fn, n: int = 20, rounds: int = 5) -> float:
+    """Best-of-rounds CPU time per call (ms): the least disturbed by other load."""
+    best = float("inf")
+    for _ in range(rounds):
+        cpu = time.process_time()
+        for _ in range(n):
+            fn()
+        best = min(best, (time.process_time() - cpu) / n)
+    return best * 1e3
+
+
+def stages(cfg: SynthConfig) -> dict:
+    """Per-stage CPU cost: scene build, render and camera per step, ground truth per frame."""
+    from evaedge.events.synth import scene_for
+    from evaedge.events.synth_camera import CameraConfig, EventCamera
+
+    (scene, _, build_s) = timed(lambda: scene_for(cfg))
+    dt_s = cfg.tau_us / cfg.substeps * 1e-6
+    frames = [scene.render(k * dt_s) for k in range(1, 101)]
+    render = best_ms(lambda: scene.render(0.05), n=10)
+    camera = EventCamera(scene.render(0.0), 0.0, CameraConfig(), np.random.default_rng(0))
+    steps = iter(range(1, 10 ** 6))
+
+    def step():
+        k = next(steps)
+        camera.step(frames[(k - 1) % 100].copy(), k * dt_s * 1e6)
+    cam = best_ms(step, n=20)
+    window = scene.window(0.0)
+    gt = best_ms(lambda: window.at(0.05), n=5)
+    per_s = (render + cam) * cfg.substeps * 1e6 / cfg.tau_us / 1e3 + gt * 1e3 / cfg.tau_us
+    return dict(build=build_s, render=render, camera=cam, gt=gt, per_s=per_s)
+
+
 def rfwl_report(cfg: SynthConfig) -> None:
     from evaedge import metrics
 
@@ -98,6 +132,8 @@ def main() -> None:
     ap.add_argument("--bins", type=int, default=21)
     ap.add_argument("--write", action="store_true", help="time synthesize() to files instead")
     ap.add_argument("--rfwl-only", action="store_true")
+    ap.add_argument("--stages", action="store_true",
+                    help="also the best-of-5 CPU cost of each stage (robust under load)")
     ap.add_argument("--rfwl-motion", default="curved", choices=MOTIONS)
     args = ap.parse_args()
     base = dict(seconds=args.seconds, height=args.height, width=args.width, seed=args.seed,
@@ -116,6 +152,13 @@ def main() -> None:
             print(f"{r['motion']:>9} {r['events']:9d} {r['wall']:7.2f} {r['cpu']:6.2f} "
                   f"{r['mev_s']:6.2f} {r['rec_per_wall']:12.2f} {r['rec_per_cpu']:11.2f} "
                   f"{r['density']:11.2f}{extra}")
+        if args.stages:
+            print(f"\n{'motion':>9} {'scene s':>7} {'render ms/step':>14} {'camera ms/step':>14} "
+                  f"{'gt ms/frame':>11} {'cpu s per rec s':>15}")
+            for motion in args.motions:
+                r = stages(SynthConfig(motion=motion, **base))
+                print(f"{motion:>9} {r['build']:7.2f} {r['render']:14.3f} {r['camera']:14.3f} "
+                      f"{r['gt']:11.2f} {r['per_s']:15.2f}")
     rfwl_report(SynthConfig(motion=args.rfwl_motion, **base))
 
 

@@ -142,7 +142,8 @@ class _Events_:
         self.x = np.ascontiguousarray(x, np.uint16)
         self.y = np.ascontiguousarray(y, np.uint16)
         self.t = np.ascontiguousarray(t_us, np.int64)
-        self.p = np.ascontiguousarray(np.asarray(p) > 0, np.uint8)
+        p = np.asarray(p)  # uint8 goes as it is (the C side reads any p > 0 as ON, like uvg.py)
+        self.p = np.ascontiguousarray(p if p.dtype == np.uint8 else p > 0, np.uint8)
         self.n = int(self.t.shape[0])
 
     def at(self, offset: int) -> _Events:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 
 from .contract import INPUT_BIN, resolve_dim
 from .errors import EvaedgeError

@@ -39,12 +39,13 @@ target_compile_definitions(evaedge PRIVATE EVAEDGE_BUILDING)
 target_link_libraries(evaedge PRIVATE "${ORT_LIBRARY}" Threads::Threads m)
 # Only evaedge_* leaves the library: hidden by default, EVAEDGE_API opens, the map script enforces.
 # No VERSION/SOVERSION: one plain libevaedge.so (soname libevaedge.so), simple to copy and dlopen.
+# The rpath set by hand (CMake's own pads it with an empty entry, which means the current directory).
 set_target_properties(evaedge PROPERTIES
   C_VISIBILITY_PRESET hidden
-  BUILD_RPATH "${ORT_LIB_DIR}"
-  INSTALL_RPATH "$ORIGIN"
+  SKIP_BUILD_RPATH ON
   LINK_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/evaedge.map")
-target_link_options(evaedge PRIVATE "-Wl,--version-script=${CMAKE_CURRENT_SOURCE_DIR}/evaedge.map")
+target_link_options(evaedge PRIVATE "-Wl,--version-script=${CMAKE_CURRENT_SOURCE_DIR}/evaedge.map"
+                    "-Wl,-rpath,${ORT_LIB_DIR}")
 
 foreach(prog IN ITEMS run_events bench_c)
   if(prog STREQUAL "run_events")
@@ -54,7 +55,8 @@ foreach(prog IN ITEMS run_events bench_c)
   endif()
   target_compile_options(${prog} PRIVATE ${WARNINGS})
   target_link_libraries(${prog} PRIVATE evaedge m)
-  set_target_properties(${prog} PROPERTIES BUILD_RPATH "${EVAEDGE_OUT};${ORT_LIB_DIR}")
+  set_target_properties(${prog} PROPERTIES SKIP_BUILD_RPATH ON)
+  target_link_options(${prog} PRIVATE "-Wl,-rpath,${EVAEDGE_OUT}")
 endforeach()
 
 install(TARGETS evaedge LIBRARY DESTINATION lib)

@@ -124,6 +124,7 @@ prepare_ort_root() {  # prints the onnxruntime root (include/ + lib/) to build a
 build_cmake() {  # $1: onnxruntime root
   local cache="$BUILD/cmake/CMakeCache.txt"
   if [ ! -f "$cache" ] || ! grep -qx "ONNXRUNTIME_ROOT:PATH=$1" "$cache"; then
+    rm -rf "$BUILD/cmake"  # another onnxruntime: its cached find_library results must go too
     cmake -S runtime -B "$BUILD/cmake" -DCMAKE_BUILD_TYPE=Release -DONNXRUNTIME_ROOT:PATH="$1" \
       >"$BUILD/cmake-configure.log" 2>&1 || { cat "$BUILD/cmake-configure.log" >&2; die "cmake configure failed"; }
   fi

@@ -9,7 +9,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 WORK=${1:-out/default}
 STEPS=${STEPS:-20000}
-TIME_LIMIT=${TIME_LIMIT:-2700s}  # the shared 2-core machine: train for a fixed time
+TIME_LIMIT=${TIME_LIMIT:-2400s}  # the shared 2-core machine: train for a fixed time
 mkdir -p "$WORK"
 
 # name motion seed seconds noise_rate_hz contrast
@@ -39,7 +39,7 @@ print(sys.argv[1], r.num_events, \"events\", round(r.wall_s, 1), \"s\")
 
 TRAIN_DIRS=$(ls -d "$WORK"/train_*)
 # shellcheck disable=SC2086
-evaedge train $TRAIN_DIRS --preset small --steps "$STEPS" --batch 4 --crop 96x128 --lr 8e-4 --time-limit "$TIME_LIMIT" \
+evaedge train $TRAIN_DIRS --preset small --steps "$STEPS" --batch 4 --crop 96x128 --lr 5e-4 --time-limit "$TIME_LIMIT" \
   --all-bins-loss --ckpt-every 250 --val "$WORK/val_mixed_900" --threads 2 \
   --out "$WORK/evaflow-small-synth-train.pt" --resume
 # ship the weights without the optimizer state

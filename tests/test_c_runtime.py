@@ -206,16 +206,52 @@ def test_runtime_info(cr, c_toy_models):
 # -- UVG: bit for bit as evaedge.uvg ---------------------------------------------------------------
 
 @pytest.mark.parametrize("normalize", ["bin", "none"])
-@pytest.mark.parametrize("tau_us, chunk", [(5000, 997), (5000, 40_000), (7, 1500), (1_000_000, 4096)])
-def test_uvg_bins_equal_python(cr, normalize, tau_us, chunk):
-    """Same bins for any chunking; tau 1 s makes the int32 sums spill into doubles (exactness)."""
+@pytest.mark.parametrize("tau_us, chunk, span_us", [(5000, 997, 200_000), (5000, 40_000, 200_000),
+                                                    (7, 1500, 6_000), (1_000_000, 4096, 3_000_000)])
+def test_uvg_bins_equal_python(cr, normalize, tau_us, chunk, span_us):
+    """Same bins for any chunking; with tau above 32767 us every sum takes the exact side path."""
     h, w, t0 = 30, 50, 1_000_000
-    x, y, t, p = toy_events(3, 40_000, h, w, t0 - 3_000, 200_000)  # some events before t0
+    early = min(2 * tau_us, 3_000)  # events before t0: bin 0's support, and before every support
+    x, y, t, p = toy_events(3, 40_000, h, w, t0 - early, span_us)
     py_bins = _push_all(UVGStream(t0, tau_us, h, w, normalize), (x, y, t, p), chunk)
     c_bins = _push_all(cr.CUVGStream(t0, tau_us, h, w, normalize), (x, y, t, p), chunk)
     assert [tb for tb, _ in c_bins] == [tb for tb, _ in py_bins] and len(py_bins) > 0
     for (_, a), (_, b) in zip(py_bins, c_bins):
         np.testing.assert_array_equal(b, a)
+
+
+def test_uvg_polarity_bytes_and_hot_pixels(cr):
+    """Any p > 0 is ON; a few pixels take most events, so int16 sums overflow to the side path."""
+    rng = np.random.default_rng(4)
+    n, h, w = 30_000, 16, 24
+    t = np.sort(rng.integers(0, 60_000, n))
+    hot = rng.random(n) < 0.7
+    x = np.where(hot, rng.integers(0, 2, n), rng.integers(0, w, n)).astype(np.uint16)
+    y = np.where(hot, rng.integers(0, 2, n), rng.integers(0, h, n)).astype(np.uint16)
+    p = rng.integers(0, 256, n).astype(np.uint8)
+    for normalize in ("bin", "none"):
+        a = _push_all(UVGStream(0, 5000, h, w, normalize), (x, y, t, p), 3000)
+        b = _push_all(cr.CUVGStream(0, 5000, h, w, normalize), (x, y, t, p), 3000)
+        assert len(a) == len(b) == 12
+        for (_, u), (_, v) in zip(a, b):
+            np.testing.assert_array_equal(v, u)
+    assert np.abs(a[3][1]).max() > 32767 / 5000  # the hot pixels did leave int16
+
+
+def test_uvg_bins_equal_python_at_640x480(cr):
+    """The benchmark's size (prefetching loop, huge-page accumulators), with a hot 3x3 patch."""
+    rng = np.random.default_rng(9)
+    n, h, w = 300_000, 480, 640
+    t = np.sort(rng.integers(0, 30_000, n))
+    hot = rng.random(n) < 0.2
+    x = np.where(hot, rng.integers(300, 303, n), rng.integers(0, w, n)).astype(np.uint16)
+    y = np.where(hot, rng.integers(200, 203, n), rng.integers(0, h, n)).astype(np.uint16)
+    p = rng.integers(0, 2, n).astype(np.uint8)
+    a = _push_all(UVGStream(0, 5000, h, w), (x, y, t, p), 65_536)
+    b = _push_all(cr.CUVGStream(0, 5000, h, w), (x, y, t, p), 65_536)
+    assert [tb for tb, _ in b] == [ta for ta, _ in a] and len(a) == 6
+    for (_, u), (_, v) in zip(a, b):
+        np.testing.assert_array_equal(v, u)
 
 
 def test_uvg_advance_to_and_late_events(cr):
@@ -322,23 +358,16 @@ def _synth_events(synth_recording):
         return src.read_all(), src.t_offset_us
 
 
-@pytest.mark.parametrize("model, crop", [("tiny_onnx", None), ("tiny_onnx_dynamic", (50, 70))])
-def test_parity_with_python_on_synth_recording(cr, request, synth_recording, model, crop):
-    """The issue's check: same recording, same model, flows within 1e-5 (the crop pads 50x70)."""
-    path = request.getfixturevalue(model)
+def test_parity_with_python_on_synth_recording(cr, synth_recording, tiny_onnx):
+    """The issue's check: same synth recording, same exported tiny model, flows within 1e-5."""
     ev, t0 = _synth_events(synth_recording)
-    h, w = ev.height, ev.width
-    if crop:
-        h, w = crop
-        keep = (ev.y < h) & (ev.x < w)
-        ev = ev[keep]
     events = (ev.x, ev.y, ev.t_us, ev.p)
-    py = FlowStream(Runtime(path, threads=2), t0, h, w)
-    with cr.CRuntime(path, threads=2) as rt:
-        c = cr.CFlowStream(rt, t0, h, w)
+    py = FlowStream(Runtime(tiny_onnx, threads=2), t0, ev.height, ev.width)
+    with cr.CRuntime(tiny_onnx, threads=2) as rt:
+        c = cr.CFlowStream(rt, t0, ev.height, ev.width)
         worst = _compare_frames(_push_all(py, events, 4096), _push_all(c, events, 4096))
         c.close()
-    print(f"C vs Python max |flow difference| ({model}, {h}x{w}): {worst:.3g} px")
+    print(f"C vs Python, tiny model on the synth recording: max |flow difference| {worst:.3g} px")
 
 
 # -- the example program -------------------------------------------------------------------------

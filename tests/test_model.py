@@ -14,8 +14,24 @@ H, W = 64, 96
 
 
 def _model(seed=0, **changes):
+    """A tiny model with random (non-zero) flow heads."""
     torch.manual_seed(seed)
-    return EvaFlow(get_preset("tiny").replace(**changes)).eval()
+    model = EvaFlow(get_preset("tiny").replace(**changes)).eval()
+    with torch.no_grad():
+        for level in model.levels:
+            level.head.conv2.weight.normal_(0.0, 0.03)  # flows of a few pixels
+    return model
+
+
+def test_fresh_model_predicts_zero_flow():
+    torch.manual_seed(0)
+    model = EvaFlow(get_preset("tiny"))
+    with torch.no_grad():
+        assert torch.all(model(torch.randn(1, 3, H, W)) == 0)
+    # He init keeps the encoder's output alive (no ReLU collapse to all-zero features)
+    with torch.no_grad():
+        feats = model.encoder(torch.randn(1, 1, H, W))
+    assert all(float(f.std()) > 0.05 for f in feats)
 
 
 def _step_loop(model, bins, state):
@@ -54,8 +70,9 @@ def test_reset_flow_from_incoming_state_and_new_window_state():
         feats = model.encoder(bin_)
     assert torch.equal(flow0, flow1)  # the flow never depends on reset
     names = list(STATE_NAMES)
+    pyramid = [feats[4], feats[3], feats[2]]  # strides 32, 16, 8
     for i, name in enumerate(names[:3]):
-        assert torch.equal(out1[i], feats[i]), name  # refs := this bin's features
+        assert torch.equal(out1[i], pyramid[i]), name  # refs := this bin's features
         assert torch.equal(out0[i], state[i]), name  # refs carried without reset
     for i in range(3, 7):
         assert torch.all(out1[i] == 0), names[i]
@@ -78,10 +95,29 @@ def test_state_spec_matches_initial_state():
     model = _model()
     spec = model.state_spec()
     assert [n for n, _ in spec] == list(STATE_NAMES)
+    assert STATE_NAMES == ("ref32", "ref16", "ref8", "h32", "h16", "h8", "flow32")
     for (name, shape), tensor in zip(spec, model.initial_state(1, 96, 128)):
         dims = tuple(resolve_dim(d, 96, 128) for d in shape.split(","))
         assert dims == tuple(tensor.shape), name
     assert dict(spec)["h32"] == f"1,{get_preset('tiny').hidden[0]},H/32,W/32"
+
+
+def test_four_level_config_with_correlation_step_matches_forward():
+    model = _model(levels=(32, 16, 8, 4), hidden=(8, 8, 8, 4), head=(8, 8, 8, 4), corr_radius=1)
+    assert [n for n, _ in model.state_spec()][-3:] == ["h8", "h4", "flow32"]
+    assert dict(model.state_spec())["ref4"] == f"1,{get_preset('tiny').enc_channels[1]},H/4,W/4"
+    bins = torch.randn(1, 4, H, W)
+    state = [torch.randn_like(s) for s in model.initial_state(1, H, W)]
+    with torch.no_grad():
+        looped, _ = _step_loop(model, bins, state)
+        assert (looped - model(bins)).abs().max() <= 1e-5
+
+
+@pytest.mark.parametrize("changes", [dict(levels=(32, 8, 4)), dict(levels=(16,)),
+                                     dict(hidden=(8, 8))])
+def test_bad_level_config(changes):
+    with pytest.raises(EvaedgeError, match="config"):
+        get_preset("tiny").replace(**changes)
 
 
 @pytest.mark.parametrize("size", [(64, 80), (50, 96), (0, 64)])
@@ -95,6 +131,18 @@ def test_other_sizes_work():
     model = _model()
     with torch.no_grad():
         assert model(torch.randn(1, 3, 32, 160)).shape == (1, 3, 2, 32, 160)
+
+
+def test_local_correlation_peaks_at_the_shift():
+    from evaedge.models.layers import local_correlation
+
+    torch.manual_seed(3)
+    ref = torch.randn(1, 16, 10, 12)
+    shifted = torch.roll(ref, shifts=(0, 1), dims=(2, 3))  # feat(x + (1, 0)) == ref(x)
+    corr = local_correlation(ref, shifted, 1)
+    assert corr.shape == (1, 9, 10, 12)
+    # offset (dy, dx) = (0, +1) is channel 5 of the 3×3 grid
+    assert torch.all(corr[:, :, 2:-2, 2:-2].argmax(dim=1) == 5)
 
 
 def test_warp_forms_agree_including_outside_the_image():
@@ -132,7 +180,8 @@ def test_model_warp_modes_give_same_flow():
 
 def test_dsec_preset_matches_paper_scale():
     model = EvaFlow(PRESETS["dsec"])
-    params, macs = count_params(model), count_macs(model, 480, 640)
+    # MACs scale exactly with area (tested below): count at 160×320, a sixth of 480×640
+    params, macs = count_params(model), 6 * count_macs(model, 160, 320)
     assert abs(params - 5.0e6) / 5.0e6 < 0.05, params
     assert abs(macs - 16.8e9) / 16.8e9 < 0.05, macs
     assert PRESETS["dsec"].bins == 21 and PRESETS["dsec"].tau_us == 5000

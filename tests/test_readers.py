@@ -16,7 +16,7 @@ import pytest
 from evaedge.errors import EvaedgeError
 from evaedge.events import open_events, read_events
 from evaedge.events.array import EventArray
-from evaedge.events.evt2 import Evt2State, decode_evt2, encode_evt2
+from evaedge.events.evt2 import Evt2State, decode_evt2
 from evaedge.events.evt3 import Evt3State, decode_evt3, encode_evt3
 from evaedge.events.registry import detect_format
 from evaedge.events.scan import TruncatedFileWarning
@@ -81,11 +81,12 @@ def as_tuples(dec):
     return list(zip(dec.t_us.tolist(), dec.x.tolist(), dec.y.tolist(), dec.p.tolist()))
 
 
-def random_evt3_words(rng, n):
+def random_evt3_words(rng, n, vectors=0.22):
     """A stream of every word type, with TIME_HIGH keep-alives, small backward TIME_HIGH and
-    TIME_LOW steps and 2^24 µs wraps, vectors before any base, and ignored types."""
-    kinds = rng.choice([0x0, 0x2, 0x3, 0x4, 0x5, 0x6, 0x8, 0xA, 0xE, 0x7],
-                       p=[.12, .2, .08, .12, .1, .18, .12, .03, .03, .02], size=n)
+    TIME_LOW steps and 2^24 µs wraps, vectors before any base, empty vector masks, and ignored
+    types. `vectors`: share of VECT_12 / VECT_8 words (sparse and dense decoding paths)."""
+    p = np.array([.12, .42 - vectors, .08, vectors * .55, vectors * .45, .18, .12, .03, .03, .02])
+    kinds = rng.choice([0x0, 0x2, 0x3, 0x4, 0x5, 0x6, 0x8, 0xA, 0xE, 0x7], p=p / p.sum(), size=n)
     words = np.zeros(n, np.uint16)
     high = int(rng.integers(3900, 4096))
     low = 0
@@ -98,6 +99,10 @@ def random_evt3_words(rng, n):
             payload = low
         elif k in (0x0, 0x2, 0x3):
             payload = int(rng.integers(0, 64)) | (int(rng.integers(0, 2)) << 11)
+        elif k in (0x4, 0x5) and rng.random() < 0.05:
+            payload = 0  # an empty vector
+        elif k in (0x4, 0x5) and rng.random() < 0.5:
+            payload = 1 << int(rng.integers(0, 8))  # one event
         else:
             payload = int(rng.integers(0, 4096))
         words[i] = (k << 12) | payload
@@ -154,10 +159,10 @@ def test_evt3_policies(words, expected):
     assert ref_evt3(words) == expected
 
 
-@pytest.mark.parametrize("seed", range(6))
-def test_evt3_matches_reference_on_random_words(seed):
+@pytest.mark.parametrize("seed, vectors", [(s, v) for s in range(4) for v in (0.02, 0.1, 0.3)])
+def test_evt3_matches_reference_on_random_words(seed, vectors):
     rng = np.random.default_rng(seed)
-    words = random_evt3_words(rng, 4000)
+    words = random_evt3_words(rng, 4000, vectors)
     dec, state = decode_evt3(words, Evt3State())
     assert as_tuples(dec) == ref_evt3(words)
     assert state.wraps >= 1  # the stream did cross 2^24 µs
@@ -300,6 +305,15 @@ def test_aedat4_truncated_keeps_complete_packets(real_file, tmp_path):
     whole = read_events(real_file("aedat4"))
     assert 0 < len(ev) < len(whole)
     assert np.array_equal(ev.t_us, whole.t_us[:len(ev)])
+
+
+def test_aedat4_corrupt_packet(real_file, tmp_path):
+    data = bytearray(real_file("aedat4").read_bytes())
+    start = 18 + int.from_bytes(data[14:18], "little") + 8  # first packet's payload
+    data[start:start + 64] = bytes(64)
+    (tmp_path / "c.aedat4").write_bytes(bytes(data))
+    with pytest.raises(EvaedgeError, match="cannot decompress the lz4 packet"):
+        read_events(tmp_path / "c.aedat4")
 
 
 def test_aedat4_without_lz4_says_what_to_install(real_file, monkeypatch):

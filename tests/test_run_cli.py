@@ -122,12 +122,13 @@ def test_profile_command_json(toy_onnx):
 
 def test_demo_with_a_model(tmp_path, toy_onnx_dynamic):
     result = runner.invoke(app, ["demo", "--out", str(tmp_path / "d"), "--model",
-                                 str(toy_onnx_dynamic), "--seconds", "0.1"])
+                                 str(toy_onnx_dynamic), "--seconds", "0.1", "--height", "60",
+                                 "--width", "80"])
     assert result.exit_code == 0, result.output
     for text in ("EPE final bin", "EPE intermediate", "RFWL", "p50", "p99", "GMAC"):
         assert text in result.stdout
     side = decode_png((tmp_path / "d" / "side_by_side.png").read_bytes())
-    assert side.shape[0] == 240 and side.shape[1] > 3 * 320
+    assert side.shape[0] == 60 and side.shape[1] > 3 * 80
     assert len(list((tmp_path / "d").glob("flow_*.png"))) >= 1
 
 

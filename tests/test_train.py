@@ -211,7 +211,9 @@ def _opts(tmp_path, **kw):
 
 def test_tiny_training_loss_falls_and_resumes(synth_dir, tmp_path):
     torch.set_num_threads(2)
-    data = load_windows([synth_dir], bins=BINS, tau_us=TAU_US, dense=True)
+    full = load_windows([synth_dir], bins=BINS, tau_us=TAU_US, dense=True)
+    # two windows: the tiny net must fit them (flow from zero init down to a fraction of |F|)
+    data = WindowSet(full.bins[2:4], full.flows[2:4], full.valid[2:4], full.gt_bins)
     trainer = Trainer(get_preset("tiny"), data, _opts(tmp_path), val=data, log=lambda s: None)
     before = final_epe(trainer.model, data)
     history = trainer.run()

@@ -12,6 +12,8 @@ def demo(
     out: Annotated[Path, typer.Option("--out", help="Folder for the recording, flows.h5 and PNGs.")] = Path("evaedge-demo"),
     model: Annotated[Optional[Path], typer.Option("--model", "-m", help="Step model (.onnx); default: the embedded one.")] = None,
     seconds: Annotated[float, typer.Option("--seconds", help="Length of the synthetic recording.")] = 0.4,
+    height: Annotated[int, typer.Option("--height", help="Sensor height of the synthetic recording (dynamic models).")] = 240,
+    width: Annotated[int, typer.Option("--width", help="Sensor width of the synthetic recording (dynamic models).")] = 320,
     threads: Annotated[Optional[int], typer.Option("--threads", min=1, help="onnxruntime intra-op threads.")] = None,
 ) -> None:
     """Make a short synthetic recording, run the model over it bin by bin, print EPE (final and
@@ -24,7 +26,7 @@ def demo(
 
     started = perf_counter()
     runtime = Runtime(resolve_model_path(model), threads=threads)
-    r = run_demo(runtime, out, seconds=seconds, log=typer.echo)
+    r = run_demo(runtime, out, seconds=seconds, height=height, width=width, log=typer.echo)
     n = runtime.contract.bins_per_window
     typer.echo(f"EPE final bin (F 0->{n - 1}): {r.epe_final:.3f} px   (zero flow: "
                f"{r.epe_zero_final:.3f} px)")

@@ -40,32 +40,45 @@ def export(
     no_simplify: Annotated[bool, typer.Option(
         "--no-simplify", help="Skip graph simplification (onnxslim).")] = False,
 ) -> None:
-    """Export the per-bin step graph (contract in DESIGN.md) and check it.
+    """Export the per-bin step graph (contract in DESIGN.md) as one ONNX file, and check it.
 
-    Prints the contract, node counts before and after simplification, the parity check (the ONNX step loop in onnxruntime against the PyTorch window forward over two chained windows; fp32 must agree within 1e-4 px or nothing is written) and MACs per step counted from the graph.
+    Prints node counts before/after simplification, MACs per step counted from the graph, and parity.
+
+    Parity: the ONNX step loop (onnxruntime) vs the PyTorch window forward over two chained windows.
+
+    fp32 must agree within 1e-4 px, or the export fails with the figure and writes nothing.
     """
     require_extra("export")
     from ..export import export_step_graph
     from .inspect import contract_lines, describe
 
+    from rich.console import Console
+
     out = output or _default_output(checkpoint, precision.value)
-    report = export_step_graph(
-        checkpoint, out, height=height, width=width, precision=precision.value, opset=opset,
-        dynamic=dynamic, calibration=calibration,
-        simplifier="none" if no_simplify else "onnxslim", log=lambda m: typer.echo(f"  .. {m}", err=True))
+    console = Console(stderr=True)
+    with console.status("loading the checkpoint") as status:
+        def log(message: str) -> None:  # one line per stage, and a spinner while it runs
+            console.print(f"  .. {message}", highlight=False)
+            status.update(message)
+
+        report = export_step_graph(
+            checkpoint, out, height=height, width=width, precision=precision.value, opset=opset,
+            dynamic=dynamic, calibration=calibration,
+            simplifier="none" if no_simplify else "onnxslim", log=log)
     for line in _report_lines(report):
         typer.echo(line)
-    typer.echo("\n".join(contract_lines(describe(out))[:5]))
+    lines = contract_lines(describe(out))
+    typer.echo("\n".join(lines[:lines.index("  metadata")]))  # `evaedge inspect` shows the rest
 
 
 def _report_lines(report) -> list[str]:
     macs = report.macs
     agree = (macs.conv_macs - report.torch_macs) / max(report.torch_macs, 1)
-    simplified = ("not simplified" if report.simplifier == "none" else
+    simplified = ("(not simplified)" if report.simplifier == "none" else
                   f"-> {report.nodes_after} after {report.simplifier} ({report.simplify_s:.2f} s)")
     lines = [f"wrote {report.path} in {report.total_s:.1f} s",
              f"  graph     {report.nodes_before} nodes traced ({report.export_s:.2f} s, opset "
-             f"{report.opset}), {simplified}"]
+             f"{report.opset}) {simplified}"]
     lines += [f"  {p.line()}  [ok <= 1e-4]" for p in report.parity]
     lines.append(f"  MACs      {macs.summary()}; PyTorch count {report.torch_macs:,} ({agree:+.2%})")
     if report.int8 is not None:

@@ -11,7 +11,7 @@ Decompression uses the optional extra `formats` (PyPI `lz4` for the LZ4 frame fo
 for zstd): no numpy decoder exists for them and both libraries are fast C bindings.
 The first EVTS stream is read. Sensor size from `sizeX`/`sizeY` (events outside: error).
 Time: packets are in time order in DV files; a backward step inside or between packets (never
-seen in DV files) is clamped to the running maximum, with its size reported if above 1 s.
+seen in DV files) is clamped to the running maximum; a step back of more than 1 s is an error.
 A file that ends inside a packet keeps the complete packets, with a TruncatedFileWarning.
 """
 
@@ -50,13 +50,16 @@ class Aedat4Reader(ScannedSource):
             buf = f.read(length)
         if len(buf) < length:
             raise EvaedgeError(f"{self.path}: truncated inside the AEDAT 4.0 header")
-        table = _root_table(buf, 0, self.path)
-        code = table.scalar(0, "<i", 0)
+        try:
+            table = _root_table(buf, 0, self.path)
+            code = table.scalar(0, "<i", 0)
+            self.file_data_position = table.scalar(1, "<q", -1)
+            self.description = table.string(2) or ""
+        except struct.error:
+            raise EvaedgeError(f"{self.path}: corrupt AEDAT 4.0 header flatbuffer") from None
         if code not in _COMPRESSION:
             raise EvaedgeError(f"{self.path}: unknown AEDAT 4.0 compression code {code}")
         self.compression = _COMPRESSION[code]
-        self.file_data_position = table.scalar(1, "<q", -1)
-        self.description = table.string(2) or ""
         self._data_start = len(MAGIC) + 4 + length
         self.stream_id, self.declared_size = _events_stream(self.description, self.path)
         self.size_origin = "AEDAT 4.0 description (sizeX, sizeY)"
@@ -92,7 +95,13 @@ class Aedat4Reader(ScannedSource):
 
     def _decode(self, handle, scanning: bool = False) -> Decoded:
         offset, size, t_before = handle
-        payload = self._decompress(read_exact(self.path, offset, size))
+        try:
+            payload = self._decompress(read_exact(self.path, offset, size))
+        except EvaedgeError:
+            raise
+        except Exception as exc:  # lz4 / zstandard raise their own types on corrupt data
+            raise EvaedgeError(f"{self.path}: cannot decompress the {self.compression} packet at "
+                               f"byte {offset} ({exc})") from None
         ev = _event_packet(payload, self.path, offset)
         t = ev["t"].astype(np.int64)
         if t.size:

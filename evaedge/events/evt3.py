@@ -79,14 +79,12 @@ def decode_evt3(words: np.ndarray, state: Evt3State) -> tuple[Decoded, Evt3State
         n_y = np.cumsum((typ == ADDR_Y).view(np.int8), dtype=np.intp)[ev]
     t_w, y_w = times[n_time], ys[n_y]
     ok = _known(t_w, y_w, x0, state)
-    rows = extra = None
     if vec is not None:
-        rows, extra = _expand(x0, vec, mask_v)
-    if rows is not None:
-        t_w, y_w, x0, pol = t_w[rows], y_w[rows], x0[rows], pol[rows]
-        ok = None if ok is None else ok[rows]
-    if extra is not None:
-        x0 += extra
+        spread = _expand(x0, vec, mask_v)
+        if spread is not None:
+            t_w, y_w, pol, x0 = (spread(a) for a in (t_w, y_w, pol, x0))
+            x0[spread.extra_pos] += spread.extra_dx
+            ok = None if ok is None else spread(ok)
     if ok is not None:
         new.dropped += int(np.count_nonzero(~ok))
         t_w, y_w, x0, pol = t_w[ok], y_w[ok], x0[ok], pol[ok]
@@ -126,32 +124,74 @@ def _count(flags: np.ndarray) -> np.ndarray:
     return np.cumsum(flags.view(np.int8), dtype=np.intp)
 
 
-def _expand(x0: np.ndarray, vec: np.ndarray, mask_v: np.ndarray):
-    """Vector words make one event per set bit, in bit order. Returns (source word of each event,
-    or None if every word makes exactly one; x offset of each event from its word's x0, or None),
-    and may move x0 of a one-bit vector to its bit (in place).
+class _Spread:
+    """Places per-word values at their events: a word's first event at `first[word]`, the 2nd,
+    3rd, ... events of vector words at `extra_pos` (copies of word `extra_src`, x moved by
+    `extra_dx`). Scatters instead of np.repeat, which is slow for many small counts."""
 
-    np.repeat is slow for many small counts, so the source word index is a cumulative count of
-    "first event of a word" flags; bit offsets come from a table of set-bit positions."""
-    n_v = _POPCOUNT[mask_v]
-    if (n_v == 1).all():
-        x0[vec] += _BIT_POS[mask_v * 12]
-        return None, None
-    n_ev = np.ones(x0.size, np.intp)
-    n_ev[vec] = n_v
-    first = np.cumsum(n_ev) - n_ev  # index of each word's first event
-    total = int(first[-1] + n_ev[-1])
+    def __init__(self, first, total, words, extra_src, extra_pos, extra_dx):
+        self.first, self.total, self.words = first, total, words
+        self.extra_src, self.extra_pos, self.extra_dx = extra_src, extra_pos, extra_dx
+
+    def __call__(self, values: np.ndarray) -> np.ndarray:
+        out = np.empty(self.total, values.dtype)
+        out[self.first] = values if self.words is None else values[self.words]
+        out[self.extra_pos] = values[self.extra_src]
+        return out
+
+
+class _Gather:
+    """Every event gathers its word's values (`rows`); x moved by `extra_dx` (every event)."""
+
+    def __init__(self, rows, dx):
+        self.rows, self.extra_pos, self.extra_dx = rows, slice(None), dx
+
+    def __call__(self, values: np.ndarray) -> np.ndarray:
+        return values[self.rows]
+
+
+def _gather_rows(vec, mask_v, n_ev, first, total):
+    """(source word of each event, x offset of each event from its word's x0). The source word
+    is a cumulative count of "first event of a word" flags (np.repeat is slow for many small
+    counts); the offsets come from a table of set-bit positions."""
     starts = np.zeros(total + 1, bool)
     starts[first] = True  # a word without events (empty mask) shares the next word's start
-    if (n_v > 0).all():
+    if n_ev.all():
         rows = np.cumsum(starts[:total].view(np.int8), dtype=np.intp) - 1
     else:  # map each event to the last word starting at or before it
         nz = np.flatnonzero(n_ev)
         rows = nz[np.searchsorted(first[nz], np.arange(total), side="right") - 1]
-    mask = np.ones(x0.size, np.intp)  # ADDR_X: one event at bit 0
+    mask = np.ones(n_ev.size, np.intp)  # ADDR_X: one event at bit 0
     mask[vec] = mask_v
     rank = np.arange(total) - first[rows]  # rank of each event within its word
     return rows, _BIT_POS[mask[rows] * 12 + rank]
+
+
+def _expand(x0: np.ndarray, vec: np.ndarray, mask_v: np.ndarray) -> _Spread | None:
+    """Vector words make one event per set bit, in bit order. Moves x0 of each vector word to its
+    first set bit (in place); returns how to spread word values over events (None: one event per
+    word), with the x offsets of the 2nd, 3rd, ... events from a table of set-bit positions."""
+    n_v = _POPCOUNT[mask_v]
+    if (n_v == 1).all():
+        x0[vec] += _BIT_POS[mask_v * 12]
+        return None
+    n_ev = np.ones(x0.size, np.intp)
+    n_ev[vec] = n_v
+    first = np.cumsum(n_ev) - n_ev  # index of each word's first event
+    total = int(first[-1] + n_ev[-1])
+    if total > 2 * x0.size:  # mostly multi-event vectors: gather by source word is cheaper
+        return _Gather(*_gather_rows(vec, mask_v, n_ev, first, total))
+    x0[vec] += _BIT_POS[mask_v * 12]
+    multi = n_v > 1
+    src = vec[multi]
+    more = n_v[multi] - 1  # events after the first
+    extra_src = np.repeat(src, more)
+    k = 1 + np.arange(extra_src.size) - np.repeat(np.cumsum(more) - more, more)
+    m12 = np.repeat(mask_v[multi], more) * 12
+    dx = _BIT_POS[m12 + k] - _BIT_POS[m12]
+    words = None if (n_v > 0).all() else np.flatnonzero(n_ev)  # empty vectors make none
+    return _Spread(first if words is None else first[words], total, words, extra_src,
+                   first[extra_src] + k, dx)
 
 
 def _times(wt: np.ndarray, state: Evt3State, new: Evt3State) -> np.ndarray:

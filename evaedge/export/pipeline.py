@@ -59,14 +59,13 @@ def check_size(height: int, width: int, multiple: int = DEFAULT_SIZE_MULTIPLE) -
 
 def _export_size(model, height, width, log) -> tuple[int, int]:
     """Given sizes must be multiples of 32; the default (training size) is padded up like the runtime."""
-    if height is not None or width is not None:
-        meta = model_meta(model)
-        height, width = int(height or meta["height"]), int(width or meta["width"])
-        check_size(height, width)
-        return height, width
     meta = model_meta(model)
-    m = DEFAULT_SIZE_MULTIPLE
     trained = int(meta["height"]), int(meta["width"])
+    if height is not None or width is not None:
+        size = (height or trained[0], width or trained[1])
+        check_size(*size)
+        return size
+    m = DEFAULT_SIZE_MULTIPLE
     padded = tuple(-(-s // m) * m for s in trained)
     if padded != trained:
         log(f"training size {trained[0]}x{trained[1]} padded to {padded[0]}x{padded[1]} "
@@ -74,17 +73,14 @@ def _export_size(model, height, width, log) -> tuple[int, int]:
     return padded
 
 
-def torch_conv_macs(model, height: int, width: int) -> int:
-    """Conv MACs of one torch step (FlopCounterMode counts 2 FLOPs per MAC, no bias)."""
-    import torch
-    from torch.utils.flop_counter import FlopCounterMode
+def _check_macs(report: "ExportReport", model) -> None:
+    """The graph's count goes into the metadata; it must agree with the PyTorch count."""
+    from ..models import count_macs
 
-    graph = StepGraph(model).eval()
-    counter = FlopCounterMode(display=False)
-    with torch.no_grad(), counter:
-        graph(*graph.example_inputs(height, width))
-    conv_ops = [op for op in counter.get_flop_counts()["Global"] if "convolution" in str(op)]
-    return sum(counter.get_flop_counts()["Global"][op] for op in conv_ops) // 2
+    report.torch_macs = count_macs(model, report.height, report.width)
+    if abs(report.macs.conv_macs - report.torch_macs) > MACS_AGREEMENT * report.torch_macs:
+        raise EvaedgeError(f"{report.path}: MACs counted from the graph ({report.macs.conv_macs:,}) "
+                           f"and by PyTorch ({report.torch_macs:,}) differ by more than 2%")
 
 
 def export_model(model, out_path, *, height: int | None = None, width: int | None = None,
@@ -104,11 +100,12 @@ def export_model(model, out_path, *, height: int | None = None, width: int | Non
     with tempfile.TemporaryDirectory(prefix="evaedge-export-") as work, atomic_output(out_path) as tmp:
         proto = _trace_and_simplify(model, report, dynamic, log)
         report.macs = count_graph_macs(proto, height, width)
-        report.torch_macs = torch_conv_macs(model, height, width)
+        _check_macs(report, model)
+        meta = model_meta(model)
         report.contract = build_contract(
             model, height=height, width=width, dynamic=dynamic, precision="fp32",
             macs_per_step=report.macs.conv_macs, checkpoint_sha256=checkpoint_sha256,
-            extra={"opset": opset})
+            extra={"opset": opset, "training_resolution": f"{meta['height']}x{meta['width']}"})
         write_metadata(proto, report.contract)
         fp32_path = tmp if precision == "fp32" else Path(work) / "fp32.onnx"
         onnx.save(proto, str(fp32_path))

@@ -7,7 +7,9 @@ fp32 graph sees in a real rollout (evolving states), not zero states.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -33,7 +35,7 @@ class Int8Report:
     mean_error_px: float  # mean over the window's bins of the EPE int8 vs fp32
     last_error_px: float  # the same at the window's last bin (its final flow)
     fp32_mean_flow_px: float
-    fp32_ms: float
+    fp32_ms: float  # median step, CPU time of one thread (robust to other load on the machine)
     int8_ms: float
 
     @property
@@ -43,7 +45,7 @@ class Int8Report:
     def line(self) -> str:
         return (f"int8 vs fp32 over a {self.eval_bins}-bin window: EPE mean {self.mean_error_px:.4f} px, "
                 f"last bin {self.last_error_px:.4f} px (fp32 mean |flow| {self.fp32_mean_flow_px:.3f} px); "
-                f"step {self.fp32_ms:.2f} -> {self.int8_ms:.2f} ms ({self.speed_ratio:.2f}x); "
+                f"step {self.fp32_ms:.2f} -> {self.int8_ms:.2f} ms 1-thread CPU ({self.speed_ratio:.2f}x); "
                 f"calibrated on {self.calibration_bins} bins of {self.source}")
 
 
@@ -76,25 +78,41 @@ def quantize_step_graph(fp32_path, out_path, contract: Contract, height: int, wi
     proto = onnx.load(str(quantized))
     write_metadata(proto, int8_contract)
     onnx.save(proto, str(out_path))
-    return _evaluate(fp32, ort_session(out_path), bins[split:], int8_contract, source, split,
-                     height, width)
+    return _evaluate({"fp32": fp32_path, "int8": out_path}, bins[split:], int8_contract, source,
+                     split, height, width)
 
 
 def _quantize(fp32_path, out_path, feeds, op_types, per_channel) -> None:
     from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
 
-    quantize_static(
-        str(fp32_path), str(out_path), _Feeds(feeds), quant_format=QuantFormat.QDQ,
-        activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8, per_channel=per_channel,
-        op_types_to_quantize=list(op_types) if op_types else None,
-        calibrate_method=CalibrationMethod.MinMax)
+    # quant_pre_process is skipped on purpose: its symbolic shape inference fails on H/W graphs and
+    # gained ~7% on fixed ones; silence the root-logger warning that recommends it.
+    with _root_log_level(logging.ERROR):
+        quantize_static(
+            str(fp32_path), str(out_path), _Feeds(feeds), quant_format=QuantFormat.QDQ,
+            activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8, per_channel=per_channel,
+            op_types_to_quantize=list(op_types) if op_types else None,
+            calibrate_method=CalibrationMethod.MinMax)
 
 
-def _evaluate(fp32, int8, bins, contract, source, calibration_bins, height, width) -> Int8Report:
+@contextlib.contextmanager
+def _root_log_level(level: int):
+    root = logging.getLogger()
+    old = root.level
+    root.setLevel(level)
+    try:
+        yield
+    finally:
+        root.setLevel(old)
+
+
+def _evaluate(paths: dict, bins, contract, source, calibration_bins, height, width) -> Int8Report:
+    """Flow error int8 vs fp32 over one window, and the step time ratio (1-thread CPU time)."""
     resets = window_resets(len(bins), contract.bins_per_window)
-    ref, ours = rollout(fp32, bins, resets, contract)[1:], rollout(int8, bins, resets, contract)[1:]
+    ref, ours = (rollout(ort_session(paths[p]), bins, resets, contract)[1:] for p in ("fp32", "int8"))
     epe = np.sqrt(((ours - ref) ** 2).sum(axis=1)).mean(axis=(1, 2))  # per bin
-    times = step_latency_ms({"fp32": fp32, "int8": int8}, contract, height, width)
+    single = {name: ort_session(path, threads=1) for name, path in paths.items()}
+    times = step_latency_ms(single, contract, height, width, clock="cpu")
     return Int8Report(contract, source, calibration_bins, len(bins), float(epe.mean()),
                       float(epe[-1]), float(np.sqrt((ref ** 2).sum(axis=1)).mean()),
                       float(np.median(times["fp32"])), float(np.median(times["int8"])))

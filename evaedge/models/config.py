@@ -6,7 +6,8 @@ from dataclasses import asdict, dataclass, fields
 
 from ..errors import EvaedgeError
 
-LEVELS = (32, 16, 8)  # SMR levels, coarse to fine (feature strides)
+LEVELS = (32, 16, 8)  # the paper's SMR levels, coarse to fine (feature strides)
+STRIDES = (2, 4, 8, 16, 32)  # encoder stage strides
 
 
 @dataclass(frozen=True)
@@ -15,18 +16,24 @@ class ModelConfig:
 
     enc_channels: encoder widths at strides 2, 4, 8, 16, 32 (the last three are the pyramid).
     enc_blocks: residual blocks (two 3×3 convs each) after the strided conv at each stride.
-    hidden: ConvGRU hidden widths at strides 32, 16, 8. head: FlowHead hidden width per level.
-    upsample: "convex" (RAFT-style learned 3×3 convex combination, ×8) or "bilinear".
+    levels: SMR level strides, coarse to fine, halving each time (paper: 32, 16, 8); a finer last
+    level (4) helps when flows are only a few pixels. hidden, head: ConvGRU and FlowHead widths,
+    one per level. upsample: "convex" (RAFT-style learned 3×3 convex combination from the finest
+    level to full resolution) or "bilinear".
     warp: "gather" (fast in onnxruntime) or "grid_sample" (same numbers).
+    corr_radius: 0 is the paper's GRU input; r > 0 adds (2r+1)² local-correlation channels
+    (ref · warped features), an explicit motion cue that makes short CPU training converge.
     """
 
     name: str = "custom"
     enc_channels: tuple[int, int, int, int, int] = (16, 24, 32, 48, 64)
     enc_blocks: tuple[int, int, int, int, int] = (0, 0, 1, 0, 0)
-    hidden: tuple[int, int, int] = (64, 48, 32)
-    head: tuple[int, int, int] = (64, 48, 32)
+    levels: tuple[int, ...] = LEVELS
+    hidden: tuple[int, ...] = (64, 48, 32)
+    head: tuple[int, ...] = (64, 48, 32)
     upsample: str = "convex"
     mask_channels: int = 64
+    corr_radius: int = 0  # > 0: add a local correlation of warped and reference features (r)
     warp: str = "gather"
     bins: int = 11
     tau_us: int = 5000
@@ -39,6 +46,12 @@ class ModelConfig:
             raise EvaedgeError(f"config: upsample must be convex or bilinear, not {self.upsample!r}")
         if self.warp not in ("gather", "grid_sample"):
             raise EvaedgeError(f"config: warp must be gather or grid_sample, not {self.warp!r}")
+        ok = (len(self.levels) >= 2 and all(s in STRIDES for s in self.levels)
+              and all(a == 2 * b for a, b in zip(self.levels, self.levels[1:])))
+        if not ok:
+            raise EvaedgeError(f"config: levels must halve from a stride in {STRIDES}, got {self.levels}")
+        if len(self.hidden) != len(self.levels) or len(self.head) != len(self.levels):
+            raise EvaedgeError("config: hidden and head need one width per level")
         if self.bins < 2:
             raise EvaedgeError(f"config: bins must be >= 2, not {self.bins}")
 
@@ -64,8 +77,11 @@ PRESETS: dict[str, ModelConfig] = {
                         hidden=(96, 96, 128), head=(96, 96, 96), mask_channels=128,
                         bins=21, tau_us=5000, height=480, width=640),
     # Trainable on two CPU cores in well under an hour.
+    # Its finest SMR level is 1/4 (synth flows of a few pixels are sub-pixel at 1/8), and a 3×3
+    # local correlation joins the GRU input (an explicit motion cue for a short CPU training).
     "small": ModelConfig(name="small", enc_channels=(16, 24, 32, 40, 48), enc_blocks=(0, 0, 1, 0, 0),
-                         hidden=(48, 40, 40), head=(32, 32, 32), mask_channels=32,
+                         levels=(32, 16, 8, 4), hidden=(48, 40, 40, 24), head=(32, 32, 32, 24),
+                         mask_channels=32, corr_radius=1,
                          bins=11, tau_us=5000, height=240, width=320),
     # For tests: tiny and fast at 64×96.
     "tiny": ModelConfig(name="tiny", enc_channels=(4, 8, 8, 8, 8), enc_blocks=(0, 0, 0, 0, 0),

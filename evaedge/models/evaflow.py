@@ -1,12 +1,13 @@
 """EVA-Flow: shared encoder + stacked SMR levels (paper eq. 3), run one UVG bin per step.
 
-State (named tensors, carried from bin to bin within a window):
+State (named tensors, carried from bin to bin within a window), for levels (32, 16, 8):
   ref32, ref16, ref8  reference features of the window's first bin (bin 0), per level
   h32, h16, h8        ConvGRU hidden state per level
-  flow32              F(t0 -> t_j) at 1/32 resolution (in 1/32-pixel units): the next bin's prior
-Reset (DESIGN.md contract): the flow is always computed from the incoming state; with reset = 1 the
-outgoing state starts a new window at this bin (refs := this bin's features, hidden, flow := 0).
-That is arithmetic blending, so one traced graph serves both cases.
+  flow32              F(t0 -> t_j) at the coarsest level (in its pixel units): the next bin's prior
+(a config with levels (32, 16, 8, 4) adds ref4 and h4). Reset (DESIGN.md contract): the flow is
+always computed from the incoming state; with reset = 1 the outgoing state starts a new window at
+this bin (refs := this bin's features, hidden, flow := 0). That is arithmetic blending, so one
+traced graph serves both cases.
 """
 
 from __future__ import annotations
@@ -15,26 +16,39 @@ import torch
 from torch import nn
 
 from ..errors import EvaedgeError
-from .config import LEVELS, ModelConfig
-from .layers import BilinearUpsampler, ConvexUpsampler, ConvGRU, Encoder, FlowHead, upsample2
+from .config import LEVELS, STRIDES, ModelConfig
+from .layers import (BilinearUpsampler, ConvexUpsampler, ConvGRU, Encoder, FlowHead,
+                     local_correlation, upsample2)
 from .warp import Warp
 
-STATE_NAMES = ("ref32", "ref16", "ref8", "h32", "h16", "h8", "flow32")
-STATE_STRIDES = {"ref32": 32, "ref16": 16, "ref8": 8, "h32": 32, "h16": 16, "h8": 8, "flow32": 32}
+
+def state_names(levels=LEVELS) -> tuple[str, ...]:
+    """("ref32", "ref16", "ref8", "h32", "h16", "h8", "flow32") for the paper's levels."""
+    return (tuple(f"ref{s}" for s in levels) + tuple(f"h{s}" for s in levels)
+            + (f"flow{levels[0]}",))
+
+
+STATE_NAMES = state_names()
 
 
 class SMRLevel(nn.Module):
     """One level: warp bin features by the prior flow, ConvGRU, FlowHead residual (eq. 3)."""
 
-    def __init__(self, feat: int, hidden: int, head: int, coarser_hidden: int, warp: str):
+    def __init__(self, feat: int, hidden: int, head: int, coarser_hidden: int, warp: str,
+                 corr_radius: int = 0):
         super().__init__()
         self.warp = Warp(warp)
-        self.gru = ConvGRU(hidden, 2 * feat + 2 + coarser_hidden)
+        self.corr_radius = corr_radius
+        corr = (2 * corr_radius + 1) ** 2 if corr_radius else 0
+        self.gru = ConvGRU(hidden, 2 * feat + 2 + coarser_hidden + corr)
         self.head = FlowHead(hidden, head)
 
     def forward(self, feat, ref, flow, h, h_coarser=None):
         """feat, ref [B,C,h,w]; prior flow [B,2,h,w] in this level's pixels -> (flow, hidden)."""
-        parts = [self.warp(feat, flow), ref, flow]
+        warped = self.warp(feat, flow)
+        parts = [warped, ref, flow]
+        if self.corr_radius:
+            parts.append(local_correlation(ref, warped, self.corr_radius))
         if h_coarser is not None:
             parts.append(h_coarser)
         h = self.gru(h, torch.cat(parts, dim=1))
@@ -48,55 +62,71 @@ class EvaFlow(nn.Module):
         super().__init__()
         self.config = config
         self.meta: dict = {}
-        c = config.enc_channels
-        feats = {32: c[4], 16: c[3], 8: c[2]}
-        hidden = dict(zip(LEVELS, config.hidden))
-        head = dict(zip(LEVELS, config.head))
+        levels = config.levels
+        feats = [config.enc_channels[STRIDES.index(s)] for s in levels]
         self.encoder = Encoder(config.enc_channels, config.enc_blocks)
-        self.levels = nn.ModuleList()
-        for i, s in enumerate(LEVELS):
-            coarser = hidden[LEVELS[i - 1]] if i else 0
-            self.levels.append(SMRLevel(feats[s], hidden[s], head[s], coarser, config.warp))
+        self.levels = nn.ModuleList(
+            SMRLevel(feats[i], config.hidden[i], config.head[i], config.hidden[i - 1] if i else 0,
+                     config.warp, config.corr_radius) for i in range(len(levels)))
+        finest = levels[-1]
         if config.upsample == "convex":
-            self.upsample = ConvexUpsampler(hidden[8], config.mask_channels)
+            self.upsample = ConvexUpsampler(config.hidden[-1], config.mask_channels, finest)
         else:
-            self.upsample = BilinearUpsampler()
-        self._channels = {"ref32": feats[32], "ref16": feats[16], "ref8": feats[8],
-                          "h32": hidden[32], "h16": hidden[16], "h8": hidden[8], "flow32": 2}
+            self.upsample = BilinearUpsampler(finest)
+        self.state_names = state_names(levels)
+        self._init_weights()
+        self._shape = {**{f"ref{s}": (c, s) for s, c in zip(levels, feats)},
+                       **{f"h{s}": (c, s) for s, c in zip(levels, config.hidden)},
+                       f"flow{levels[0]}": (2, levels[0])}
+
+    def _init_weights(self):
+        """He init (keeps feature scale through the bias-only, norm-free encoder), zero bias; the
+        FlowHeads' last conv starts at zero so training starts from zero flow instead of from
+        large random flows whose first gradients silence the encoder."""
+        for m in self.modules():
+            if isinstance(m, nn.Conv2d):
+                nn.init.kaiming_normal_(m.weight, a=0.1, mode="fan_in", nonlinearity="leaky_relu")
+                nn.init.zeros_(m.bias)
+        for level in self.levels:
+            nn.init.zeros_(level.head.conv2.weight)
 
     # --- state -----------------------------------------------------------------------------
     def state_spec(self) -> list[tuple[str, str]]:
         """[(name, "1,C,H/s,W/s")] in state order."""
-        return [(n, f"1,{self._channels[n]},H/{STATE_STRIDES[n]},W/{STATE_STRIDES[n]}")
-                for n in STATE_NAMES]
+        return [(n, f"1,{self._shape[n][0]},H/{self._shape[n][1]},W/{self._shape[n][1]}")
+                for n in self.state_names]
 
     def initial_state(self, batch: int, height: int, width: int, device=None,
                       dtype=torch.float32) -> list[torch.Tensor]:
         """Zero state for a batch at input size height × width."""
         _check_size(height, width)
         device = device or next(self.parameters()).device
-        return [torch.zeros(batch, self._channels[n], height // STATE_STRIDES[n],
-                            width // STATE_STRIDES[n], device=device, dtype=dtype)
-                for n in STATE_NAMES]
+        return [torch.zeros(batch, c, height // s, width // s, device=device, dtype=dtype)
+                for c, s in (self._shape[n] for n in self.state_names)]
 
     # --- the per-bin step ------------------------------------------------------------------
     def step(self, bin: torch.Tensor, state: list[torch.Tensor], reset: torch.Tensor):
         """One UVG bin [B,1,H,W] -> flow F(t0 -> t_j) [B,2,H,W] (pixels) and the outgoing state."""
         if not (torch.jit.is_tracing() or torch.onnx.is_in_onnx_export()):
             _check_size(bin.shape[-2], bin.shape[-1])
-        feats = self.encoder(bin)
-        refs, hiddens, flow32 = state[0:3], state[3:6], state[6]
-        flow, new_hiddens, new_flow32 = self._smr(feats, refs, hiddens, flow32)
+        feats = self._pyramid(self.encoder(bin))
+        n = len(feats)
+        refs, hiddens, coarse_flow = state[:n], state[n:2 * n], state[2 * n]
+        flow, new_hiddens, new_coarse_flow = self._smr(feats, refs, hiddens, coarse_flow)
         r = reset.reshape(-1, 1, 1, 1).to(bin.dtype)
         keep = 1.0 - r
         out = [r * f + keep * ref for f, ref in zip(feats, refs)]
         out += [keep * h for h in new_hiddens]
-        out.append(keep * new_flow32)
+        out.append(keep * new_coarse_flow)
         return flow, out
 
-    def _smr(self, feats, refs, hiddens, flow32):
-        """Coarse-to-fine SMR over the pyramid -> (full-res flow, hiddens, flow at 1/32)."""
-        flow, h_coarser, new_hiddens, flow_coarsest = flow32, None, [], None
+    def _pyramid(self, stage_feats):
+        """Encoder stage outputs -> the SMR levels' features, coarse first."""
+        return [stage_feats[STRIDES.index(s)] for s in self.config.levels]
+
+    def _smr(self, feats, refs, hiddens, coarse_flow):
+        """Coarse-to-fine SMR -> (full-res flow, hiddens, flow at the coarsest level)."""
+        flow, h_coarser, new_hiddens, flow_coarsest = coarse_flow, None, [], None
         for i, level in enumerate(self.levels):
             if i:
                 flow = 2.0 * upsample2(flow)
@@ -110,19 +140,22 @@ class EvaFlow(nn.Module):
 
     # --- a whole window (training) -----------------------------------------------------------
     def forward(self, bins: torch.Tensor) -> torch.Tensor:
-        """bins [B,N,H,W] -> flows [B,N,2,H,W], flows[:,0] = 0; the encoder runs on all bins at once.
+        """bins [B,N,H,W] -> flows [B,N,2,H,W], flows[:,0] = 0; one encoder call for all bins.
 
         Same numbers as step() with reset=1 on bin 0 (from any state) and 0 after it.
         """
         b, n, height, width = bins.shape
         _check_size(height, width)
-        pyramid = [f.reshape(b, n, *f.shape[1:]) for f in self.encoder(bins.reshape(b * n, 1, height, width))]
+        feats = self._pyramid(self.encoder(bins.reshape(b * n, 1, height, width)))
+        pyramid = [f.reshape(b, n, *f.shape[1:]) for f in feats]
         refs = [f[:, 0] for f in pyramid]
         state = self.initial_state(b, height, width, bins.device, bins.dtype)
-        hiddens, flow32 = state[3:6], state[6]
+        k = len(pyramid)
+        hiddens, coarse_flow = state[k:2 * k], state[2 * k]
         flows = [bins.new_zeros(b, 2, height, width)]
         for j in range(1, n):
-            flow, hiddens, flow32 = self._smr([f[:, j] for f in pyramid], refs, hiddens, flow32)
+            flow, hiddens, coarse_flow = self._smr([f[:, j] for f in pyramid], refs, hiddens,
+                                                   coarse_flow)
             flows.append(flow)
         return torch.stack(flows, dim=1)
 

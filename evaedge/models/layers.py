@@ -11,8 +11,19 @@ def conv3x3(cin: int, cout: int, stride: int = 1) -> nn.Conv2d:
     return nn.Conv2d(cin, cout, 3, stride=stride, padding=1)
 
 
+def act(x: torch.Tensor) -> torch.Tensor:
+    """Leaky ReLU: with sparse event input and no normalisation, plain ReLU units die early in
+    training (measured: the whole 1/8–1/32 encoder output went to zero) and never recover."""
+    return F.leaky_relu(x, 0.1)
+
+
+class Act(nn.Module):
+    def forward(self, x):
+        return act(x)
+
+
 class ResBlock(nn.Module):
-    """x + conv(relu(conv(x))), then ReLU. No normalisation: batch/time independent, folds in ONNX."""
+    """x + conv(act(conv(x))), then act. No normalisation: batch/time independent, folds in ONNX."""
 
     def __init__(self, channels: int):
         super().__init__()
@@ -20,17 +31,17 @@ class ResBlock(nn.Module):
         self.conv2 = conv3x3(channels, channels)
 
     def forward(self, x):
-        return F.relu(x + self.conv2(F.relu(self.conv1(x))))
+        return act(x + self.conv2(act(self.conv1(x))))
 
 
 class Encoder(nn.Module):
-    """One UVG bin [B,1,H,W] -> pyramid (f32 [B,C5,H/32,W/32], f16, f8), coarse first."""
+    """One UVG bin [B,1,H,W] -> features at strides 2, 4, 8, 16, 32 ([B,C_k,H/s,W/s])."""
 
     def __init__(self, channels, blocks):
         super().__init__()
         stages, cin = [], 1
         for cout, nblocks in zip(channels, blocks):
-            layers = [conv3x3(cin, cout, stride=2), nn.ReLU()]
+            layers = [conv3x3(cin, cout, stride=2), Act()]
             layers += [ResBlock(cout) for _ in range(nblocks)]
             stages.append(nn.Sequential(*layers))
             cin = cout
@@ -41,7 +52,7 @@ class Encoder(nn.Module):
         for stage in self.stages:
             x = stage(x)
             feats.append(x)
-        return feats[4], feats[3], feats[2]
+        return feats
 
 
 class ConvGRU(nn.Module):
@@ -69,7 +80,19 @@ class FlowHead(nn.Module):
         self.conv2 = conv3x3(mid, 2)
 
     def forward(self, h):
-        return self.conv2(F.relu(self.conv1(h)))
+        return self.conv2(act(self.conv1(h)))
+
+
+def local_correlation(ref: torch.Tensor, feat: torch.Tensor, radius: int) -> torch.Tensor:
+    """[B,C,h,w] ×2 -> [B,(2r+1)²,h,w]: mean over channels of ref(x)·feat(x+d), |d| <= r.
+
+    A cheap explicit motion cue (padded slices, products, means: plain ONNX ops). Elementwise
+    work, not convolution MACs."""
+    h, w = ref.shape[-2:]
+    padded = F.pad(feat, (radius, radius, radius, radius))
+    size = 2 * radius + 1
+    return torch.cat([(ref * padded[:, :, dy:dy + h, dx:dx + w]).mean(dim=1, keepdim=True)
+                      for dy in range(size) for dx in range(size)], dim=1)
 
 
 def upsample2(x: torch.Tensor) -> torch.Tensor:
@@ -78,14 +101,13 @@ def upsample2(x: torch.Tensor) -> torch.Tensor:
 
 
 class ConvexUpsampler(nn.Module):
-    """Flow at 1/8 [B,2,h,w] -> full resolution [B,2,8h,8w] by a learned convex combination of
+    """Flow at 1/f [B,2,h,w] -> full resolution [B,2,fh,fw] by a learned convex combination of
     each coarse pixel's 3×3 neighbourhood (RAFT). The neighbourhood is nine padded slices and the
     result a PixelShuffle (DepthToSpace), all plain ONNX ops (no Im2Col)."""
 
-    factor = 8
-
-    def __init__(self, hidden: int, mid: int):
+    def __init__(self, hidden: int, mid: int, factor: int = 8):
         super().__init__()
+        self.factor = factor
         self.conv1 = conv3x3(hidden, mid)
         self.conv2 = nn.Conv2d(mid, 9 * self.factor ** 2, 1)
 
@@ -93,7 +115,7 @@ class ConvexUpsampler(nn.Module):
         b, _, hh, ww = flow.shape
         r2 = self.factor ** 2
         # 0.25 scales the mask logits as RAFT does, which keeps early training stable
-        mask = 0.25 * self.conv2(F.relu(self.conv1(h)))
+        mask = 0.25 * self.conv2(act(self.conv1(h)))
         mask = mask.view(b, 9, r2, hh, ww)
         if torch.onnx.is_in_onnx_export():  # onnxruntime's Softmax off the last axis is ~8x slower
             mask = torch.exp(mask - mask.amax(dim=1, keepdim=True))
@@ -110,9 +132,11 @@ class ConvexUpsampler(nn.Module):
 
 
 class BilinearUpsampler(nn.Module):
-    """Flow at 1/8 -> full resolution, bilinear ×8 (values scaled by 8)."""
+    """Flow at 1/f -> full resolution, bilinear ×f (values scaled by f)."""
 
-    factor = 8
+    def __init__(self, factor: int = 8):
+        super().__init__()
+        self.factor = factor
 
     def forward(self, flow, h):
         return self.factor * F.interpolate(flow, scale_factor=float(self.factor), mode="bilinear",

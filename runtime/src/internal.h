@@ -70,13 +70,14 @@ typedef struct ee_uvg {
   int64_t t0_us, tau_us;
   int32_t height, width;
   int normalize;       /* evaedge_normalize */
-  int32_t *acc;        /* [H*W][2]: A of bin j in slot j&1, of bin j+1 in the other (interleaved,
-                          so an event touches one 8-byte word; int32 keeps 640x480 in L2) */
-  double *spill;       /* [H*W][2]: where a slot's int32 sums go before they could overflow */
+  int16_t *acc;        /* [H*W][2]: A of bin j in slot j&1, of bin j+1 in the other (interleaved,
+                          so an event touches one 4-byte word; int16 keeps 640x480 in L2) */
+  double *wide;        /* [H*W][2]: the sums that left int16 (exact: integers below 2^53) */
+  uint8_t *listed;     /* [H*W]: bit s set when the pixel is on list[s] */
+  uint32_t *list[2];   /* the pixels with a side-buffer sum, per slot */
+  size_t list_len[2];
+  int dirty;           /* acc may hold non-zeros (a restart must clear it) */
   float *nonzero;      /* [H*W]: the emitted bin's non-zero values, row-major (normalisation) */
-  int64_t count[2];    /* events added to each slot since it was cleared or spilled */
-  int64_t limit;       /* events a slot takes before a spill: INT32_MAX / tau */
-  int spilled[2];
   int64_t next;        /* j: index of the next bin to emit */
   int64_t t_next_us;   /* t_j = t0 + j*tau */
   int64_t last_t_us;   /* latest event time seen (valid when have_last) */

@@ -2,29 +2,27 @@
  *
  * An event at t with j = floor((t - t0)/tau), r = t - t0 - j*tau adds s*(tau - r) to bin j and
  * s*r to bin j+1 (s = -1/+1). These are integers, so the sums are exact and do not depend on the
- * order of the events; a bin's value is (float)(A / tau) with A as a double. Here A is summed in
- * int32 (half the memory of Python's float64, so a 640x480 pair of bins stays in L2) and moved
- * into a double spill buffer before INT32_MAX/tau events could overflow it: the same exact A.
- * Normalisation: over the non-zero pixels in row-major order, mean and population variance with
- * plain left-to-right double sums, as evaedge.uvg.normalize_bin.
+ * order of the events; a bin's value is (float)(A / tau) with A as a double.
  * Only bins j (the next to emit) and j+1 are open at any time: an event with t >= t_j + tau closes
  * bin j first, so two interleaved accumulators suffice and the hot loop divides nothing.
+ * Memory is what limits the event loop (events hit random pixels), so A lives in int16 pairs
+ * (4 bytes a pixel: a 640x480 pair of bins stays in L2); a sum that would leave int16 goes whole
+ * into a double side buffer and the pixel onto a short list, and emitting adds the two back:
+ * the same exact A as Python's float64 sums, whatever tau (beyond 32767 us every event takes the
+ * side path: exact, slower).
+ * Normalisation: over the non-zero pixels in row-major order, mean and population variance with
+ * plain left-to-right double sums, as evaedge.uvg.normalize_bin.
  */
 #define _DEFAULT_SOURCE /* posix_memalign, madvise */
 #include <math.h>
-#include <sys/mman.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/mman.h>
 
 #include "internal.h"
 
 #define MAX_TAU_US (INT64_C(1) << 30) /* one term s*(tau - r) must fit an int32 */
-#ifndef PREFETCH
-#define PREFETCH 24 /* events ahead: covers an L3 round trip at ~150 Mev/s */
-#endif
-#ifndef PREFETCH_LOCALITY
-#define PREFETCH_LOCALITY 1
-#endif
+#define PREFETCH 24                    /* events ahead: covers a cache miss at ~150 Mev/s */
 
 static size_t pixels(const ee_uvg *u) { return (size_t)u->height * (size_t)u->width; }
 
@@ -52,51 +50,76 @@ evaedge_status ee_uvg_init(ee_uvg *u, int64_t t0_us, int64_t tau_us, int32_t h, 
     return ee_fail(EVAEDGE_ERR_ARGUMENT, "bad sensor size %dx%d (WxH)", w, h);
   if (normalize != EVAEDGE_NORMALIZE_BIN && normalize != EVAEDGE_NORMALIZE_NONE)
     return ee_fail(EVAEDGE_ERR_ARGUMENT, "unknown normalize mode %d", normalize);
-  u->acc = alloc_zeroed(2 * (size_t)h * (size_t)w * sizeof *u->acc);
-  u->spill = calloc(2 * (size_t)h * (size_t)w, sizeof *u->spill); /* untouched pages cost nothing */
-  u->nonzero = malloc(((size_t)h * (size_t)w + 1) * sizeof *u->nonzero);
-  if (!u->acc || !u->spill || !u->nonzero) {
+  u->height = h, u->width = w;
+  const size_t n = pixels(u);
+  u->acc = alloc_zeroed(2 * n * sizeof *u->acc);
+  u->wide = calloc(2 * n, sizeof *u->wide); /* pages nobody touches cost nothing */
+  u->listed = calloc(n, 1);
+  u->list[0] = malloc(n * sizeof *u->list[0]);
+  u->list[1] = malloc(n * sizeof *u->list[1]);
+  u->nonzero = malloc((n + 1) * sizeof *u->nonzero);
+  if (!u->acc || !u->wide || !u->listed || !u->list[0] || !u->list[1] || !u->nonzero) {
     ee_uvg_free(u);
     return ee_fail(EVAEDGE_ERR_MEMORY, "out of memory for a %dx%d UVG builder", w, h);
   }
   u->tau_us = tau_us;
-  u->limit = INT32_MAX / tau_us;
-  u->height = h;
-  u->width = w;
   u->normalize = normalize;
+  u->dirty = 1;
   ee_uvg_restart(u, t0_us);
   return EVAEDGE_OK;
 }
 
 void ee_uvg_free(ee_uvg *u) {
-  free(u->acc);
-  free(u->spill);
-  free(u->nonzero);
-  u->acc = NULL;
-  u->spill = NULL;
-  u->nonzero = NULL;
+  free(u->acc), free(u->wide), free(u->listed), free(u->list[0]), free(u->list[1]), free(u->nonzero);
+  u->acc = NULL, u->wide = NULL, u->listed = NULL, u->list[0] = u->list[1] = NULL, u->nonzero = NULL;
+}
+
+/* Slot `slot`'s side-buffer pixels back to zero (after emitting them or to start over). */
+static void clear_list(ee_uvg *u, size_t slot) {
+  for (size_t k = 0; k < u->list_len[slot]; k++) {
+    const uint32_t p = u->list[slot][k];
+    u->wide[2 * (size_t)p + slot] = 0.0;
+    u->listed[p] &= (uint8_t)~(1u << slot);
+  }
+  u->list_len[slot] = 0;
 }
 
 void ee_uvg_restart(ee_uvg *u, int64_t t0_us) {
-  if (u->count[0] || u->count[1]) memset(u->acc, 0, 2 * pixels(u) * sizeof *u->acc);
-  if (u->spilled[0] || u->spilled[1]) memset(u->spill, 0, 2 * pixels(u) * sizeof *u->spill);
-  u->count[0] = u->count[1] = 0;
-  u->spilled[0] = u->spilled[1] = 0;
+  if (u->dirty) memset(u->acc, 0, 2 * pixels(u) * sizeof *u->acc);
+  clear_list(u, 0);
+  clear_list(u, 1);
+  u->dirty = 0;
   u->t0_us = t0_us;
   u->t_next_us = t0_us;
   u->next = 0;
   u->have_last = 0;
 }
 
-/* Move both slots' int32 sums into the double spill buffer (exact: integers below 2^53). */
-static void spill(ee_uvg *u) {
-  const size_t n = 2 * pixels(u);
-  for (size_t k = 0; k < n; k++) {
-    u->spill[k] += (double)u->acc[k];
-    u->acc[k] = 0;
+/* A sum that left int16: it goes into the side buffer, the pixel onto the slot's list. */
+static void add_wide(ee_uvg *u, size_t p, size_t slot, int32_t v) {
+  u->wide[2 * p + slot] += (double)v;
+  if (!(u->listed[p] & (1u << slot))) {
+    u->listed[p] |= (uint8_t)(1u << slot);
+    u->list[slot][u->list_len[slot]++] = (uint32_t)p;
   }
-  u->spilled[0] = u->spilled[1] = 1;
-  u->count[0] = u->count[1] = 0;
+}
+
+/* Adds v0 to slot s and v1 to the other at pixel p (v0, v1 already include the old values). */
+static void store_wide(ee_uvg *u, size_t p, size_t s, int32_t v0, int32_t v1) {
+  int16_t *a = u->acc + 2 * p;
+  if ((uint32_t)(v0 + 32768) > 65535u) add_wide(u, p, s, v0), v0 = 0;
+  if ((uint32_t)(v1 + 32768) > 65535u) add_wide(u, p, s ^ 1, v1), v1 = 0;
+  a[s] = (int16_t)v0;
+  a[s ^ 1] = (int16_t)v1;
+}
+
+/* The usual case's arithmetic, for an event whose sums leave int16. */
+static void add_wide_event(ee_uvg *u, uint32_t x, uint32_t y, uint8_t p, int64_t r) {
+  const size_t px = (size_t)y * u->width + x, s = (size_t)(u->next & 1);
+  const int32_t sign = p ? 1 : -1, ri = (int32_t)r;
+  int16_t *a = u->acc + 2 * px;
+  store_wide(u, px, s, a[s] + sign * ((int32_t)u->tau_us - ri), a[s ^ 1] + sign * ri);
+  u->dirty = 1;
 }
 
 /* An event before the next bin's centre: bin 0 takes (t0 - tau, t0); after bin 0 was emitted such
@@ -114,101 +137,125 @@ static int add_early(ee_uvg *u, uint32_t x, uint32_t y, uint8_t p, int64_t t, in
     *status = ee_fail(EVAEDGE_ERR_EVENTS, "event at (%u, %u) outside the %dx%d sensor", x, y, u->width, u->height);
     return 0;
   }
-  if (u->count[0] >= u->limit || u->count[1] >= u->limit) spill(u);
-  const int32_t s = p ? 1 : -1;
-  u->acc[2 * ((size_t)y * u->width + x) + (size_t)(u->next & 1)] += s * (int32_t)(r + u->tau_us);
-  u->count[0]++, u->count[1]++;
+  const size_t px = (size_t)y * u->width + x, s = (size_t)(u->next & 1);
+  int16_t *a = u->acc + 2 * px;
+  store_wide(u, px, s, a[s] + (p ? 1 : -1) * (int32_t)(r + u->tau_us), a[s ^ 1]);
+  u->dirty = 1;
   return 1;
 }
 
-/* The usual case, t_j <= t < t_j + tau, over ev[i..end) until an event that is not. `check` (a
+/* s for each polarity byte: 0 is OFF (-1), anything else ON (+1), as evaedge.uvg (p > 0). */
+#define ONES4 1, 1, 1, 1
+#define ONES16 ONES4, ONES4, ONES4, ONES4
+static const int32_t SIGN[] = {-1, 1, 1, 1, ONES4, ONES4, ONES4, ONES16, ONES16, ONES16, ONES16, ONES16,
+                                  ONES16, ONES16, ONES16, ONES16, ONES16, ONES16, ONES16, ONES16, ONES16,
+                                  ONES16};
+_Static_assert(sizeof SIGN == 256 * sizeof SIGN[0], "one sign per polarity byte");
+
+/* The event arrays, offset so that the hot loop counts a negative index up to zero: one register
+ * fewer than comparing with an end (the loop needs every one it can get). */
+typedef struct run_arrays {
+  const uint16_t *x, *y;
+  const int64_t *t;
+  const uint8_t *p;
+} run_arrays;
+
+/* Event k of a run; 0 when it is not the usual case (or its sums leave int16). */
+static inline __attribute__((always_inline)) int add_one(
+    int16_t *acc, run_arrays e, ptrdiff_t k, uint64_t W, uint64_t H, uint64_t tau, uint64_t tj,
+    uint64_t *prev, uint64_t max_gap, const int check, const int slot) {
+  const int64_t t = e.t[k];
+  const uint64_t r = (uint64_t)t - tj; /* wraps below t_j: one unsigned test for both ends */
+  if (check && (uint64_t)t - *prev > max_gap) return 0; /* backwards wraps too */
+  const uint64_t x = e.x[k], y = e.y[k]; /* 64-bit throughout: W serves the test and the index */
+  if ((r >= tau) | ((int64_t)((x - W) & (y - H)) >= 0)) return 0; /* both negative: inside */
+  /* s*(tau - r) to bin j, s*r to bin j+1; s from a table: polarity is random, no branch */
+  const int32_t s = SIGN[e.p[k]], ri = (int32_t)r;
+  int16_t *a = acc + 2 * (y * W + x);
+  const int32_t v0 = a[slot] + s * ((int32_t)tau - ri), v1 = a[slot ^ 1] + s * ri;
+  if (((uint32_t)(v0 + 32768) | (uint32_t)(v1 + 32768)) > 65535u) return 0; /* leaves int16 */
+  a[slot] = (int16_t)v0;
+  a[slot ^ 1] = (int16_t)v1;
+  if (check) *prev = (uint64_t)t;
+  return 1;
+}
+
+static run_arrays arrays_at(const evaedge_events *ev, size_t end) {
+  return (run_arrays){ev->x + end, ev->y + end, ev->t_us + end, ev->p + end};
+}
+
+/* The usual case, t_j <= t < t_j + tau, over ev[i..] until an event that is not. `check` (a
  * constant at each call site) adds the stream's jump test; there gap->prev_t_us is set (the first
- * event of a segment is its own predecessor) and times do not decrease, so the latest time is the
- * last one. `slot` (constant too) is bin j's slot, j & 1. Few live values, so that the loop stays
- * in registers; add_events handles whatever stops it. */
+ * event of a segment is its own predecessor). `slot` (constant too) is bin j's slot, j & 1. Few
+ * live values and no calls, so that the loop stays in registers; add_events handles whatever
+ * stops it. The pixels are random: each event asks for the cache line of the one PREFETCH ahead. */
 static inline __attribute__((always_inline)) size_t add_run(
-    ee_uvg *u, const evaedge_events *ev, size_t i, size_t end, int64_t *last_t_us, ee_gap_check *gap,
+    ee_uvg *u, const evaedge_events *ev, size_t i, int64_t *last_t_us, ee_gap_check *gap,
     const int check, const int slot) {
-  const uint16_t *X = ev->x, *Y = ev->y;
-  const int64_t *T = ev->t_us;
-  const uint8_t *P = ev->p;
-  const uint32_t W = (uint32_t)u->width, H = (uint32_t)u->height;
+  const size_t n = ev->count, ahead = n > PREFETCH ? n - PREFETCH : 0;
+  const uint64_t W = (uint64_t)u->width, H = (uint64_t)u->height;
   const uint64_t tau = (uint64_t)u->tau_us, tj = (uint64_t)u->t_next_us;
-  int32_t *acc = u->acc;
-  int64_t last = *last_t_us;
+  int16_t *acc = u->acc;
   uint64_t prev = check ? (uint64_t)gap->prev_t_us : 0;
   const uint64_t max_gap = check ? (uint64_t)gap->max_gap_us : 0;
   const size_t start = i;
-  for (; i < end; i++) {
-    if (i + PREFETCH < end) /* random pixels: ask for the cache line PREFETCH events ahead; a */
-      __builtin_prefetch(acc + 2 * ((size_t)Y[i + PREFETCH] * W + X[i + PREFETCH]), 1, PREFETCH_LOCALITY); /* hint */
-    const int64_t t = T[i];
-    const uint64_t r = (uint64_t)t - tj; /* wraps below t_j: one unsigned test for both ends */
-    if (check && (uint64_t)t - prev > max_gap) break; /* backwards wraps too */
-    const uint32_t x = X[i], y = Y[i];
-    if ((r >= tau) | (x >= W) | (y >= H)) break;
-    /* s*(tau - r) to bin j, s*r to bin j+1, negated with a mask: polarity is random, no branch */
-    const int32_t neg = -(int32_t)(P[i] == 0), ri = (int32_t)r;
-    int32_t *a = acc + 2 * ((size_t)y * W + x);
-    a[slot] += (((int32_t)tau - ri) ^ neg) - neg;
-    a[slot ^ 1] += (ri ^ neg) - neg;
-    if (check) prev = (uint64_t)t;
-    else last = t > last ? t : last;
+  if (i < ahead) {
+    const run_arrays e = arrays_at(ev, ahead);
+    ptrdiff_t k = (ptrdiff_t)i - (ptrdiff_t)ahead;
+    for (; k < 0; k++) {
+      __builtin_prefetch(acc + 2 * (e.y[k + PREFETCH] * W + e.x[k + PREFETCH]), 1, 1);
+      if (!add_one(acc, e, k, W, H, tau, tj, &prev, max_gap, check, slot)) break;
+    }
+    i = (size_t)((ptrdiff_t)ahead + k);
+    if (k < 0) goto done;
   }
-  u->count[0] += (int64_t)(i - start);
-  u->count[1] += (int64_t)(i - start);
-  if (check && i > start) {
-    gap->prev_t_us = (int64_t)prev;
-    last = (int64_t)prev > last ? (int64_t)prev : last;
+  {
+    const run_arrays e = arrays_at(ev, n);
+    ptrdiff_t k = (ptrdiff_t)i - (ptrdiff_t)n;
+    for (; k < 0; k++)
+      if (!add_one(acc, e, k, W, H, tau, tj, &prev, max_gap, check, slot)) break;
+    i = (size_t)((ptrdiff_t)n + k);
   }
-  *last_t_us = last;
+done:
+  if (i > start) { /* times do not decrease: the run's last event is its latest */
+    u->dirty = 1;
+    *last_t_us = ev->t_us[i - 1] > *last_t_us ? ev->t_us[i - 1] : *last_t_us;
+    if (check) gap->prev_t_us = (int64_t)prev;
+  }
   return i;
 }
 
 /* One out-of-line copy per (check, slot), so that each loop gets the registers to itself. */
 #define RUN_VARIANT(name, check, slot)                                                              \
   static __attribute__((noinline)) size_t name(ee_uvg *u, const evaedge_events *ev, size_t i,     \
-                                               size_t end, int64_t *last, ee_gap_check *gap) {    \
-    return add_run(u, ev, i, end, last, gap, check, slot);                                        \
+                                               int64_t *last, ee_gap_check *gap) {                 \
+    return add_run(u, ev, i, last, gap, check, slot);                                             \
   }
 RUN_VARIANT(run_plain0, 0, 0)
 RUN_VARIANT(run_plain1, 0, 1)
 RUN_VARIANT(run_checked0, 1, 0)
 RUN_VARIANT(run_checked1, 1, 1)
 
-static size_t run(ee_uvg *u, const evaedge_events *ev, size_t i, size_t end, int64_t *last, ee_gap_check *gap) {
-  if (gap) return (u->next & 1) ? run_checked1(u, ev, i, end, last, gap) : run_checked0(u, ev, i, end, last, gap);
-  return (u->next & 1) ? run_plain1(u, ev, i, end, last, gap) : run_plain0(u, ev, i, end, last, gap);
+static size_t run(ee_uvg *u, const evaedge_events *ev, size_t i, int64_t *last, ee_gap_check *gap) {
+  if (gap) return (u->next & 1) ? run_checked1(u, ev, i, last, gap) : run_checked0(u, ev, i, last, gap);
+  return (u->next & 1) ? run_plain1(u, ev, i, last, gap) : run_plain0(u, ev, i, last, gap);
 }
 
-/* How far the next run may go before a slot could overflow. */
-static size_t run_end(const ee_uvg *u, size_t i, size_t n) {
-  int64_t used = u->count[0] > u->count[1] ? u->count[0] : u->count[1];
-  size_t room = (size_t)(u->limit - used);
-  return n - i > room ? i + room : n;
-}
-
-/* Runs of the usual case, with the rare ones in between: a spill, a jump, the next bin complete,
- * an event before t_j, a pixel outside the sensor. */
-static inline __attribute__((always_inline)) size_t add_events(
-    ee_uvg *u, const evaedge_events *ev, size_t i, int *complete, ee_gap_check *gap, int *jump,
-    evaedge_status *status, const int check) {
+/* Runs of the usual case, with the rare ones in between: a jump, the next bin complete, an event
+ * before t_j, a pixel outside the sensor, a sum that leaves int16. */
+static size_t add_events(ee_uvg *u, const evaedge_events *ev, size_t i, int *complete, ee_gap_check *gap,
+                         int *jump, evaedge_status *status) {
   int64_t last = u->have_last ? u->last_t_us : INT64_MIN;
   for (;;) {
-    if (check && !gap->have_prev && i < ev->count) { /* a segment's first event jumps from nothing */
+    if (gap && !gap->have_prev && i < ev->count) { /* a segment's first event jumps from nothing */
       gap->prev_t_us = ev->t_us[i];
       gap->have_prev = 1;
     }
-    size_t end = run_end(u, i, ev->count);
-    i = run(u, ev, i, end, &last, check ? gap : NULL);
+    i = run(u, ev, i, &last, gap);
     if (i == ev->count) break;
-    if (i == end) {
-      spill(u);
-      continue;
-    }
     const int64_t t = ev->t_us[i], r = (int64_t)((uint64_t)t - (uint64_t)u->t_next_us);
     const uint32_t x = ev->x[i], y = ev->y[i];
-    if (check && (uint64_t)t - (uint64_t)gap->prev_t_us > (uint64_t)gap->max_gap_us) {
+    if (gap && (uint64_t)t - (uint64_t)gap->prev_t_us > (uint64_t)gap->max_gap_us) {
       *jump = 1;
       break;
     }
@@ -216,14 +263,15 @@ static inline __attribute__((always_inline)) size_t add_events(
       *complete = 1;
       break;
     }
-    if (r >= 0) { /* so the pixel is outside the sensor */
+    if (r >= 0 && (x >= (uint32_t)u->width || y >= (uint32_t)u->height)) {
       *status = ee_fail(EVAEDGE_ERR_EVENTS, "event at (%u, %u) outside the %dx%d sensor", x, y, u->width,
                         u->height);
       break;
     }
-    if (!add_early(u, x, y, ev->p[i], t, r, status)) break;
+    if (r >= 0) add_wide_event(u, x, y, ev->p[i], r); /* a sum that leaves int16 */
+    else if (!add_early(u, x, y, ev->p[i], t, r, status)) break;
     last = t > last ? t : last;
-    if (check) gap->prev_t_us = t;
+    if (gap) gap->prev_t_us = t;
     i++;
   }
   if (last != INT64_MIN) {
@@ -238,38 +286,52 @@ size_t ee_uvg_add(ee_uvg *u, const evaedge_events *ev, size_t start, int *comple
   *complete = 0;
   *jump = 0;
   *status = EVAEDGE_OK;
-  if (!gap) return add_events(u, ev, start, complete, NULL, jump, status, 0);
-  return add_events(u, ev, start, complete, gap, jump, status, 1);
+  return add_events(u, ev, start, complete, gap, jump, status);
 }
 
-/* Bin j's values into dst, clearing its slot, and its non-zero values in row-major order into
- * u->nonzero (branch-free: every value is stored, the count moves on only for non-zeros), so the
- * sequential sums below run over the non-zero entries alone. Returns their count. */
-static size_t write_values(ee_uvg *u, size_t slot, float *restrict dst, size_t stride) {
+/* Bin j's values into dst and its slot cleared: the int16 sums (vectorisable), then the pixels
+ * whose sums went to the side buffer. */
+static void write_values(ee_uvg *u, size_t slot, float *restrict dst, size_t stride) {
   const int32_t h = u->height, w = u->width;
   const double dtau = (double)u->tau_us;
-  float *restrict nz = u->nonzero;
-  size_t n = 0;
+  const uint32_t *list = u->list[slot];
+  for (size_t k = 0; k < u->list_len[slot]; k++) { /* the int16 part joins the double one */
+    const size_t q = 2 * (size_t)list[k] + slot;
+    u->wide[q] += (double)u->acc[q];
+    u->acc[q] = 0;
+  }
   for (int32_t y = 0; y < h; y++) {
-    int32_t *restrict a = u->acc + 2 * (size_t)y * w + slot;
-    double *restrict sp = u->spill + 2 * (size_t)y * w + slot;
+    int16_t *restrict a = u->acc + 2 * (size_t)y * w + slot;
     float *restrict row = dst + (size_t)y * stride;
-    if (u->spilled[slot]) {
-      for (int32_t x = 0; x < w; x++) {
-        const float v = (float)(((double)a[2 * x] + sp[2 * x]) / dtau);
-        a[2 * x] = 0, sp[2 * x] = 0.0;
-        row[x] = v, nz[n] = v, n += v != 0.0f;
-      }
-    } else {
-      for (int32_t x = 0; x < w; x++) {
-        const float v = (float)((double)a[2 * x] / dtau);
-        a[2 * x] = 0;
-        row[x] = v, nz[n] = v, n += v != 0.0f;
-      }
+    for (int32_t x = 0; x < w; x++) {
+      row[x] = (float)((double)a[2 * x] / dtau);
+      a[2 * x] = 0;
     }
   }
-  u->spilled[slot] = 0;
-  u->count[slot] = 0;
+  for (size_t k = 0; k < u->list_len[slot]; k++) {
+    const uint32_t p = list[k];
+    dst[(size_t)(p / (uint32_t)w) * stride + p % (uint32_t)w] = (float)(u->wide[2 * (size_t)p + slot] / dtau);
+  }
+  clear_list(u, slot);
+}
+
+/* The bits of v without its sign: 0 exactly for +0 and -0 (an integer test, which compilers turn
+ * into masks, where a float comparison becomes a branch). */
+static inline uint32_t nonzero_bits(float v) {
+  uint32_t bits;
+  memcpy(&bits, &v, sizeof bits);
+  return bits << 1;
+}
+
+/* The non-zero values in row-major order into u->nonzero (branch-free: every value is stored, the
+ * count moves on only for non-zeros), so that the sequential sums run over them alone. */
+static size_t gather_nonzero(ee_uvg *u, const float *dst, size_t stride) {
+  float *restrict nz = u->nonzero;
+  size_t n = 0;
+  for (int32_t y = 0; y < u->height; y++) {
+    const float *row = dst + (size_t)y * stride;
+    for (int32_t x = 0; x < u->width; x++) nz[n] = row[x], n += nonzero_bits(row[x]) != 0;
+  }
   return n;
 }
 
@@ -285,20 +347,23 @@ static void normalize_bin(float *dst, size_t stride, int32_t h, int32_t w, const
     ss += dev * dev;
   }
   const double std = sqrt(ss / (double)n);
+  const double div = std > 0.0 ? std : 1.0; /* x / 1.0 == x: the std == 0 case, same loop */
   for (int32_t y = 0; y < h; y++) {
-    float *row = dst + (size_t)y * stride;
-    if (std > 0.0) {
-      for (int32_t x = 0; x < w; x++)
-        row[x] = row[x] != 0.0f ? (float)(((double)row[x] - mean) / std) : 0.0f;
-    } else {
-      for (int32_t x = 0; x < w; x++) row[x] = row[x] != 0.0f ? (float)((double)row[x] - mean) : 0.0f;
+    float *restrict row = dst + (size_t)y * stride;
+    for (int32_t x = 0; x < w; x++) { /* computed for every pixel, kept for non-zeros: vectorises */
+      const float v = (float)(((double)row[x] - mean) / div);
+      uint32_t bits;
+      memcpy(&bits, &v, sizeof bits);
+      bits &= 0u - (uint32_t)(nonzero_bits(row[x]) != 0); /* zeros stay (+)0 */
+      memcpy(&row[x], &bits, sizeof bits);
     }
   }
 }
 
 int64_t ee_uvg_emit(ee_uvg *u, float *dst, size_t dst_stride) {
-  size_t n = write_values(u, (size_t)(u->next & 1), dst, dst_stride);
-  if (u->normalize == EVAEDGE_NORMALIZE_BIN) normalize_bin(dst, dst_stride, u->height, u->width, u->nonzero, n);
+  write_values(u, (size_t)(u->next & 1), dst, dst_stride);
+  if (u->normalize == EVAEDGE_NORMALIZE_BIN)
+    normalize_bin(dst, dst_stride, u->height, u->width, u->nonzero, gather_nonzero(u, dst, dst_stride));
   const int64_t t_j = u->t_next_us;
   u->next++;
   u->t_next_us += u->tau_us;
