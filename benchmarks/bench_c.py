@@ -2,7 +2,9 @@
 
 (1) the C UVG builder's event throughput on one core at 640x480 (goal >= 150 M events/s), on
     (a) uniformly random pixels, the cache-unfriendly worst case, and (b) a 640x480 synthetic
-    recording (`evaedge synth`: moving textured shapes) replayed from an EVEDGEB1 dump;
+    recording (`evaedge synth`: moving textured shapes) replayed from an EVEDGEB1 dump; and
+    (c) whether one core keeps up with a 150 Mev/s sensor, bin writes included: uniform events at
+    150 Mev/s of sensor time (750k events per 5 ms bin), events/s of the whole builder;
 (2) the C per-bin overhead beside the ONNX step: step_ns (bin write, pad, Run, crop) minus ort_ns
     (onnxruntime's Run), as a share of the step (goal <= 5%).
 
@@ -102,6 +104,8 @@ def main() -> None:
     print("\n== (1b) UVG builder, 640x480 synthetic recording ==")
     dump = synth_dump(work)
     recorded = run_bench(common + ["--events-file", str(dump)])
+    print("\n== (1c) UVG builder with its bin writes, a 150 Mev/s sensor ==")
+    fast = run_bench(common + ["--rate", "150", "--events", "15000000"])
     print("\n== (2) per-bin overhead beside the ONNX step ==")
     model = bench_model(work, args.model)
     stream = run_bench(["--rounds", "1", "--events-file", str(dump), "--model", str(model),
@@ -113,6 +117,9 @@ def main() -> None:
         print(f"UVG accumulate, {name}: {rate:.1f} M events/s on one core (goal >= {UVG_GOAL_MEV_S:.0f}: "
               f"{'met' if rate >= UVG_GOAL_MEV_S else 'NOT met'}); bin write "
               f"{float(r['uvg_bin_write_ms_cpu']):.3f} ms CPU per bin")
+    total = float(fast["uvg_total_mev_s_cpu"])
+    print(f"UVG builder with bin writes at a 150 Mev/s sensor rate: {total:.1f} M events/s on one core "
+          f"({'keeps up' if total >= UVG_GOAL_MEV_S else 'does NOT keep up'})")
     pct = float(stream["stream_overhead_pct"])
     print(f"per-bin overhead: {float(stream['stream_overhead_ms_mean']):.3f} ms beside a "
           f"{float(stream['stream_ort_step_ms_mean']):.2f} ms ONNX step = {pct:.2f}% (goal <= "

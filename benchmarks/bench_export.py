@@ -49,6 +49,8 @@ def parse_args():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--preset", default="small", help="random-weight preset (ignored with --ckpt)")
     ap.add_argument("--ckpt", type=Path, help="a trained checkpoint instead of a random preset")
+    ap.add_argument("--weight-noise", type=float, default=0.01,
+                    help="random presets: weight noise (a fresh model's flow is exactly 0)")
     ap.add_argument("--height", type=int, help="graph size (default: training size, padded to /32)")
     ap.add_argument("--width", type=int)
     ap.add_argument("--threads", type=int, default=2, help="intra-op threads (--clock cpu: 1)")
@@ -72,7 +74,11 @@ def load_model(args, warp: str | None = None):
         return model.eval()
     torch.manual_seed(0)
     config = get_preset(args.preset)
-    return EvaFlow(config.replace(warp=warp) if warp else config).eval()
+    model = EvaFlow(config.replace(warp=warp) if warp else config).eval()
+    with torch.no_grad():  # a fresh model's FlowHeads are zero: nudge them so flows are not 0
+        for param in model.parameters():
+            param.add_(torch.randn_like(param) * args.weight_noise)
+    return model
 
 
 def size_of(args, model) -> tuple[int, int]:
@@ -156,7 +162,7 @@ def section_dynamic(args, work):
 
 def section_int8(args, work):
     from evaedge.export.calibration import synth_bins
-    from evaedge.export.quantize import _quantize
+    from evaedge.export.quantize import _quantize, calibration_windows
 
     model = load_model(args)
     h, w = size_of(args, model)
@@ -164,22 +170,25 @@ def section_int8(args, work):
     s32 = ort_session(fp32, args.threads)
     contract = session_contract(s32)
     n = contract.bins_per_window
-    bins = synth_bins(contract, 3 * (n - 1) + 1, h, w)
-    split = 2 * (n - 1)
+    split = calibration_windows(n) * (n - 1)
+    bins = synth_bins(contract, split + 2 * (n - 1) + 1, h, w)
     feeds = [f for f, _ in iter_steps(s32, bins[:split], window_resets(split, n), contract)]
     ev, resets = bins[split:], window_resets(len(bins) - split, n)
     ref = rollout(s32, ev, resets, contract)[1:]
     print(f"[int8] {model.config.name} at {h}x{w}: calibrated on {split} synth bins, error on the next "
-          f"window ({len(ev) - 1} bins); fp32 mean |flow| {np.sqrt((ref ** 2).sum(1)).mean():.3f} px")
+          f"2 windows ({len(ev) - 1} bins); fp32 mean |flow| {np.sqrt((ref ** 2).sum(1)).mean():.3f} px")
+    convq = [nd.name for nd in onnx.load(str(fp32)).graph.node if "gru/convq" in nd.name]
     paths = {"fp32": fp32}
-    for name, ops in (("int8 conv", ("Conv",)), ("int8 conv+relu", ("Conv", "Relu")),
-                      ("int8 all ops", None)):
-        path = work / f"{name.replace(' ', '_')}.onnx"
-        _quantize(fp32, path, feeds, ops, True)
+    for name, ops, exclude in (("int8 conv", ("Conv",), ()), ("int8 conv+relu", ("Conv", "Relu"), ()),
+                               ("int8 conv,q32", ("Conv",), convq), ("int8 all ops", None, ())):
+        path = work / f"{name.replace(' ', '_').replace(',', '_')}.onnx"
+        _quantize(fp32, path, feeds, ops, True, exclude)
         paths[name] = path
         ours = rollout(ort_session(path, args.threads), ev, resets, contract)[1:]
         epe = np.sqrt(((ours - ref) ** 2).sum(1)).mean((1, 2))
-        print(f"  {name:<14s} EPE vs fp32: mean {epe.mean():.4f} px, last bin {epe[-1]:.4f} px")
+        print(f"  {name:<14s} EPE vs fp32: mean {epe.mean():.4f} px, window-final bins "
+              f"{epe[n - 2::n - 1].mean():.4f} px")
+    print("  (conv,q32: the ConvGRU candidate convs left in fp32)")
     times = latency(paths, args, h, w)
     for name, t in times.items():
         show(name, t, times["fp32"])
@@ -245,10 +254,10 @@ def section_full(args, work):
         save_checkpoint(ckpt, model)
     h, w = size_of(args, model)
     for dynamic in (False, True):
-        t0 = time.perf_counter()
+        t0, cpu0 = time.perf_counter(), time.process_time()
         r = export_step_graph(ckpt, work / f"full{dynamic}.onnx", height=h, width=w, dynamic=dynamic)
         print(f"[full] {model.config.name} {h}x{w} {'dynamic' if dynamic else 'fixed'}: "
-              f"{time.perf_counter() - t0:.1f} s (trace {r.export_s:.1f} s, simplify {r.simplify_s:.1f} s,"
+              f"{time.perf_counter() - t0:.1f} s wall, {time.process_time() - cpu0:.1f} s CPU (trace {r.export_s:.1f} s, simplify {r.simplify_s:.1f} s,"
               f" parity {r.parity_s:.1f} s), {r.nodes_before} -> {r.nodes_after} nodes, "
               f"parity {r.max_parity_px:.1e} px, {r.macs.summary()}, PyTorch {r.torch_macs:,} MACs")
 

@@ -6,7 +6,8 @@ For each file of ../shared/data/real/: `evaedge convert` first where the sensor 
 the model was trained at (evt2.raw 640×480 -> --downscale 2 = 320×240), then `evaedge run ...
 --viz DIR`, then the RFWL (metrics.rfwl: > 1 means the flow sharpens the image of warped events)
 of each window's final flow over that window's events. Prints the commands it ran and, per file,
-the mean / median RFWL and the share of windows with RFWL > 1. Look at the PNGs in --out.
+the mean / median RFWL of the final flows of full windows, the share > 1, two controls (flow
+reversed, flow x4) and the mean RFWL over every frame. Look at the PNGs in --out.
 """
 
 from __future__ import annotations
@@ -32,25 +33,38 @@ def sh(cmd: list[str]) -> None:
     subprocess.run(cmd, check=True)
 
 
-def window_rfwl(events_path: Path, flows_path: Path) -> list[float]:
+def window_rfwl(events_path: Path, flows_path: Path) -> dict[str, np.ndarray]:
+    """Per full window: RFWL of the final flow, of every frame's flow, and two controls.
+
+    Controls tell a sub-pixel blur from a wrong flow: the bilinear splat of events moved by a
+    fraction of a pixel lowers the IWE variance, so RFWL < 1 for any small flow. `neg` (flow
+    reversed) should score below the flow if its direction is right; `x4` (flow scaled by 4)
+    above it if the direction is right but the magnitude too small."""
     from evaedge.events import open_events
     from evaedge.flowio import read_flow_file
     from evaedge.metrics import rfwl
 
     pred = read_flow_file(flows_path)
-    ends = {}  # the last frame of each window
-    for k, w0 in enumerate(pred.window_start_us):
-        if int(pred.t_us[k]) > int(w0):
-            ends[int(w0)] = k
-    values = []
+    last_bin = int(pred.attrs["bins_per_window"]) - 1
+    out = {"final": [], "neg": [], "x4": [], "frames": []}
     with open_events(events_path) as src:
-        for w0, k in sorted(ends.items()):
-            t1 = int(pred.t_us[k])
+        def score(w0, t1, flow):
             ev = src.read(w0, t1 + 1)
-            if len(ev) > 100:
-                values.append(rfwl(ev.x, ev.y, ev.t_us, ev.p, pred.flow[k], t0_us=w0, t1_us=t1,
-                                   height=src.height, width=src.width))
-    return values
+            if len(ev) <= 100:  # too few events for a variance
+                return float("nan")
+            return rfwl(ev.x, ev.y, ev.t_us, ev.p, flow, t0_us=w0, t1_us=t1,
+                        height=src.height, width=src.width)
+
+        for k in range(len(pred.t_us)):
+            w0, t1 = int(pred.window_start_us[k]), int(pred.t_us[k])
+            if t1 <= w0:
+                continue
+            out["frames"].append(score(w0, t1, pred.flow[k]))
+            if int(pred.bin_index[k]) == last_bin:  # full windows only: a partial one has no final flow
+                out["final"].append(out["frames"][-1])
+                out["neg"].append(score(w0, t1, -pred.flow[k]))
+                out["x4"].append(score(w0, t1, 4 * pred.flow[k]))
+    return {k: np.array(v, np.float64) for k, v in out.items()}
 
 
 def main(argv=None) -> int:
@@ -77,16 +91,35 @@ def main(argv=None) -> int:
         flows = out / f"{Path(name).stem}_flows.h5"
         sh(["evaedge", "run", str(events), "-o", str(flows), "--viz", str(out / Path(name).stem),
             *extra])
-        v = np.array(window_rfwl(events, flows))
-        rows.append((name, " ".join(convert or []), v))
-    print(f"\n{'file':18} {'convert':14} {'windows':>7} {'RFWL mean':>9} {'median':>7} {'>1':>5}")
-    for name, conv, v in rows:
-        if v.size:
-            print(f"{name:18} {conv:14} {v.size:7d} {np.nanmean(v):9.3f} {np.nanmedian(v):7.3f} "
-                  f"{np.mean(v > 1):5.0%}")
-        else:
-            print(f"{name:18} {conv:14} {0:7d}   (no window with events)")
+        v = window_rfwl(events, flows)
+        with open_size(events) as (w, h):
+            rows.append((name, f"{w}x{h}", " ".join(convert or []) or "-", v))
+    print(f"\n{'file':17} {'sensor':8} {'convert':14} {'windows':>7} {'final mean':>10} {'median':>7} "
+          f"{'>1':>5} {'neg mean':>8} {'x4 mean':>8} {'frames':>6} {'frames mean':>11}")
+    for name, size, conv, v in rows:
+        f = v["final"][np.isfinite(v["final"])]
+        if not f.size:
+            print(f"{name:17} {size:8} {conv:14} {0:7d}   (no full window with events)")
+            continue
+        print(f"{name:17} {size:8} {conv:14} {f.size:7d} {f.mean():10.3f} {np.median(f):7.3f} "
+              f"{np.mean(f > 1):5.0%} {np.nanmean(v['neg']):8.3f} {np.nanmean(v['x4']):8.3f} "
+              f"{v['frames'].size:6d} {np.nanmean(v['frames']):11.3f}")
     return 0
+
+
+class open_size:
+    """(width, height) of an event file, as the model sees it."""
+
+    def __init__(self, path):
+        from evaedge.events import open_events
+        self.src = open_events(path)
+
+    def __enter__(self):
+        s = self.src.__enter__()
+        return s.width, s.height
+
+    def __exit__(self, *exc):
+        return self.src.__exit__(*exc)
 
 
 if __name__ == "__main__":

@@ -32,10 +32,9 @@ find_package(Threads REQUIRED)
 
 set(WARNINGS -Wall -Wextra -Wshadow -Wstrict-prototypes)
 
-add_library(evaedge SHARED src/error.c src/contract.c src/runtime.c src/uvg.c src/stream.c)
+add_library(evaedge SHARED src/error.c src/contract.c src/runtime.c src/uvg.c src/uvg_api.c src/stream.c)
 target_include_directories(evaedge PUBLIC include PRIVATE "${ORT_INCLUDE_DIR}")
 target_compile_options(evaedge PRIVATE ${WARNINGS})
-target_compile_definitions(evaedge PRIVATE EVAEDGE_BUILDING)
 target_link_libraries(evaedge PRIVATE "${ORT_LIBRARY}" Threads::Threads m)
 # Only evaedge_* leaves the library: hidden by default, EVAEDGE_API opens, the map script enforces.
 # No VERSION/SOVERSION: one plain libevaedge.so (soname libevaedge.so), simple to copy and dlopen.

@@ -209,6 +209,7 @@ def _opts(tmp_path, **kw):
     return TrainOptions(**{**base, **kw})
 
 
+@pytest.mark.slow
 def test_tiny_training_loss_falls_and_resumes(synth_dir, tmp_path):
     torch.set_num_threads(2)
     full = load_windows([synth_dir], bins=BINS, tau_us=TAU_US, dense=True)

@@ -22,8 +22,14 @@ from .metadata import write_metadata
 from .parity import iter_steps, ort_session, rollout, window_resets
 from .timing import step_latency_ms
 
-OP_TYPES = ("Conv", "Relu")  # measured (benchmarks/bench_export.py): every op was less accurate
-CALIBRATION_WINDOWS = 2
+# Measured (benchmarks/bench_export.py, small preset): quantizing every op was 4-5x less accurate
+# and slower than the convs alone; adding the ReLUs changed nothing.
+OP_TYPES = ("Conv",)
+CALIBRATION_BINS = 60  # measured: MinMax ranges from 1 window were 3-4x worse than from 60 bins
+
+
+def calibration_windows(bins_per_window: int) -> int:
+    return max(2, -(-CALIBRATION_BINS // (bins_per_window - 1)))
 
 
 @dataclass(frozen=True)
@@ -64,12 +70,13 @@ def quantize_step_graph(fp32_path, out_path, contract: Contract, height: int, wi
                         ) -> Int8Report:
     """Write the int8 graph of `fp32_path` to `out_path` and measure it against fp32."""
     n = contract.bins_per_window
-    count = (CALIBRATION_WINDOWS + 1) * (n - 1) + 1  # calibration windows, then one to evaluate
+    windows = calibration_windows(n)
+    count = (windows + 1) * (n - 1) + 1  # calibration windows, then one to evaluate
     if calibration is None:
         bins, source = synth_bins(contract, count, height, width), "a synth recording"
     else:
         bins, source = recording_bins(calibration, contract, count, height, width), str(calibration)
-    split = CALIBRATION_WINDOWS * (n - 1)
+    split = windows * (n - 1)
     fp32 = ort_session(fp32_path)
     feeds = [f for f, _ in iter_steps(fp32, bins[:split], window_resets(split, n), contract)]
     quantized = Path(work_dir) / "int8.onnx"
@@ -82,7 +89,7 @@ def quantize_step_graph(fp32_path, out_path, contract: Contract, height: int, wi
                      split, height, width)
 
 
-def _quantize(fp32_path, out_path, feeds, op_types, per_channel) -> None:
+def _quantize(fp32_path, out_path, feeds, op_types, per_channel, exclude=()) -> None:
     from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
 
     # quant_pre_process is skipped on purpose: its symbolic shape inference fails on H/W graphs and
@@ -92,7 +99,7 @@ def _quantize(fp32_path, out_path, feeds, op_types, per_channel) -> None:
             str(fp32_path), str(out_path), _Feeds(feeds), quant_format=QuantFormat.QDQ,
             activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8, per_channel=per_channel,
             op_types_to_quantize=list(op_types) if op_types else None,
-            calibrate_method=CalibrationMethod.MinMax)
+            nodes_to_exclude=list(exclude), calibrate_method=CalibrationMethod.MinMax)
 
 
 @contextlib.contextmanager

@@ -12,6 +12,8 @@
  *   (t_us, window_start_us, flow[2][H][W]), the displacement in pixels from window_start_us to t_us.
  *   Models with dynamic height/width are run at the sensor size padded up to their size multiple
  *   (32) with zeros at the bottom/right; the flow is cropped back to the sensor size.
+ *   Events must come in time order (non-decreasing t_us). Coordinates are integer pixels; tau is
+ *   1 .. 2^30 us (above 32767 us exact too, through a slower path).
  *
  * Ownership and threads
  *   - Every evaedge_*_create() hands out a handle that the caller frees with the matching
