@@ -153,8 +153,31 @@ class _Events_:
                        ptr(self.p, C.c_uint8), self.n - offset)
 
 
-class CRuntime:
+class _Handle:
+    """Owns one C handle: `close()` (idempotent) calls the `_destroy` function named by the subclass."""
+
+    _destroy = ""
+    _h = _P()
+
+    def close(self) -> None:
+        if self._h:
+            getattr(self._lib, self._destroy)(self._h)
+            self._h = _P()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __del__(self):
+        self.close()
+
+
+class CRuntime(_Handle):
     """A model loaded by the C runtime: `.info` (dict), `.path`; free with close() or `with`."""
+
+    _destroy = "evaedge_runtime_destroy"
 
     def __init__(self, model_path, threads: int = 0, allow_spinning: bool = False):
         self._lib = load_library()
@@ -168,23 +191,11 @@ class CRuntime:
         for key in ("normalization", "precision", "preset"):
             self.info[key] = self.info[key].decode()
 
-    def close(self) -> None:
-        if self._h:
-            self._lib.evaedge_runtime_destroy(self._h)
-            self._h = _P()
 
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    def __del__(self):
-        self.close()
-
-
-class CFlowStream:
+class CFlowStream(_Handle):
     """The C stream, with FlowStream's calls: push/advance_to/flush return lists of CFrame."""
+
+    _destroy = "evaedge_stream_destroy"
 
     def __init__(self, runtime: CRuntime, t0_us: int | None = None, height: int = 0, width: int = 0,
                  tau_us: int | None = None, bins: int | None = None, backwards: str = "reset"):
@@ -243,23 +254,11 @@ class CFlowStream:
                                              *self._out()))
         return self._flow.copy()
 
-    def close(self) -> None:
-        if self._h:
-            self._lib.evaedge_stream_destroy(self._h)
-            self._h = _P()
 
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    def __del__(self):
-        self.close()
-
-
-class CUVGStream:
+class CUVGStream(_Handle):
     """The C UVG builder with UVGStream's calls: push/advance_to/flush -> [(t_us, bin [H,W])]."""
+
+    _destroy = "evaedge_uvg_destroy"
 
     def __init__(self, t0_us: int, tau_us: int, height: int, width: int, normalize: str = "bin"):
         self._lib = load_library()
@@ -300,14 +299,6 @@ class CUVGStream:
 
     def flush(self):
         return self._drain(self._lib.evaedge_uvg_flush)
-
-    def close(self) -> None:
-        if self._h:
-            self._lib.evaedge_uvg_destroy(self._h)
-            self._h = _P()
-
-    def __del__(self):
-        self.close()
 
 
 @dataclass

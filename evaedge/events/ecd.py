@@ -20,12 +20,11 @@ import numpy as np
 from ..errors import EvaedgeError
 from ..fileio import atomic_output
 from .array import EventArray
-from .scan import Decoded, ScannedSource, read_exact
+from .scan import Decoded, ScannedSource, read_exact, seconds_to_monotonic_us
 
 BLOCK_BYTES = 8 << 20
 ECD_SIZE = (240, 180)
 _LINE = re.compile(rb"^\s*[0-9]+(\.[0-9]+)?([eE][-+]?[0-9]+)?\s+[0-9]+\s+[0-9]+\s+-?[01]\s*$")
-_MAX_BACKSTEP_US = 1_000_000
 
 
 def looks_like_ecd(head: bytes) -> bool:
@@ -80,14 +79,7 @@ class EcdReader(ScannedSource):
             data = read_exact(self.path, pos, nbytes)
         values = self._parse(data, line_no, scanning, last=pos + nbytes >= os.path.getsize(self.path))
         t_s, x, y, p = values.T
-        t_raw = np.rint(t_s * 1e6).astype(np.int64)
-        t = t_raw.copy()
-        if t.size:
-            t[0] = max(t[0], t_before)
-            np.maximum.accumulate(t, out=t)
-            if scanning and int((t - t_raw).max()) > _MAX_BACKSTEP_US:
-                raise EvaedgeError(f"{self.path}: event time steps back by more than 1 s "
-                                   f"(lines {line_no}..)")
+        t = seconds_to_monotonic_us(t_s, t_before, scanning, self.path, f"lines {line_no}..")
         if x.size and (x.min() < 0 or y.min() < 0):
             raise EvaedgeError(f"{self.path}: negative pixel coordinate (lines {line_no}..)")
         return Decoded(x.astype(np.uint16), y.astype(np.uint16), t, (p > 0).astype(np.uint8))

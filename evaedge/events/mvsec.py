@@ -16,11 +16,10 @@ import h5py
 import numpy as np
 
 from ..errors import EvaedgeError
-from .scan import Decoded, ScannedSource
+from .scan import Decoded, ScannedSource, seconds_to_monotonic_us
 
 BLOCK_ROWS = 1 << 20
 MVSEC_SIZE = (346, 260)
-_MAX_BACKSTEP_US = 1_000_000
 
 
 def mvsec_dataset(f: h5py.File, camera: str = "left") -> str | None:
@@ -71,14 +70,8 @@ class MvsecReader(ScannedSource):
         start, stop, t_before = handle
         rows = self._d[start:stop]
         x, y, t_s, p = rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 3]
-        t_raw = np.rint(t_s * 1e6).astype(np.int64)
-        t = t_raw.copy()
+        t = seconds_to_monotonic_us(t_s, t_before, scanning, self.path, f"rows {start}..{stop}")
         if t.size:
-            t[0] = max(t[0], t_before)
-            np.maximum.accumulate(t, out=t)
-            if scanning and int((t - t_raw).max()) > _MAX_BACKSTEP_US:
-                raise EvaedgeError(f"{self.path}: event time steps back by more than 1 s "
-                                   f"(rows {start}..{stop})")
             if scanning and (x.min() < 0 or y.min() < 0 or not np.isfinite(rows).all()):
                 raise EvaedgeError(f"{self.path}: negative or non-finite values in rows "
                                    f"{start}..{stop}")

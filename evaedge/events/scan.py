@@ -24,6 +24,25 @@ from ..errors import EvaedgeError
 from .array import EventArray
 from .source import EventSource
 
+
+# Formats that store float seconds (ECD text, MVSEC): small backward steps are clamped, a step back
+# of more than this is an error (a file glued from two recordings, or garbage).
+MAX_BACKSTEP_US = 1_000_000
+
+
+def seconds_to_monotonic_us(t_s: np.ndarray, t_before: int, scanning: bool, path: str,
+                            where: str) -> np.ndarray:
+    """Float seconds -> int64 µs, made non-decreasing from `t_before` on; when scanning, a step
+    back of more than MAX_BACKSTEP_US raises an EvaedgeError naming the file and `where`."""
+    t_raw = np.rint(t_s * 1e6).astype(np.int64)
+    t = t_raw.copy()
+    if t.size:
+        t[0] = max(t[0], t_before)
+        np.maximum.accumulate(t, out=t)
+        if scanning and int((t - t_raw).max()) > MAX_BACKSTEP_US:
+            raise EvaedgeError(f"{path}: event time steps back by more than 1 s ({where})")
+    return t
+
 CACHE_BYTES = 256 << 20  # decoded events kept for re-reads (13 bytes per event)
 
 
