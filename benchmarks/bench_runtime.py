@@ -210,13 +210,29 @@ def goal_c(model, args, workdir, threads) -> dict:
 
 # -- (d) ------------------------------------------------------------------------------------------
 
-def peak_rss_mb(cmd: list[str]) -> tuple[float, float, int]:
-    """(peak RSS MB, wall s, return code) of one child process (os.wait4: that child only)."""
+_HWM_LAUNCHER = (
+    "import atexit, os, sys\n"
+    "def _hwm():\n"
+    "    kb = [l.split()[1] for l in open('/proc/self/status') if l.startswith('VmHWM')][0]\n"
+    "    open(os.environ['EVAEDGE_HWM_FILE'], 'w').write(kb)\n"
+    "atexit.register(_hwm)\n"
+    "sys.argv = ['evaedge'] + sys.argv[1:]\n"
+    "from evaedge.cli import main\n"
+    "main()\n")
+
+
+def peak_rss_mb(args: list[str], workdir: Path) -> tuple[float, float, int]:
+    """(peak RSS MB, wall s, return code) of `evaedge ARGS` in a child process.
+
+    Read as VmHWM of the child's own address space at exit: getrusage/wait4's ru_maxrss would
+    include this (large, torch-holding) parent's RSS copied into the child at fork."""
+    hwm = workdir / "hwm.txt"
+    hwm.unlink(missing_ok=True)
     t = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    _, status, usage = os.wait4(proc.pid, 0)
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    return usage.ru_maxrss / 1024, time.perf_counter() - t, proc.returncode
+    proc = subprocess.run([sys.executable, "-c", _HWM_LAUNCHER, *args], stdout=subprocess.DEVNULL,
+                          stderr=subprocess.PIPE, env={**os.environ, "EVAEDGE_HWM_FILE": str(hwm)})
+    wall = time.perf_counter() - t
+    return int(hwm.read_text()) / 1024, wall, proc.returncode
 
 
 def goal_d(model, args, workdir, threads) -> list[dict]:
@@ -229,9 +245,9 @@ def goal_d(model, args, workdir, threads) -> list[dict]:
         if not rec.exists():
             random_recording(rec, height=480, width=640, duration_us=int(seconds * 1e6),
                              event_rate=args.event_rate, seed=2)
-        cmd = [sys.executable, "-m", "evaedge.cli", "run", str(rec), "--model", str(onnx_path),
-               "-o", str(workdir / "flows_d.h5"), "--threads", str(threads)]
-        rss, wall, rc = peak_rss_mb(cmd)
+        cmd = ["run", str(rec), "--model", str(onnx_path), "-o", str(workdir / "flows_d.h5"),
+               "--threads", str(threads)]
+        rss, wall, rc = peak_rss_mb(cmd, workdir)
         print(f"  evaedge run on {seconds:g} s ({os.path.getsize(rec) / 1e6:.0f} MB file): peak RSS "
               f"{rss:.0f} MB, {wall:.0f} s, exit {rc}", flush=True)
         out.append(dict(seconds=seconds, file_mb=os.path.getsize(rec) / 1e6, peak_rss_mb=rss,

@@ -173,7 +173,7 @@ def test_parity_on_the_trained_checkpoint(tmp_path):
     from evaedge.export import export_step_graph
     from evaedge.models import load_checkpoint
 
-    report = export_step_graph(TRAINED_CKPT, tmp_path / "trained.onnx", dynamic=True)
+    report = export_step_graph(TRAINED_CKPT, tmp_path / "trained.onnx")  # dynamic: the shipped file
     assert report.max_parity_px <= 1e-4
     real = _synth_parity(load_checkpoint(TRAINED_CKPT), report.path, report.contract,
                          report.height, report.width)
