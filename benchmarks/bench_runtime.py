@@ -138,7 +138,8 @@ def goal_ab(model, args, workdir, threads) -> list[dict]:
         results.append(dict(size=size, threads=threads, macs_per_step=macs, ort_ms=ort_s,
                             torch_ms=torch_s, speedup=torch_s["p50"] / ort_s["p50"],
                             achieved_gmacs=achieved, matmul_gmacs=max(mm),
-                            matmul_gmacs_rounds=mm, matmul_fraction=achieved / max(mm)))
+                            matmul_gmacs_rounds=mm, matmul_fraction=achieved / max(mm),
+                            matmul_fraction_best_step=macs / (ort_s["min"] / 1e3) / 1e9 / max(mm)))
     return results
 
 
@@ -298,7 +299,8 @@ def print_summary(report: dict) -> None:
               f"{r['torch_ms']['p50']:.1f} ms -> {r['speedup']:.2f}x (goal >= 1.3x)")
         print(f"(b) {r['size']}: {r['macs_per_step'] / 1e9:.2f} GMAC/step, "
               f"{r['achieved_gmacs']:.1f} GMAC/s = {100 * r['matmul_fraction']:.0f}% of matmul "
-              f"{r['matmul_gmacs']:.0f} GMAC/s (goal >= 45%)")
+              f"{r['matmul_gmacs']:.0f} GMAC/s (goal >= 45%; best step: "
+              f"{100 * r['matmul_fraction_best_step']:.0f}%)")
     if "c" in report:
         c = report["c"]
         print(f"(c) {c['size']}: run/step per bin = {c['ratio']:.3f} (goal <= 1.15); stages "

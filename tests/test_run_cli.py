@@ -214,3 +214,16 @@ def test_missing_default_model_is_one_clear_line(tmp_path, synth_rec, monkeypatc
     monkeypatch.setattr(rt, "default_model_path", lambda: tmp_path / "assets" / "default.onnx")
     out = tmp_path / "flows.h5"
     _assert_clean_failure(_run(synth_rec.events_path, "-o", out), out, "default model")
+
+
+def test_run_with_the_embedded_default_model(tmp_path, synth_rec):
+    from evaedge.runtime import default_model_path
+
+    if not default_model_path().is_file():
+        pytest.skip(f"{default_model_path()} is not built in this checkout")
+    out = tmp_path / "flows.h5"
+    result = _run(synth_rec.events_path, "-o", out, "--bins", SYN_BINS)
+    assert result.exit_code == 0, result.output
+    pred = read_flow_file(out)
+    assert pred.attrs["model"] == str(default_model_path()) and np.isfinite(pred.flow).all()
+    assert evaluate_files(out, synth_rec.flow_path)["frames"] == len(pred.t_us)
