@@ -162,13 +162,10 @@ def goal_options(model, args, workdir, threads) -> list[dict]:
     times = {k: [] for k in variants}
     for _ in range(args.rounds):
         for name, v in variants.items():
-            rt = Runtime(path, threads=v["threads"])
-            if v.get("parallel") or v.get("spin"):
+            rt = Runtime(path, threads=v["threads"], spin=v.get("spin", False))
+            if v.get("parallel"):
                 opts = sess.session_options(v["threads"])
-                if v.get("parallel"):
-                    opts.execution_mode = ort.ExecutionMode.ORT_PARALLEL
-                if v.get("spin"):
-                    opts.add_session_config_entry("session.intra_op.allow_spinning", "1")
+                opts.execution_mode = ort.ExecutionMode.ORT_PARALLEL
                 rt.session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
             times[name] += time_ort(rt, bins, model.config.bins, args.warmup)
     out = []

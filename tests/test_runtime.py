@@ -123,6 +123,8 @@ def test_step_is_pure_and_matches_the_contract_semantics(toy):
     assert out_r["cnt"].item() == 0 and out["cnt"].item() == pytest.approx(state["cnt"].item() + 1)
     again, _ = toy.step(b, state, reset=False)
     np.testing.assert_array_equal(again, flow)
+    spinning = Runtime(toy.path, threads=1, spin=True)  # the other session option gives the same
+    np.testing.assert_array_equal(spinning.step(b, state, reset=False)[0], flow)
 
 
 def test_states_are_fed_back_without_copies(toy, monkeypatch):

@@ -1,9 +1,11 @@
 """Runtime: one onnxruntime session for an evaedge step graph, and its pure per-bin `step`.
 
 Session options (measured on this 2-core machine, see ONNX-NOTES.md and benchmarks/bench_runtime.py):
-intra-op threads = physical cores (1 -> 2 threads halves a step), sequential execution (the
-parallel executor was 2x slower on this chain-shaped graph), and no spinning between steps (same
-latency; the idle busy-wait between bins would otherwise burn a core the UVG builder needs).
+intra-op threads = physical cores (dsec 256x320: 75 -> 55 ms from 1 to 2 threads), sequential
+execution (the parallel executor gained nothing on this chain-shaped graph), ORT_ENABLE_ALL (the
+NCHWc conv layout: 57 vs 68 ms at EXTENDED), and no spinning between steps: spinning was faster on
+an idle machine but up to 1.5x slower while other processes shared the two cores, and it burns the
+cores between bins that the UVG builder and the writer need.
 """
 
 from __future__ import annotations
@@ -40,23 +42,23 @@ def physical_cores() -> int:
     return len(cores) or (len(allowed) if allowed else os.cpu_count() or 1)
 
 
-def session_options(threads: int) -> ort.SessionOptions:
+def session_options(threads: int, spin: bool = False) -> ort.SessionOptions:
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = threads
     opts.inter_op_num_threads = 1
     opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
     opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    opts.add_session_config_entry("session.intra_op.allow_spinning", "1" if spin else "0")
     opts.add_session_config_entry("session.inter_op.allow_spinning", "0")
     opts.log_severity_level = 3
     return opts
 
 
-def _open_session(path: str, threads: int) -> ort.InferenceSession:
+def _open_session(path: str, threads: int, spin: bool) -> ort.InferenceSession:
     if not os.path.isfile(path):
         raise EvaedgeError(f"{path}: no such model file")
     try:
-        return ort.InferenceSession(path, session_options(threads),
+        return ort.InferenceSession(path, session_options(threads, spin),
                                     providers=["CPUExecutionProvider"])
     except Exception as exc:  # onnxruntime's error classes derive from Exception only
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
@@ -64,14 +66,19 @@ def _open_session(path: str, threads: int) -> ort.InferenceSession:
 
 
 class Runtime:
-    """An evaedge step graph in onnxruntime; the contract comes from the model's metadata alone."""
+    """An evaedge step graph in onnxruntime; the contract comes from the model's metadata alone.
 
-    def __init__(self, model_path: str | os.PathLike, threads: int | None = None):
+    `spin=True` lets the worker threads busy-wait between steps: faster on an otherwise idle
+    machine (256x320 dsec: 41 vs 55 ms here), slower on a shared one, and it burns the cores
+    between bins; off by default."""
+
+    def __init__(self, model_path: str | os.PathLike, threads: int | None = None,
+                 spin: bool = False):
         self.path = os.fspath(model_path)
         self.threads = int(threads) if threads else physical_cores()
         if self.threads < 1:
             raise ValueError("threads must be >= 1")
-        self.session = _open_session(self.path, self.threads)
+        self.session = _open_session(self.path, self.threads, spin)
         meta = self.session.get_modelmeta().custom_metadata_map
         self.contract: Contract = Contract.from_metadata(meta, self.path)
         self.state_names = self.contract.state_names
