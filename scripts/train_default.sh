@@ -1,10 +1,13 @@
 #!/usr/bin/env bash
-# Reproduce the shipped default model models/evaflow-small-synth.pt:
-# synth training data (mixed/curved/linear/rotation, several seeds and noise levels, 240×320,
-# τ = 5 ms, 11 bins), a held-out validation seed, then `evaedge train --preset small`.
-# Usage: scripts/train_default.sh [WORKDIR]   (default out/default; STEPS=20000 and
-# TIME_LIMIT=2700s bound the run: whichever comes first; the LR schedule follows it)
-# Two CPU cores: about 2 min of data generation and ~45 min of training.
+# Reproduce the shipped default model models/evaflow-small-synth.pt, in two stages:
+# 1. synth training data (mixed/curved/linear/rotation, several seeds and noise levels, 240×320,
+#    τ = 5 ms, 11 bins), a held-out validation seed, then `evaedge train --preset small`;
+# 2. fine-tuning (`--init`) on those plus 20 domain-randomised recordings (`evaedge synth
+#    --randomize`: still cameras with moving objects, hot pixels, noise up to 5 Hz/px, contrast
+#    thresholds 0.1-0.45) — what real sensors look like.
+# Usage: scripts/train_default.sh [WORKDIR]   (default out/default; STEPS / TIME_LIMIT bound stage
+# 1, FT_STEPS / FT_TIME_LIMIT stage 2: whichever comes first; the LR schedule follows it)
+# Two CPU cores: about 4 min of data generation, ~40 + ~65 min of training.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 WORK=${1:-out/default}
@@ -42,7 +45,20 @@ TRAIN_DIRS=$(ls -d "$WORK"/train_*)
 evaedge train $TRAIN_DIRS --preset small --steps "$STEPS" --batch 4 --crop 96x128 --lr 5e-4 --time-limit "$TIME_LIMIT" \
   --all-bins-loss --ckpt-every 250 --val "$WORK/val_mixed_900" --threads 2 \
   --out "$WORK/evaflow-small-synth-train.pt" --resume
+
+# stage 2: domain-randomised recordings (name seed seconds), then fine-tuning on everything
+FT_STEPS=${FT_STEPS:-20000}
+FT_TIME_LIMIT=${FT_TIME_LIMIT:-3900s}
+{ for s in $(seq 201 220); do echo "train_rand_$s $s 2"; done; echo "val_rand_950 950 1"; } |
+  xargs -P 2 -L 1 sh -c '[ -f "$0/$1/flow_gt.h5" ] || evaedge synth "$0/$1" --randomize --seed "$2" \
+    --seconds "$3" --bins 11 --height 240 --width 320 > /dev/null' "$WORK"
+FT_DIRS=$(ls -d "$WORK"/train_*)
+# shellcheck disable=SC2086
+evaedge train $FT_DIRS --preset small --steps "$FT_STEPS" --batch 4 --crop 96x128 --lr 3e-4 \
+  --time-limit "$FT_TIME_LIMIT" --all-bins-loss --ckpt-every 250 --val "$WORK/val_mixed_900" \
+  --val "$WORK/val_rand_950" --threads 2 --init "$WORK/evaflow-small-synth-train.pt" \
+  --out "$WORK/evaflow-small-synth-ft.pt" --resume
 # ship the weights without the optimizer state
 python -c "from evaedge.models.checkpoint import strip_checkpoint as s; import sys; s(sys.argv[1], sys.argv[2])" \
-  "$WORK/evaflow-small-synth-train.pt" models/evaflow-small-synth.pt
+  "$WORK/evaflow-small-synth-ft.pt" models/evaflow-small-synth.pt
 ls -l models/evaflow-small-synth.pt

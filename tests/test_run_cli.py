@@ -227,3 +227,46 @@ def test_run_with_the_embedded_default_model(tmp_path, synth_rec):
     pred = read_flow_file(out)
     assert pred.attrs["model"] == str(default_model_path()) and np.isfinite(pred.flow).all()
     assert evaluate_files(out, synth_rec.flow_path)["frames"] == len(pred.t_us)
+
+
+def _radial_rectify_map(path, height=SYN_H, width=SYN_W, k1=-0.2):
+    yy, xx = np.mgrid[0:height, 0:width].astype(np.float64)
+    cx, cy, f = (width - 1) / 2, (height - 1) / 2, width / 2
+    u, v = (xx - cx) / f, (yy - cy) / f
+    s = 1 + k1 * (u * u + v * v)
+    with h5py.File(path, "w") as h:
+        h["rectify_map"] = np.stack([cx + f * u * s, cy + f * v * s], axis=-1).astype(np.float32)
+    return path
+
+
+def test_run_with_rectify_map_bins_distorted_then_resamples(tmp_path, synth_rec, toy_onnx_dynamic):
+    """--rectify-map: raw bin at the distorted pixel -> rectify_bin -> normalise, then the step."""
+    from evaedge.events.rectify import Rectifier
+    from evaedge.uvg import normalize_bin
+
+    rmap = _radial_rectify_map(tmp_path / "rectify_map.h5")
+    out, plain = tmp_path / "rect.h5", tmp_path / "plain.h5"
+    assert _run(synth_rec.events_path, "-m", toy_onnx_dynamic, "-o", out, "--rectify-map", rmap,
+                "--threads", 1).exit_code == 0
+    assert _run(synth_rec.events_path, "-m", toy_onnx_dynamic, "-o", plain).exit_code == 0
+    pred = read_flow_file(out)
+    assert pred.attrs["rectify_map"] == str(rmap)
+    ev = open_events(synth_rec.events_path).read_all()
+    raw = unified_voxel_grid(ev.x, ev.y, ev.t_us, ev.p, t0_us=0, tau_us=5000, bins=len(pred.t_us) + 1,
+                             height=SYN_H, width=SYN_W, normalize="none")
+    rect = Rectifier(rmap)
+    bins = np.stack([normalize_bin(rect.rectify_bin(b)) for b in raw])
+    for k, (_, _, flow) in enumerate(expected_toy_flows(bins, SYN_BINS)):
+        np.testing.assert_allclose(pred.flow[k], flow, rtol=1e-5, atol=1e-5)
+    assert np.abs(pred.flow - read_flow_file(plain).flow).max() > 1e-3  # the map mattered
+
+
+def test_run_with_a_bad_rectify_map_fails_cleanly(tmp_path, synth_rec, toy_onnx_dynamic):
+    out = tmp_path / "flows.h5"
+    small = _radial_rectify_map(tmp_path / "small.h5", height=SYN_H // 2, width=SYN_W // 2)
+    _assert_clean_failure(_run(synth_rec.events_path, "-m", toy_onnx_dynamic, "-o", out,
+                               "--rectify-map", small), out, "rectify map is 48x32")
+    empty = tmp_path / "empty.h5"
+    h5py.File(empty, "w").close()
+    _assert_clean_failure(_run(synth_rec.events_path, "-m", toy_onnx_dynamic, "-o", out,
+                               "--rectify-map", empty), out, "no 'rectify_map' dataset")

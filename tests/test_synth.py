@@ -61,7 +61,7 @@ def test_events_are_sorted_in_sensor_and_in_span(motion):
     assert ev.x.dtype == np.uint16 and ev.t_us.dtype == np.int64 and ev.p.dtype == np.uint8
 
 
-@pytest.mark.parametrize("motion", MOTIONS)
+@pytest.mark.parametrize("motion", [m for m in MOTIONS if m != "objects"])  # a still camera: sparse
 def test_event_density_is_dsec_like(motion):
     """Between 0.2 and 5 events per pixel per 100 ms (DSEC bins are in that range)."""
     cfg = small_config(motion=motion, seconds=0.2, height=96, width=128, speed_px_s=None)
@@ -345,3 +345,65 @@ def test_randomized_config_draws_and_honours_overrides():
     assert all(c.height == 48 and c.width == 64 and c.bins == 11 for c in configs)
     assert len({c.motion for c in configs}) >= 3 and len({c.contrast for c in configs}) == 12
     assert len(generate(configs[0], gt="final").gt.t_us) == 1
+
+
+def test_objects_motion_still_background_gives_zero_flow_and_only_noise():
+    """--motion objects: a still camera; events off the objects are noise, their flow is zero."""
+    cfg = small_config(motion="objects", seconds=0.1, noise_rate_hz=0.5)
+    rec = generate(cfg)
+    scene = scene_for(cfg)
+    assert 1 <= len(scene.layers) - 1 <= 3
+    cover = np.zeros((cfg.height, cfg.width), bool)  # pixels any object touches in the recording
+    for t_s in np.linspace(0, cfg.seconds, 41):
+        for a in scene.alpha_maps(scene.poses(t_s)):
+            cover |= a > 0.01
+    background = ~cover
+    assert background.mean() > 0.2
+    zero = rec.gt.flow[:, :, background]
+    assert np.abs(zero).max() == 0.0
+    ev = rec.events
+    off = background[ev.y.astype(int), ev.x.astype(int)]
+    span_s = (ev.t_us[-1] - ev.t_us[0]) / 1e6
+    rate = off.sum() / background.sum() / span_s  # events per background pixel per second
+    assert 0.25 < rate < 1.0, rate  # the noise rate, nothing from the still texture
+    on_rate = (~off).sum() / cover.sum() / span_s
+    assert on_rate > 20 * rate, (on_rate, rate)  # per pixel, objects fire far more than noise
+
+
+def test_hot_pixels_fire_at_their_rate_with_one_polarity():
+    rng = np.random.default_rng(1)
+    frame = np.zeros((40, 50), np.float32)
+    cam = EventCamera(frame, 0.0, CameraConfig(noise_rate_hz=0.0, hot_pixel_fraction=0.01,
+                                               hot_pixel_rate_hz=200.0), rng)
+    assert cam.hot_pix.size == 20
+    pix, t, p = [], [], []
+    for k in range(1, 101):  # 1 s in 10 ms steps
+        a, b, c = cam.step(frame.copy(), k * 1e4)
+        pix.append(a), t.append(b), p.append(c)
+    pix, t, p = np.concatenate(pix), np.concatenate(t), np.concatenate(p)
+    assert set(np.unique(pix)) <= set(cam.hot_pix.tolist())
+    counts = np.bincount(pix, minlength=frame.size)[cam.hot_pix]
+    expected = cam.hot_rate_hz  # 1 s
+    assert np.all(np.abs(counts - expected) < 5 * np.sqrt(expected) + 3)
+    pol = dict(zip(cam.hot_pix.tolist(), cam.hot_pol.tolist()))
+    assert all(pol[i] == q for i, q in zip(pix.tolist(), p.tolist()))
+    off = EventCamera(frame, 0.0, CameraConfig(noise_rate_hz=0.0), np.random.default_rng(1))
+    assert off.hot_pix.size == 0 and len(off.step(frame.copy(), 1e5)[0]) == 0
+
+
+def test_cli_randomize_and_hot_pixels(tmp_path):
+    from evaedge.events.synth import randomized_config
+
+    runner = CliRunner()
+    args = ["--seconds", "0.05", "--height", "32", "--width", "48", "--bins", "11"]
+    r = runner.invoke(app, ["synth", str(tmp_path / "r"), "--randomize", "--seed", "206", *args])
+    assert r.exit_code == 0, r.output
+    cfg = randomized_config(206, seconds=0.05, height=32, width=48, bins=11)
+    with h5py.File(tmp_path / "r" / "flow_gt.h5") as f:
+        assert f.attrs["motion"] == cfg.motion and f.attrs["seed"] == 206
+    assert f"motion {cfg.motion}" in r.output
+    h = runner.invoke(app, ["synth", str(tmp_path / "h"), "--hot-pixels", "0.05", "--motion",
+                            "objects", *args])
+    assert h.exit_code == 0, h.output
+    bad = runner.invoke(app, ["synth", str(tmp_path / "b"), "--hot-pixels", "0.5", *args])
+    assert bad.exit_code == 1 and "hot_pixel_fraction" in bad.output

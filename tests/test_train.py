@@ -237,6 +237,24 @@ def test_resume_refuses_other_config(synth_dir, tmp_path):
                 _opts(tmp_path, steps=4, resume=True))
 
 
+def test_init_fine_tunes_from_weights_with_a_fresh_optimizer(synth_dir, tmp_path):
+    data = load_windows([synth_dir], bins=BINS, tau_us=TAU_US)
+    first = Trainer(get_preset("tiny"), data, _opts(tmp_path, steps=3, ckpt_every=3),
+                    log=lambda s: None)
+    first.run()
+    tuned = Trainer(get_preset("tiny"), data, _opts(tmp_path, steps=2, ckpt_every=2, seed=5,
+                                                    out=str(tmp_path / "ft.pt"),
+                                                    init=str(tmp_path / "t.pt")), log=lambda s: None)
+    assert tuned.step == 0 and not tuned.optimizer.state  # weights only: step and Adam restart
+    for name, value in first.model.state_dict().items():
+        assert torch.equal(value, tuned.model.state_dict()[name]), name
+    tuned.run()
+    assert load_checkpoint(tmp_path / "ft.pt").meta["init"] == str(tmp_path / "t.pt")
+    with pytest.raises(EvaedgeError, match="--init checkpoint has a different model config"):
+        Trainer(get_preset("tiny").replace(hidden=(8, 8, 16)), data,
+                _opts(tmp_path, steps=1, out=str(tmp_path / "x.pt"), init=str(tmp_path / "t.pt")))
+
+
 # --- CLI and DDP ------------------------------------------------------------------------------
 
 def test_cli_train(synth_dir, tmp_path):

@@ -22,23 +22,26 @@ def run(
     viz: Annotated[Optional[Path], typer.Option("--viz", help="Write flow-colour PNGs of each window's final flow here.")] = None,
     viz_all: Annotated[bool, typer.Option("--viz-all", help="With --viz: a PNG for every frame, not only window ends.")] = False,
     profile: Annotated[bool, typer.Option("--profile", help="Print per-stage latency, throughput and MAC rate.")] = False,
+    rectify_map: Annotated[Optional[Path], typer.Option("--rectify-map", help="DSEC rectify_map.h5: bin at the distorted pixel, resample into the rectified frame (flows line up with DSEC's rectified ground truth).")] = None,
     threads: Annotated[Optional[int], typer.Option("--threads", min=1, help="onnxruntime intra-op threads (default: physical cores).")] = None,
 ) -> None:
     """Stream EVENTS through the model every τ and write the flows (displacement from each window's
     start to each bin centre) to flows.h5."""
     from ..events import open_events
+    from ..events.rectify import Rectifier
     from ..runtime import Runtime, resolve_model_path
     from ..runtime.pipeline import run_recording
     from ..runtime.profile import StageTimer, make_report
 
     timer = StageTimer() if profile else None
     with open_events(events) as source:  # the recording first: its errors name the user's file
+        rectifier = None if rectify_map is None else Rectifier(rectify_map)
         runtime = Runtime(resolve_model_path(model), threads=threads)
         tau, n_bins = resolve_timing(runtime.contract, tau_us, bins, window_us)
         with _progress(source, start_us) as on_progress:
             result = run_recording(runtime, source, out_path=out, tau_us=tau, bins=n_bins,
                                    start_us=start_us, viz_dir=viz, viz_all=viz_all, timer=timer,
-                                   on_progress=on_progress)
+                                   on_progress=on_progress, rectifier=rectifier)
     for line in summary_lines(runtime, result, events):
         typer.echo(line)
     if profile:

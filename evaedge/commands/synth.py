@@ -12,7 +12,8 @@ from ._common import duration_us
 
 MOTION_HELP = ("linear: constant camera translation; curved: accelerating, turning translation; "
                "rotation: camera rotation and zoom about a point; mixed: independent objects "
-               "over a moving background, with occlusion.")
+               "over a moving background, with occlusion; objects: a still camera (the background gives only "
+               "noise) and a few large objects moving in front of it.")
 
 
 def synth(
@@ -21,26 +22,35 @@ def synth(
     height: Annotated[int, typer.Option("--height", help="Sensor height (px).")] = 240,
     width: Annotated[int, typer.Option("--width", help="Sensor width (px).")] = 320,
     seed: Annotated[int, typer.Option("--seed", help="Random seed: the same seed and options give identical files.")] = 0,
-    motion: Annotated[str, typer.Option("--motion", metavar="linear|curved|rotation|mixed", help=MOTION_HELP)] = "mixed",
+    motion: Annotated[str, typer.Option("--motion", metavar="linear|curved|rotation|mixed|objects", help=MOTION_HELP)] = "mixed",
     tau_us: Annotated[int, typer.Option("--tau", parser=duration_us, metavar="DURATION", help="Bin spacing τ, e.g. 5ms.")] = "5ms",
     bins: Annotated[int, typer.Option("--bins", help="Bins per window N (window = (N−1)·τ).")] = 21,
     speed: Annotated[Optional[float], typer.Option("--speed", help="Typical peak image speed, px/s (default: half the width per second).")] = None,
-    objects: Annotated[Optional[int], typer.Option("--objects", help="Moving objects in --motion mixed (default: 2 to 5 at random).")] = None,
+    objects: Annotated[Optional[int], typer.Option("--objects", help="Moving objects in --motion mixed / objects (default: 2 to 5 / 1 to 3 at random).")] = None,
     noise_rate: Annotated[float, typer.Option("--noise-rate", help="Background-activity noise, events per pixel per second.")] = 0.1,
+    hot_pixels: Annotated[float, typer.Option("--hot-pixels", help="Share of hot pixels (fire on their own, one polarity each), e.g. 1e-4.")] = 0.0,
+    hot_pixel_rate: Annotated[float, typer.Option("--hot-pixel-rate", help="Typical hot-pixel rate, events per second.")] = 100.0,
     contrast: Annotated[float, typer.Option("--contrast", help="Mean contrast threshold (log intensity).")] = 0.2,
     contrast_std: Annotated[float, typer.Option("--contrast-std", help="Pixel-to-pixel threshold mismatch (std).")] = 0.03,
     refractory_us: Annotated[int, typer.Option("--refractory", parser=duration_us, metavar="DURATION", help="Refractory period after an event, e.g. 100us.")] = "100us",
     t0_us: Annotated[int, typer.Option("--t0-us", help="Absolute start time in µs (the DSEC t_offset).")] = 0,
+    randomize: Annotated[bool, typer.Option("--randomize", help="Draw motion, sensor (thresholds, mismatch, noise, hot pixels, refractory), speed and texture from --seed (domain randomisation for training data); only the size, timing and length options apply.")] = False,
 ) -> None:
     """Render a moving textured scene, simulate an event camera on it, and write OUT_DIR/events.h5
     (DSEC layout) and OUT_DIR/flow_gt.h5 (flow from each window start to every bin centre, with a
     validity mask). Windows start at --t0-us and every (N−1)·τ after, as `evaedge run` lays them out."""
-    from ..events.synth import SynthConfig, synthesize
+    from ..events.synth import SynthConfig, randomized_config, synthesize
 
-    config = SynthConfig(seconds=seconds, height=height, width=width, seed=seed, motion=motion,
-                         tau_us=tau_us, bins=bins, t0_us=t0_us, speed_px_s=speed, objects=objects,
-                         contrast=contrast, contrast_std=contrast_std,
-                         refractory_us=float(refractory_us), noise_rate_hz=noise_rate)
+    shape = dict(seconds=seconds, height=height, width=width, seed=seed, tau_us=tau_us, bins=bins,
+                 t0_us=t0_us)
+    if randomize:
+        config = randomized_config(**shape)
+    else:
+        config = SynthConfig(**shape, motion=motion, speed_px_s=speed, objects=objects,
+                             contrast=contrast, contrast_std=contrast_std,
+                             refractory_us=float(refractory_us), noise_rate_hz=noise_rate,
+                             hot_pixel_fraction=hot_pixels, hot_pixel_rate_hz=hot_pixel_rate)
+    motion = config.motion
     with _progress(config.num_windows + 1) as on_progress:
         result = synthesize(out_dir, config, progress=on_progress)
     covered_s = result.duration_us / 1e6

@@ -35,6 +35,9 @@ def train(
                                                       "(repeat the option for several)")] = None,
     ckpt_every: Annotated[int, typer.Option(min=1, help="checkpoint (and validate) every K steps")] = 500,
     resume: Annotated[bool, typer.Option(help="continue from --out if it exists")] = False,
+    init: Annotated[Optional[Path], typer.Option(help="fine-tune: start from this checkpoint's "
+                                                 "weights (same preset; fresh optimizer and "
+                                                 "schedule; --resume takes precedence)")] = None,
     all_bins_loss: Annotated[bool, typer.Option(help="L1 on every bin's flow, not only the last "
                                                 "(needs time-dense GT: synth)")] = False,
     seed: Annotated[int, typer.Option(help="random seed (weights, batches)")] = 0,
@@ -52,4 +55,5 @@ def train(
                  tau_us=duration_us(tau) if tau is not None else None,
                  val=[str(p) for p in val or []], ckpt_every=ckpt_every, resume=resume,
                  all_bins_loss=all_bins_loss, seed=seed, threads=threads,
+                 init=str(init) if init else None,
                  time_limit_s=duration_us(time_limit) / 1e6 if time_limit else 0.0)

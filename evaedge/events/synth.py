@@ -25,7 +25,7 @@ import numpy as np
 from ..errors import EvaedgeError
 from .array import EventArray
 from .synth_camera import CameraConfig, EventCamera
-from .synth_motion import (MOTIONS, Trajectory, curved_shift, linear_shift, object_trajectory,
+from .synth_motion import (MOTIONS, Path, Trajectory, curved_shift, linear_shift, object_trajectory,
                            rotation_trajectory)
 from .synth_render import Layer, Scene
 from .synth_scene import dead_leaves, random_sprite
@@ -52,6 +52,8 @@ class SynthConfig:
     contrast_std: float = 0.03
     refractory_us: float = 100.0
     noise_rate_hz: float = 0.1  # background events per pixel per second
+    hot_pixel_fraction: float = 0.0  # share of hot pixels (fire on their own, one polarity each)
+    hot_pixel_rate_hz: float = 100.0  # their typical rate
     texture_contrast: float = 0.6  # std of shape brightness (log units)
     texture_density: float = 1.5  # shape coverage of the texture
 
@@ -91,11 +93,14 @@ def randomized_config(seed: int, **fixed) -> SynthConfig:
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x5EED]))
     width = fixed.get("width", SynthConfig.width)
     draw = dict(
-        seed=seed, motion=MOTIONS[rng.choice(4, p=[0.15, 0.35, 0.2, 0.3])],
-        contrast=rng.uniform(0.12, 0.35), contrast_std=rng.uniform(0.01, 0.06),
-        noise_rate_hz=float(np.exp(rng.uniform(np.log(0.01), np.log(2.0)))),
-        refractory_us=rng.uniform(0.0, 500.0), speed_px_s=0.5 * width * rng.uniform(0.3, 1.6),
-        texture_contrast=rng.uniform(0.3, 1.0), texture_density=rng.uniform(0.8, 2.5))
+        seed=seed, motion=MOTIONS[rng.choice(5, p=[0.1, 0.2, 0.15, 0.25, 0.3])],
+        contrast=rng.uniform(0.1, 0.45), contrast_std=rng.uniform(0.01, 0.08),
+        noise_rate_hz=float(np.exp(rng.uniform(np.log(0.01), np.log(5.0)))),
+        hot_pixel_fraction=float(np.exp(rng.uniform(np.log(1e-5), np.log(1e-3))))
+        if rng.random() < 0.5 else 0.0,
+        hot_pixel_rate_hz=float(np.exp(rng.uniform(np.log(20.0), np.log(500.0)))),
+        refractory_us=rng.uniform(0.0, 500.0), speed_px_s=0.5 * width * rng.uniform(0.2, 1.6),
+        texture_contrast=rng.uniform(0.3, 1.2), texture_density=rng.uniform(0.5, 2.5))
     draw.update(fixed)
     return SynthConfig(**draw)
 
@@ -120,6 +125,8 @@ def _validate(cfg: SynthConfig) -> None:
         bad("contrast must be > 0; contrast_std, noise_rate and refractory must be >= 0")
     if cfg.speed < 0 or (cfg.objects is not None and cfg.objects < 0):
         bad("speed and objects must be >= 0")
+    if not 0 <= cfg.hot_pixel_fraction <= 0.1 or cfg.hot_pixel_rate_hz < 0:
+        bad("hot_pixel_fraction must be in [0, 0.1] and hot_pixel_rate_hz >= 0")
 
 
 @dataclass
@@ -163,7 +170,7 @@ class SynthResult:
 
 
 def build_scene(cfg: SynthConfig, rng: np.random.Generator) -> Scene:
-    """The layers for cfg.motion: a background texture, plus sprites for "mixed"."""
+    """The layers for cfg.motion: a background texture, plus sprites for "mixed" and "objects"."""
     h, w, speed = cfg.height, cfg.width, cfg.speed
     size = 1 << max(8, math.ceil(math.log2(1.5 * max(h, w))))
     tex = dead_leaves(rng, size, density=cfg.texture_density, contrast=cfg.texture_contrast)
@@ -175,13 +182,17 @@ def build_scene(cfg: SynthConfig, rng: np.random.Generator) -> Scene:
         traj = Trajectory(anchor, pivot, curved_shift(rng, speed))
     elif cfg.motion == "rotation":
         traj = rotation_trajectory(rng, h, w, anchor, speed)
+    elif cfg.motion == "objects":  # a still camera
+        traj = Trajectory(anchor, pivot, Path.fixed(0.0, 2))
     else:
         traj = Trajectory(anchor, pivot, curved_shift(rng, 0.5 * speed))
     layers = [Layer(tex, traj)]
-    if cfg.motion == "mixed":
-        count = int(rng.integers(2, 6)) if cfg.objects is None else cfg.objects
+    if cfg.motion in ("mixed", "objects"):
+        big = cfg.motion == "objects"  # fewer, larger objects: a person, a car
+        count = int(rng.integers(*((1, 4) if big else (2, 6)))) if cfg.objects is None else cfg.objects
         for _ in range(count):
-            sprite = random_sprite(rng, min(h, w) * rng.uniform(0.08, 0.2), cfg.texture_contrast)
+            radius = min(h, w) * rng.uniform(*((0.12, 0.35) if big else (0.08, 0.2)))
+            sprite = random_sprite(rng, radius, cfg.texture_contrast)
             layers.append(Layer(sprite.texture, object_trajectory(rng, h, w, speed), sprite))
     return Scene(layers, h, w)
 
@@ -205,8 +216,8 @@ def iter_chunks(cfg: SynthConfig, gt: str = "all") -> Iterator[SynthChunk]:
     n_sub, n_bins = cfg.substeps, cfg.bins - 1
     dt_us = cfg.tau_us / n_sub
     camera = EventCamera(scene.render(0.0), 0.0, CameraConfig(
-        cfg.contrast, cfg.contrast_std, cfg.refractory_us, cfg.noise_rate_hz),
-        camera_rng)
+        cfg.contrast, cfg.contrast_std, cfg.refractory_us, cfg.noise_rate_hz,
+        cfg.hot_pixel_fraction, cfg.hot_pixel_rate_hz), camera_rng)
     total_steps = (cfg.num_windows * n_bins + 1) * n_sub
     step, window = 0, 0
     while step < total_steps:

@@ -5,7 +5,8 @@ threshold (ON and OFF thresholds drawn per pixel, mismatch like a real sensor) f
 it fires, possibly several events in one render step. Event times are interpolated linearly
 between the two render steps; during the refractory period after an event the pixel stays in
 reset (its reference follows the signal, the event is lost). Background-activity noise events
-arrive as a Poisson process, uniform over pixels.
+arrive as a Poisson process, uniform over pixels; hot pixels (a random few, each with its own
+rate around `hot_pixel_rate_hz` and one polarity) fire on their own, as on real sensors.
 """
 
 from __future__ import annotations
@@ -21,6 +22,8 @@ class CameraConfig:
     contrast_std: float = 0.03  # pixel-to-pixel mismatch (std of the threshold)
     refractory_us: float = 100.0
     noise_rate_hz: float = 0.1  # background events per pixel per second
+    hot_pixel_fraction: float = 0.0  # share of pixels that fire on their own at a high rate
+    hot_pixel_rate_hz: float = 100.0  # typical rate of a hot pixel (log-normal spread)
 
 
 class EventCamera:
@@ -41,6 +44,7 @@ class EventCamera:
         self.last_t_us = np.full(h * w, -np.inf)
         self.prev, self.t_us = log_frame.ravel().astype(np.float32), float(t_us)
         self._diff = np.empty(h * w, np.float32)
+        self.hot_pix, self.hot_rate_hz, self.hot_pol = _hot_pixels(h * w, config, rng)
 
     def step(self, log_frame: np.ndarray, t_us: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Events between the previous frame and this one: (pixel index int64, t_us float64, p
@@ -50,6 +54,7 @@ class EventCamera:
         idx = np.flatnonzero((d >= self.c_on) | (d <= self.neg_c_off))
         pix, t, p = self._fire(idx, d[idx], cur[idx], t_us)
         pix, t, p = self._add_noise(pix, t, p, t_us)
+        pix, t, p = self._add_hot(pix, t, p, t_us)
         self.prev, self.t_us = cur, float(t_us)  # the caller hands over a fresh frame
         order = np.argsort(t, kind="stable")
         return pix[order], t[order], p[order]
@@ -89,3 +94,24 @@ class EventCamera:
         nt = self.t_us + self.rng.random(k) * (t_us - self.t_us)
         npol = self.rng.integers(0, 2, k).astype(np.uint8)
         return np.concatenate([pix, npix]), np.concatenate([t, nt]), np.concatenate([p, npol])
+
+    def _add_hot(self, pix, t, p, t_us):
+        if not self.hot_pix.size:
+            return pix, t, p
+        counts = self.rng.poisson(self.hot_rate_hz * (t_us - self.t_us) * 1e-6)
+        if not counts.any():
+            return pix, t, p
+        hp = np.repeat(self.hot_pix, counts)
+        ht = self.t_us + self.rng.random(hp.size) * (t_us - self.t_us)
+        return (np.concatenate([pix, hp]), np.concatenate([t, ht]),
+                np.concatenate([p, np.repeat(self.hot_pol, counts)]))
+
+
+def _hot_pixels(n: int, config: CameraConfig, rng: np.random.Generator):
+    """(pixel index, rate Hz, polarity) of the hot pixels; none drawn (no rng use) when off."""
+    k = int(round(config.hot_pixel_fraction * n))
+    if k == 0:
+        return np.zeros(0, np.int64), np.zeros(0), np.zeros(0, np.uint8)
+    pix = rng.choice(n, k, replace=False).astype(np.int64)
+    rate = config.hot_pixel_rate_hz * np.exp(rng.normal(0.0, 0.7, k))
+    return pix, rate, rng.integers(0, 2, k).astype(np.uint8)

@@ -16,7 +16,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-MOTIONS = ("linear", "curved", "rotation", "mixed")
+MOTIONS = ("linear", "curved", "rotation", "mixed", "objects")
+# "objects": a still camera (the background does not move, so it only gives noise events) and
+# a few large textured objects moving in front of it — what a fixed camera sees in the real world
 
 
 @dataclass(frozen=True)

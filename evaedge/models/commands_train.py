@@ -14,7 +14,8 @@ from .train import Trainer, TrainOptions, init_distributed
 
 
 def run_training(*, data, preset, steps, out, batch, lr, crop, bins, tau_us, val, ckpt_every,
-                 resume, all_bins_loss, seed, threads, time_limit_s=0.0) -> None:
+                 resume, all_bins_loss, seed, threads, time_limit_s=0.0,
+                 init=None) -> None:
     if threads:
         torch.set_num_threads(threads)
     rank, world = init_distributed()
@@ -31,10 +32,12 @@ def run_training(*, data, preset, steps, out, batch, lr, crop, bins, tau_us, val
     opts = TrainOptions(steps=steps, out=out, batch=batch, lr=lr, crop=crop,
                         all_bins_loss=all_bins_loss, ckpt_every=ckpt_every, resume=resume,
                         seed=seed, data=tuple(data), warmup=min(100, max(steps // 10, 1)),
-                        time_limit_s=time_limit_s)
+                        time_limit_s=time_limit_s, init=init)
     trainer = Trainer(config, train_set, opts, val_set, log=console.print)
     if trainer.step:
         console.print(f"resumed {out} at step {trainer.step}")
+    elif init:
+        console.print(f"fine-tuning from the weights of {init}")
     columns = (TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(),
                TextColumn("loss {task.fields[loss]:.4f}  {task.fields[rate]:.1f} samples/s"),
                TimeRemainingColumn())

@@ -37,6 +37,7 @@ class TrainOptions:
     warmup: int = 100
     data: tuple[str, ...] = ()
     time_limit_s: float = 0.0  # > 0: stop after this much training time; the schedule follows it
+    init: str | None = None  # fine-tune: start from this checkpoint's weights (fresh optimizer)
 
 
 # --- batches ----------------------------------------------------------------------------------
@@ -129,10 +130,21 @@ class Trainer:
         self.step, self.elapsed_s, self.history = 0, 0.0, []
         if opts.resume and os.path.exists(opts.out):
             self._resume()
+        elif opts.init:
+            self._init_from(opts.init)
         self.net = self.model
         if self.world > 1:
             self.net = torch.nn.parallel.DistributedDataParallel(self.model)
         self.rng = np.random.default_rng([opts.seed, self.rank, self.step])
+
+    def _init_from(self, path: str):
+        """Weights of another checkpoint of the same architecture; step, optimizer and schedule
+        start afresh (a fine-tuning run)."""
+        data = read_checkpoint(path)
+        if data.get("config") != self.model.config.to_dict():
+            raise EvaedgeError(f"{path}: --init checkpoint has a different model config "
+                               f"(preset {data.get('meta', {}).get('preset')!r}, bins, τ or widths)")
+        self.model.load_state_dict(data["model"], strict=True)
 
     def _resume(self):
         data = read_checkpoint(self.opts.out)
@@ -170,7 +182,8 @@ class Trainer:
             meta = {"data": list(self.opts.data), "step": self.step,
                     "train_seconds": round(self.elapsed_s, 1), "all_bins_loss": self.opts.all_bins_loss,
                     "crop": list(self.opts.crop), "batch": self.opts.batch * self.world,
-                    "lr": self.opts.lr, "history": self.history}
+                    "lr": self.opts.lr, "history": self.history,
+                    **({"init": self.opts.init} if self.opts.init else {})}
             train_state = {"optimizer": self.optimizer.state_dict(), "step": self.step,
                            "elapsed_s": self.elapsed_s, "history": self.history}
             save_checkpoint(self.opts.out, self.model, meta, train_state)

@@ -52,6 +52,8 @@ def run_attrs(runtime: Runtime, stream: FlowStream, source) -> dict:
     attrs.update(tau_us=stream.tau_us, bins_per_window=stream.bins, model=os.fspath(runtime.path),
                  model_tau_us=runtime.contract.tau_us, events=os.fspath(source.path),
                  height=stream.height, width=stream.width)
+    if stream.rectifier is not None:
+        attrs["rectify_map"] = os.fspath(stream.rectifier.path)
     return attrs
 
 
@@ -59,14 +61,15 @@ def run_recording(runtime: Runtime, source, *, out_path=None, tau_us: int | None
                   bins: int | None = None, start_us: int | None = None, end_us: int | None = None,
                   viz_dir=None, viz_all: bool = False, timer: StageTimer | None = None,
                   on_progress=None, chunk_us: int = READ_CHUNK_US,
-                  packet_us: int = PACKET_US) -> RunResult:
-    """Stream `source` (an EventSource) through `runtime`; write flows to `out_path` if given."""
+                  packet_us: int = PACKET_US, rectifier=None) -> RunResult:
+    """Stream `source` (an EventSource) through `runtime`; write flows to `out_path` if given.
+    `rectifier` (events.rectify.Rectifier): flows in DSEC's rectified frame."""
     if source.num_events == 0:
         raise EvaedgeError(f"{source.path}: the recording has no events")
     t0 = recording_start_us(source) if start_us is None else int(start_us)
     end = source.t_end_us if end_us is None else int(end_us)
     stream = FlowStream(runtime, t0, source.height, source.width, tau_us, bins,
-                        backwards="error", timer=timer)
+                        backwards="error", timer=timer, rectifier=rectifier)
     result = RunResult(0, 0, 0, 0, 0.0, t0, end, stream.tau_us, stream.bins,
                        None if out_path is None else os.fspath(out_path),
                        (stream.height, stream.width), (stream.model_height, stream.model_width),

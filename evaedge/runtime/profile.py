@@ -16,7 +16,7 @@ from time import perf_counter
 
 import numpy as np
 
-STAGES = ("read", "uvg", "inference", "write")
+STAGES = ("read", "uvg", "rectify", "inference", "write")
 
 
 class StageTimer:

@@ -6,6 +6,9 @@ the window is also the first of the next: one reset=1 step gives the window's fi
 incoming state) and starts the next window. So a frame comes out every τ without a gap, labelled
 (t_us, window_start_us), bin_index 1..N−1.
 
+With a `rectifier` (DSEC's distorted→rectified map), bins are built unnormalised at the distorted
+pixel, resampled into the rectified frame and only then normalised, as the official loader does.
+
 A time jump (an event earlier than the one before it, or a gap longer than one window) ends the
 current segment — its pending bins are flushed — and starts a fresh one at the event after the jump.
 """
@@ -18,7 +21,7 @@ from time import perf_counter
 import numpy as np
 
 from ..errors import EvaedgeError
-from ..uvg import UVGStream
+from ..uvg import UVGStream, normalize_bin
 from .session import Runtime
 
 
@@ -38,7 +41,7 @@ class FlowStream:
 
     def __init__(self, runtime: Runtime, t0_us: int | None = None, height: int | None = None,
                  width: int | None = None, tau_us: int | None = None, bins: int | None = None, *,
-                 backwards: str = "reset", timer=None):
+                 backwards: str = "reset", timer=None, rectifier=None):
         c = runtime.contract
         self.runtime = runtime
         self.tau_us = int(tau_us or c.tau_us)
@@ -53,6 +56,10 @@ class FlowStream:
         self.height, self.width = (int(height or c.height or 0), int(width or c.width or 0))
         if not self.height or not self.width:
             raise ValueError("a dynamic model needs the sensor height and width")
+        self.rectifier = rectifier
+        if rectifier is not None and (rectifier.height, rectifier.width) != (self.height, self.width):
+            raise EvaedgeError(f"{rectifier.path}: rectify map is {rectifier.width}x"
+                               f"{rectifier.height} but the events are {self.width}x{self.height}")
         self.model_height, self.model_width = _model_size(runtime, self.height, self.width)
         self.padded = (self.model_height, self.model_width) != (self.height, self.width)
         self._pad = np.zeros((self.model_height, self.model_width), np.float32) if self.padded else None
@@ -109,8 +116,8 @@ class FlowStream:
     # -- internals -------------------------------------------------------------------------
     def _start(self, first_t_us: int) -> None:
         t0 = first_t_us if self._t0_us is None else self._t0_us
-        self._uvg = UVGStream(t0, self.tau_us, self.height, self.width,
-                              normalize=self.runtime.contract.normalization)
+        normalize = "none" if self.rectifier is not None else self.runtime.contract.normalization
+        self._uvg = UVGStream(t0, self.tau_us, self.height, self.width, normalize=normalize)
         self._t0_us = t0
 
     def _end_segment(self, arrival: float) -> list[FlowFrame]:
@@ -145,7 +152,7 @@ class FlowStream:
     def _run_bins(self, ready, arrival: float) -> list[FlowFrame]:
         frames = []
         for t_j, b in ready:
-            frame = self._step(int(t_j), b)
+            frame = self._step(int(t_j), self._rectified(b))
             if frame is not None:
                 frame.latency_s = perf_counter() - arrival
                 frames.append(frame)
@@ -170,6 +177,18 @@ class FlowStream:
         else:
             self._next_index += 1
         return frame
+
+    def _rectified(self, b: np.ndarray) -> np.ndarray:
+        """Resample a raw distorted-frame bin into the rectified frame, then normalise it."""
+        if self.rectifier is None:
+            return b
+        t = perf_counter()
+        b = self.rectifier.rectify_bin(b)
+        if self.runtime.contract.normalization == "bin":
+            b = normalize_bin(b)
+        if self.timer is not None:
+            self.timer.add("rectify", perf_counter() - t)
+        return b
 
     def _model_bin(self, b: np.ndarray) -> np.ndarray:
         if self._pad is None:
