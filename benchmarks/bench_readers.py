@@ -1,21 +1,26 @@
 """Decode throughput of every reader, one core (numpy is single-threaded here).
 
     python benchmarks/bench_readers.py [--repeat 5] [--events 4000000] [--json]
+                                       [--evt3-baseline OLD_evt3.py]
 
 Rows: `decode` = the vectorised decoder on words already in memory (EVT 2.0 / 3.0), `read` =
 `read_events(path)` from a file in the page cache (format detection, header, the one-pass index
 scan, decode; for small files the scan's blocks are cached, so this is one decode). Best of
---repeat runs, in CPU seconds of this process (numpy is single-threaded here). Inputs: the shared real samples where present (../shared/data/real/) and
-synthetic files written by evaedge's own writers in a temporary folder:
+--repeat runs (and the median, steadier on a shared machine), in CPU seconds of this process
+(numpy is single-threaded here). Inputs: the shared real samples where present
+(../shared/data/real/) and synthetic files written by evaedge's own writers in a temporary folder:
 - evt2.raw (real, 521 k events) and the same events re-encoded as EVT 3.0 (real spatial and
   temporal structure, so the encoder's vectors appear as a sensor would emit them);
 - a dense synthetic stream (moving edges: rows of neighbouring pixels firing in the same µs);
 - DAT, ECD text, MVSEC hdf5, DSEC h5 and bindump files of --events random events.
+--evt3-baseline adds `decode` rows for another copy of evaedge/events/evt3.py (e.g. the previous
+version, saved aside), timed in the same run, so a change can be compared on a loaded machine.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import os
 import sys
@@ -35,15 +40,20 @@ from evaedge.events.evt3 import Evt3State, decode_evt3, encode_evt3  # noqa: E40
 REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
 
 
-def best_of(fn, repeat: int) -> float:
-    """Best CPU time of the process (numpy runs these on one thread): on a shared machine this
-    is closer to the cost on one free core than wall time is."""
-    best = float("inf")
+def cpu_times(fn, repeat: int) -> tuple[float, float]:
+    """(best, median) CPU time of the process (numpy runs these on one thread): on a shared
+    machine this is closer to the cost on one free core than wall time is."""
+    times = []
     for _ in range(repeat):
         t0 = time.process_time()
         fn()
-        best = min(best, time.process_time() - t0)
-    return best
+        times.append(time.process_time() - t0)
+    return min(times), float(np.median(times))
+
+
+def timed(n: int, fn, repeat: int) -> dict:
+    best, median = cpu_times(fn, repeat)
+    return dict(seconds=best, mev_s=n / best / 1e6, median_mev_s=n / median / 1e6)
 
 
 def dense_edges(n: int, width: int = 1280, height: int = 720, seed: int = 0) -> EventArray:
@@ -70,19 +80,31 @@ def random_events(n: int, width: int = 640, height: int = 480, seed: int = 1) ->
                       rng.integers(0, 2, n).astype(np.uint8), width, height)
 
 
-def decode_rows(name: str, ev: EventArray, repeat: int) -> list[dict]:
+def load_evt3(path: str):
+    """Another copy of the EVT 3.0 module, imported inside evaedge.events (relative imports)."""
+    name = "evaedge.events._evt3_baseline"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def decode_rows(name: str, ev: EventArray, repeat: int, baseline=None) -> list[dict]:
     """EVT 3.0 carries 24-bit time (wrapping): times start at 0 so the check compares exactly."""
     ev = EventArray(ev.x, ev.y, ev.t_us - ev.t_us[0], ev.p, ev.width, ev.height)
     rows = []
-    for fmt, enc, dec, state in (("EVT 2.0", encode_evt2, decode_evt2, Evt2State),
-                                 ("EVT 3.0", encode_evt3, decode_evt3, Evt3State)):
+    codecs = [("EVT 2.0", encode_evt2, decode_evt2, Evt2State),
+              ("EVT 3.0", encode_evt3, decode_evt3, Evt3State)]
+    if baseline is not None:
+        codecs.append(("EVT 3.0 baseline", encode_evt3, baseline.decode_evt3, baseline.Evt3State))
+    for fmt, enc, dec, state in codecs:
         words = enc(ev.t_us, ev.x, ev.y, ev.p)
         out, _ = dec(words, state())
         assert np.array_equal(out.t_us, ev.t_us) and np.array_equal(out.x, ev.x)
-        s = best_of(lambda: dec(words, state()), repeat)
         rows.append(dict(format=fmt, input=name, op="decode", events=len(ev),
-                         words_per_event=round(words.size / len(ev), 3), seconds=s,
-                         mev_s=len(ev) / s / 1e6))
+                         words_per_event=round(words.size / len(ev), 3),
+                         **timed(len(ev), lambda: dec(words, state()), repeat)))
     return rows
 
 
@@ -108,9 +130,8 @@ def file_rows(tmp: Path, n: int, repeat: int) -> list[dict]:
     for fmt, (path, write) in files.items():
         write(path)
         count = len(read_events(path))
-        s = best_of(lambda: read_events(path), repeat)
         rows.append(dict(format=fmt, input=f"synthetic {path.name}", op="read", events=count,
-                         seconds=s, mev_s=count / s / 1e6))
+                         **timed(count, lambda: read_events(path), repeat)))
     return rows
 
 
@@ -122,9 +143,8 @@ def real_rows(repeat: int) -> list[dict]:
         path = REAL / rel
         if path.exists():
             count = len(read_events(path))
-            s = best_of(lambda: read_events(path), repeat)
             rows.append(dict(format=fmt, input=f"real {path.name}", op="read", events=count,
-                             seconds=s, mev_s=count / s / 1e6))
+                             **timed(count, lambda: read_events(path), repeat)))
     return rows
 
 
@@ -133,12 +153,14 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--events", type=int, default=4_000_000, help="size of the synthetic inputs")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--evt3-baseline", metavar="PATH", help="another evt3.py to time alongside")
     args = ap.parse_args(argv)
+    baseline = load_evt3(args.evt3_baseline) if args.evt3_baseline else None
     rows = real_rows(args.repeat)
     evt2 = REAL / "prophesee-gen3-evt2-faery/evt2.raw"
     if evt2.exists():
-        rows += decode_rows("real evt2.raw events", read_events(evt2), args.repeat)
-    rows += decode_rows("dense edges (synthetic)", dense_edges(args.events), args.repeat)
+        rows += decode_rows("real evt2.raw events", read_events(evt2), args.repeat, baseline)
+    rows += decode_rows("dense edges (synthetic)", dense_edges(args.events), args.repeat, baseline)
     with tempfile.TemporaryDirectory() as tmp:
         rows += file_rows(Path(tmp), args.events, args.repeat)
     if args.json:
@@ -146,12 +168,14 @@ def main(argv=None) -> int:
         print()
         return 0
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    print(f"# best of {args.repeat}, CPU time, {os.cpu_count()} CPUs, load average {load:.1f}")
-    print(f"{'format':24} {'op':7} {'input':32} {'events':>10} {'w/ev':>5} {'ms':>8} {'Mev/s':>7}")
+    print(f"# best (ms, Mev/s) and median (med) of {args.repeat}, CPU time, {os.cpu_count()} CPUs, "
+          f"load average {load:.1f}")
+    print(f"{'format':24} {'op':7} {'input':32} {'events':>10} {'w/ev':>5} {'ms':>8} {'Mev/s':>7} "
+          f"{'med':>6}")
     for r in rows:
         wpe = f"{r['words_per_event']:.2f}" if "words_per_event" in r else ""
         print(f"{r['format']:24} {r['op']:7} {r['input']:32} {r['events']:>10} {wpe:>5} "
-              f"{r['seconds'] * 1e3:8.1f} {r['mev_s']:7.1f}")
+              f"{r['seconds'] * 1e3:8.1f} {r['mev_s']:7.1f} {r['median_mev_s']:6.1f}")
     return 0
 
 

@@ -8,6 +8,11 @@ the model was trained at (evt2.raw 640×480 -> --downscale 2 = 320×240), then `
 of each window's final flow over that window's events. Prints the commands it ran and, per file,
 the mean / median RFWL of the final flows of full windows, the share > 1, two controls (flow
 reversed, flow x4) and the mean RFWL over every frame. Look at the PNGs in --out.
+
+--oracle adds a yardstick: per window, the RFWL of the best block-constant *integer* flow
+(16×16 blocks, each block's displacement searched over -6..6 px to maximise the sharpness of its
+own warped events; integer shifts avoid the bilinear splat blur). It tells how far above 1 any
+flow can get on these windows (slow, sub-pixel motion leaves little room).
 """
 
 from __future__ import annotations
@@ -33,7 +38,39 @@ def sh(cmd: list[str]) -> None:
     subprocess.run(cmd, check=True)
 
 
-def window_rfwl(events_path: Path, flows_path: Path) -> dict[str, np.ndarray]:
+def _sum_sq_splat(xw, yw, height, width) -> float:
+    """Σ IWE² of points splatted bilinearly (one-pixel border so nothing is clipped)."""
+    x0, y0 = np.floor(xw), np.floor(yw)
+    fx, fy = xw - x0, yw - y0
+    img = np.zeros((height + 2) * (width + 2))
+    for dx, dy, w in ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)), (0, 1, (1 - fx) * fy),
+                      (1, 1, fx * fy)):
+        xi = np.clip(x0 + dx + 1, 0, width + 1).astype(np.intp)
+        yi = np.clip(y0 + dy + 1, 0, height + 1).astype(np.intp)
+        img += np.bincount(yi * (width + 2) + xi, w, minlength=img.size)
+    return float((img ** 2).sum())
+
+
+def oracle_flow(ev, t0_us, t1_us, height, width, block=16, reach=6) -> np.ndarray:
+    """Block-constant integer flow maximising each block's contrast (see --oracle)."""
+    alpha = (ev.t_us - t0_us) / float(t1_us - t0_us)
+    x, y = ev.x.astype(np.float64), ev.y.astype(np.float64)
+    flow = np.zeros((2, height, width))
+    bid = (ev.y.astype(np.intp) // block) * 10_000 + ev.x.astype(np.intp) // block
+    shifts = np.arange(-reach, reach + 1)
+    for b in np.unique(bid):
+        m = bid == b
+        if m.sum() < 10:
+            continue
+        score = {(dx, dy): _sum_sq_splat(x[m] - alpha[m] * dx, y[m] - alpha[m] * dy, height, width)
+                 for dx in shifts for dy in shifts}
+        dx, dy = max(score, key=score.get)
+        j, i = divmod(int(b), 10_000)
+        flow[:, j * block:(j + 1) * block, i * block:(i + 1) * block] = np.array([dx, dy])[:, None, None]
+    return flow
+
+
+def window_rfwl(events_path: Path, flows_path: Path, oracle: bool = False) -> dict[str, np.ndarray]:
     """Per full window: RFWL of the final flow, of every frame's flow, and two controls.
 
     Controls tell a sub-pixel blur from a wrong flow: the bilinear splat of events moved by a
@@ -46,7 +83,7 @@ def window_rfwl(events_path: Path, flows_path: Path) -> dict[str, np.ndarray]:
 
     pred = read_flow_file(flows_path)
     last_bin = int(pred.attrs["bins_per_window"]) - 1
-    out = {"final": [], "neg": [], "x4": [], "frames": []}
+    out = {"final": [], "neg": [], "x4": [], "frames": [], "oracle": []}
     with open_events(events_path) as src:
         def score(w0, t1, flow):
             ev = src.read(w0, t1 + 1)
@@ -64,6 +101,10 @@ def window_rfwl(events_path: Path, flows_path: Path) -> dict[str, np.ndarray]:
                 out["final"].append(out["frames"][-1])
                 out["neg"].append(score(w0, t1, -pred.flow[k]))
                 out["x4"].append(score(w0, t1, 4 * pred.flow[k]))
+                if oracle:
+                    ev = src.read(w0, t1 + 1)
+                    out["oracle"].append(score(w0, t1, oracle_flow(ev, w0, t1, src.height,
+                                                                   src.width)))
     return {k: np.array(v, np.float64) for k, v in out.items()}
 
 
@@ -73,6 +114,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="real_runs", help="folder for converted files, flows, PNGs")
     ap.add_argument("--tau")
     ap.add_argument("--bins")
+    ap.add_argument("--oracle", action="store_true",
+                    help="also the RFWL of the best block-constant integer flow (slow)")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -91,11 +134,12 @@ def main(argv=None) -> int:
         flows = out / f"{Path(name).stem}_flows.h5"
         sh(["evaedge", "run", str(events), "-o", str(flows), "--viz", str(out / Path(name).stem),
             *extra])
-        v = window_rfwl(events, flows)
+        v = window_rfwl(events, flows, args.oracle)
         with open_size(events) as (w, h):
             rows.append((name, f"{w}x{h}", " ".join(convert or []) or "-", v))
     print(f"\n{'file':17} {'sensor':8} {'convert':14} {'windows':>7} {'final mean':>10} {'median':>7} "
-          f"{'>1':>5} {'neg mean':>8} {'x4 mean':>8} {'frames':>6} {'frames mean':>11}")
+          f"{'>1':>5} {'neg mean':>8} {'x4 mean':>8} {'frames':>6} {'frames mean':>11}"
+          + (f" {'oracle mean':>11}" if args.oracle else ""))
     for name, size, conv, v in rows:
         f = v["final"][np.isfinite(v["final"])]
         if not f.size:
@@ -103,7 +147,8 @@ def main(argv=None) -> int:
             continue
         print(f"{name:17} {size:8} {conv:14} {f.size:7d} {f.mean():10.3f} {np.median(f):7.3f} "
               f"{np.mean(f > 1):5.0%} {np.nanmean(v['neg']):8.3f} {np.nanmean(v['x4']):8.3f} "
-              f"{v['frames'].size:6d} {np.nanmean(v['frames']):11.3f}")
+              f"{v['frames'].size:6d} {np.nanmean(v['frames']):11.3f}"
+              + (f" {np.nanmean(v['oracle']):11.3f}" if args.oracle else ""))
     return 0
 
 

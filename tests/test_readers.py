@@ -175,6 +175,46 @@ def test_evt3_matches_reference_on_random_words(seed, vectors):
     assert sum(parts, []) == as_tuples(dec)
 
 
+def ref_evt3_dropped(words):
+    """How many events ref_evt3 leaves out: all before the first TIME_HIGH or ADDR_Y, and the
+    vectors' before the first VECT_BASE_X."""
+    seen, n = set(), 0
+    for w in map(int, words):
+        typ, v = w >> 12, w & 0xFFF
+        if typ in (0x0, 0x3, 0x8):
+            seen.add(typ)
+        elif typ == 0x2:
+            n += not {0x0, 0x8} <= seen
+        elif typ in (0x4, 0x5):
+            n += bin(v & (0xFFF if typ == 0x4 else 0xFF)).count("1") * (not {0x0, 0x3, 0x8} <= seen)
+    return n
+
+
+@pytest.mark.parametrize("bits_ratio", [-1, 1 << 40])  # vector events always / never unpacked
+@pytest.mark.parametrize("ignored", [True, False])  # ignored word types present, or none
+def test_evt3_decoding_paths_agree(monkeypatch, bits_ratio, ignored):
+    """Each way the decoder lays out events (per word, or unpacked vector bits) and fills the
+    row (position minus TIME_* count, or a repeat when ignored words sit in between) gives the
+    reference's events and drop count, on random streams split anywhere."""
+    import evaedge.events.evt3 as evt3
+    monkeypatch.setattr(evt3, "_BITS_RATIO", bits_ratio)
+    rng = np.random.default_rng(11)
+    for vectors in (0.02, 0.3):
+        lead = [W3(8, 0), W3(0, 5), W3(4, 0b1011), W3(2, 7), W3(5, 0xFF), W3(6, 9)]  # no base yet
+        words = np.concatenate([np.array(lead, np.uint16), random_evt3_words(rng, 3000, vectors)])
+        if not ignored:
+            words = words[np.isin(words >> 12, [0x0, 0x2, 0x3, 0x4, 0x5, 0x6, 0x8])]
+        whole, whole_state = decode_evt3(words, Evt3State())
+        assert as_tuples(whole) == ref_evt3(words)
+        assert whole_state.dropped == ref_evt3_dropped(words) > 0
+        cuts = np.sort(rng.integers(0, words.size + 1, 9))  # anywhere, empty blocks too
+        state, parts = Evt3State(), []
+        for block in np.split(words, cuts):
+            d, state = decode_evt3(block, state)
+            parts += as_tuples(d)
+        assert parts == as_tuples(whole) and state == whole_state
+
+
 def test_evt3_encoder_round_trip(random_events):
     ev = random_events(20_000, (1280, 720), seed=3, t0_us=(1 << 24) - 30_000, duration_us=60_000)
     order = np.lexsort((ev.x, ev.p, ev.y, ev.t_us))

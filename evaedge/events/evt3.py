@@ -5,11 +5,22 @@ event_camera_codecs): 0x0 ADDR_Y (y = bits 10-0), 0x2 ADDR_X (x = bits 10-0, p =
 0x3 VECT_BASE_X (base x, p = bit 11), 0x4 VECT_12 / 0x5 VECT_8 (mask of events at base+0.., then
 base += 12 / 8), 0x6 TIME_LOW (t bits 11-0), 0x8 TIME_HIGH (t bits 23-12), others ignored.
 
-The decoder is stateful but has no per-event Python loop: every "current value" (y, time, base x,
-polarity) is a forward fill, i.e. an index into the words that set it, taken from a cumulative sum
-of "this word sets it" flags (or, where only two kinds of word remain, position minus rank);
-vector bases are the last VECT_BASE_X plus a cumulative sum of the 12 / 8 steps since; vector
-masks are expanded through tables of popcounts and set-bit positions.
+The decoder is stateful but has no per-event Python loop, and makes few passes over the words
+(numpy's cumulative sums and boolean masks are slow; flatnonzero, take and repeat are not):
+- the words split into ADDR_X..VECT_8 words and control words (the others). Time and row are
+  forward fills over the control words only: the time after the first k control words is a
+  repeat over the runs between TIME_* words; the row is the ADDR_Y at index k minus that count
+  (or, when ignored word types sit in between, a repeat over the runs between ADDR_Y words). An
+  event word's k is its position minus its rank among the ADDR_X..VECT_8 words.
+- vector bases, on the VECT_BASE_X / vector words only: the last VECT_BASE_X plus a cumulative
+  sum of the 12 / 8 steps since (position minus rank counts the bases before a vector).
+- events, in stream order. Mostly ADDR_X (sparse, `_events_by_repeat`): the word of each event
+  is a repeat of the words by their event counts (popcount table), x / p / k are taken from it,
+  then the vectors' events, found by unpacking their masks 16 bits each, are overwritten.
+  Mostly vectors (dense, `_events_by_bits`): the unpacked masks of all ADDR_X / vector words
+  (an ADDR_X is bit 0) give every event's word and x offset at once.
+- the events with an unknown time, row or column (see below) all lie in a short prefix of the
+  block's events: it is compacted in place and the columns returned are views past it.
 
 Time policy (the EVT 3.0 timestamp trap, FORMATS.md §3.6), as faery: time never decreases and
 follows the TIME_HIGH words.
@@ -35,11 +46,10 @@ import numpy as np
 from .scan import Decoded
 
 _HALF_HIGH = 1 << 11
+# unpack vector bits for all events once the vectors' events outnumber ADDR_X words this much
+# (the measured crossover, real events mixed with synthetic edges: 1.1-1.5)
+_BITS_RATIO = 1.25
 ADDR_Y, ADDR_X, VECT_BASE_X, VECT_12, VECT_8, TIME_LOW, TIME_HIGH = 0x0, 0x2, 0x3, 0x4, 0x5, 0x6, 0x8
-_STEP = np.zeros(16, np.int32)
-_STEP[VECT_12], _STEP[VECT_8] = 12, 8
-_MASK = np.zeros(16, np.uint16)
-_MASK[ADDR_X], _MASK[VECT_12], _MASK[VECT_8] = 0, 0xFFF, 0xFF
 
 
 @dataclass
@@ -60,138 +70,190 @@ class Evt3State:
 def decode_evt3(words: np.ndarray, state: Evt3State) -> tuple[Decoded, Evt3State]:
     """Decode uint16 words; returns the CD events and the state after the last word."""
     w = np.asarray(words, dtype="<u2")
-    typ = w >> 12
     new = state.copy()
-    is_time = (typ == TIME_LOW) | (typ == TIME_HIGH)
-    tw = np.flatnonzero(is_time)
-    times = _times(w[tw], state, new)
-    yw = np.flatnonzero(typ == ADDR_Y)
-    ys = np.concatenate([[state.y], (w[yw] & 0x7FF).astype(np.int32)])
-    new.y = int(ys[-1])
-    rel = np.flatnonzero((typ - 2) <= VECT_8 - 2)  # ADDR_X, VECT_BASE_X, VECT_12, VECT_8
-    r_ev, x0, pol, vec, mask_v = _columns(w[rel], state, new)
-    ev = rel[r_ev]
-    # forward fills: the time / row in force at an event word = how many such words precede it
-    n_time = np.cumsum(is_time.view(np.int8), dtype=np.intp)[ev]
-    if tw.size + yw.size + rel.size == w.size:  # no other word types: the rest are ADDR_Y
-        n_y = ev - r_ev - n_time
+    # ADDR_X, VECT_BASE_X, VECT_12, VECT_8 (uint16: smaller types wrap round) vs the others
+    is_ev = (w - (ADDR_X << 12)) < ((VECT_8 + 1 - ADDR_X) << 12)
+    ew, cw = np.flatnonzero(is_ev), np.flatnonzero(~is_ev)
+    we = w[ew]
+    ctl = _control(w[cw], state, new)
+    # control words before each ADDR_X..VECT_8 word (in place: ew is not needed any more)
+    k_e = np.subtract(ew, np.arange(ew.size), out=ew)
+    vec = _vectors(we, state, new)
+    if vec is not None and vec.events > _BITS_RATIO * (we.size - vec.n_words):
+        cols, n_prefix, no_col = _events_by_bits(k_e, we, vec, ctl)
     else:
-        n_y = np.cumsum((typ == ADDR_Y).view(np.int8), dtype=np.intp)[ev]
-    t_w, y_w = times[n_time], ys[n_y]
-    ok = _known(t_w, y_w, x0, state)
+        cols, n_prefix, no_col = _events_by_repeat(k_e, we, vec, ctl)
+    return Decoded(*_drop_unknown(cols, n_prefix, no_col, new)), new
+
+
+@dataclass
+class _Control:
+    """Time and row in force after the first k control words (the words other than
+    ADDR_X..VECT_8), k = 0..len(words); below k = `unknown` the time or the row is unknown."""
+    t_us: np.ndarray
+    y: np.ndarray
+    unknown: int
+
+
+def _control(wc: np.ndarray, state: Evt3State, new: Evt3State) -> _Control:
+    """The forward fills of time and row over the control words: a repeat over the runs between
+    TIME_* words (then, if only ADDR_Y words remain, position minus that count is the row's
+    index; else a repeat over the runs between ADDR_Y words)."""
+    typ = wc >> 12
+    ti = np.flatnonzero((typ == TIME_LOW) | (typ == TIME_HIGH))
+    yi = np.flatnonzero(typ == ADDR_Y)
+    times = _times(wc[ti], state, new)
+    ys = _rows(wc[yi], state, new)
+    n_t = np.repeat(np.arange(times.size), np.diff(ti, prepend=-1, append=wc.size))
+    t_after = times[n_t]  # n_t: TIME_* words among the first k
+    if ti.size + yi.size == wc.size:  # no ignored words: the others among the first k are ADDR_Y
+        n_y = np.arange(n_t.size)
+        y_after = np.take(ys, np.subtract(n_y, n_t, out=n_y))
+    else:
+        y_after = np.repeat(ys, np.diff(yi, prepend=-1, append=wc.size))
+    unknown = 0
+    if state.t_us < 0:
+        i0 = int(np.searchsorted(times, 0))  # first known time (times never decrease)
+        unknown = wc.size + 1 if i0 == times.size else int(ti[i0 - 1]) + 1
+    if state.y < 0:
+        unknown = max(unknown, int(yi[0]) + 1 if yi.size else wc.size + 1)
+    return _Control(t_after, y_after, unknown)
+
+
+def _rows(wy: np.ndarray, state: Evt3State, new: Evt3State) -> np.ndarray:
+    """[row before the block (any value if unknown: those events are dropped), row of each
+    ADDR_Y], as uint16 like the output."""
+    ys = np.empty(wy.size + 1, np.uint16)
+    ys[0] = max(state.y, 0)
+    np.bitwise_and(wy, 0x7FF, out=ys[1:])
+    if wy.size:
+        new.y = int(ys[-1])
+    return ys
+
+
+@dataclass
+class _Vectors:
+    """The VECT_12 / VECT_8 words of a block, each with: its index among the ADDR_X..VECT_8
+    words (`at`) and among the ADDR_X / vector words (`ev_at`), its event count, the x of its
+    bit 0, its polarity and mask. The first `n_unknown` have no column (no VECT_BASE_X yet)."""
+    at: np.ndarray
+    ev_at: np.ndarray
+    base_at: np.ndarray  # index of each VECT_BASE_X among the ADDR_X..VECT_8 words
+    count: np.ndarray
+    base: np.ndarray  # uint16, wrapped like the output x
+    pol: np.ndarray
+    mask: np.ndarray
+    n_unknown: int
+    n_words: int  # VECT_BASE_X and vector words
+    events: int
+
+
+def _vectors(we: np.ndarray, state: Evt3State, new: Evt3State) -> _Vectors | None:
+    """The vectors among the ADDR_X / VECT_BASE_X / VECT_12 / VECT_8 words (None if there are
+    neither vectors nor bases; updates the carried base and polarity)."""
+    bv = np.flatnonzero(we >= (VECT_BASE_X << 12))
+    if bv.size == 0:
+        return None
+    wv = we[bv]
+    is_base = wv < (VECT_12 << 12)
+    bi, vi = np.flatnonzero(is_base), np.flatnonzero(~is_base)
+    wvec = wv[vi]
+    is_12 = wvec < (VECT_8 << 12)
+    base, pol, n_base = _bases(wv[bi], bi, vi, is_12, state, new)
+    mask = wvec & np.where(is_12, np.uint16(0xFFF), np.uint16(0xFF))
+    n_unknown = 0 if state.base_x >= 0 else int(bi[0]) if bi.size else vi.size
+    count = _POPCOUNT[mask]
+    at = bv[vi]
+    # among the ADDR_X / vector words, a vector's index is `at` minus the bases before it
+    return _Vectors(at, at - n_base, bv[bi], count, base, pol, mask, n_unknown, bv.size,
+                    int(count.sum()))
+
+
+def _events_by_repeat(k_e, we, vec, ctl):
+    """([x, y, t_us, p] of the events, how many lead events have no time or row, indices of the
+    events without a column) when most events are ADDR_X: the word of each event is a repeat of
+    the words by their event counts, x and p are read from it, then the vectors' events (few)
+    are overwritten."""
+    per_word = (we < (VECT_BASE_X << 12)).astype(np.intp)  # ADDR_X: one event, VECT_BASE_X: none
     if vec is not None:
-        spread = _expand(x0, vec, mask_v)
-        if spread is not None:
-            t_w, y_w, pol, x0 = (spread(a) for a in (t_w, y_w, pol, x0))
-            x0[spread.extra_pos] += spread.extra_dx
-            ok = None if ok is None else spread(ok)
-    if ok is not None:
-        new.dropped += int(np.count_nonzero(~ok))
-        t_w, y_w, x0, pol = t_w[ok], y_w[ok], x0[ok], pol[ok]
-    return Decoded(x0.astype(np.uint16), y_w.astype(np.uint16), t_w, pol.astype(np.uint8)), new
+        per_word[vec.at] = vec.count
+    rows = np.repeat(np.arange(we.size), per_word)  # the word of each event
+    k, ws = np.take(k_e, rows), np.take(we, rows)
+    p = (ws >= ((ADDR_X << 12) | 0x800)).view(np.uint8)  # bit 11 of an ADDR_X
+    x = np.bitwise_and(ws, 0x7FF, out=ws)
+    cols = [x, np.take(ctl.y, k), ctl.t_us[k], p]
+    n_prefix = int(np.searchsorted(k, ctl.unknown))
+    if vec is None:
+        return cols, n_prefix, np.zeros(0, np.intp)
+    # event j of the vectors (in order) is set bit b of vector v: its index among all events
+    # is j plus the ADDR_X words before v, its x is v's base plus b
+    v, b = _set_bits(vec.mask)
+    pos = np.arange(v.size) + np.take(vec.ev_at - np.arange(vec.ev_at.size), v)
+    x[pos] = np.take(vec.base, v) + b
+    p[pos] = np.take(vec.pol, v)
+    return cols, n_prefix, pos[:int(vec.count[:vec.n_unknown].sum())]
 
 
-def _known(t_w, y_w, x0, state) -> np.ndarray | None:
-    """Event words whose time, row and column are known (None: all are, the usual case once
-    the first block has set every state variable)."""
-    ok = None
-    for values, was_set in ((t_w, state.t_us >= 0), (y_w, state.y >= 0), (x0, state.base_x >= 0)):
-        if not was_set:
-            ok = values >= 0 if ok is None else ok & (values >= 0)
-    return None if ok is None or ok.all() else ok
+def _set_bits(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(index of the mask, bit position as uint16) of every set bit of the uint16 masks, in
+    order: unpacked 16 bits per mask (fast) and located with one flatnonzero."""
+    bits = np.unpackbits(mask.astype("<u2", copy=False).view(np.uint8), bitorder="little")
+    at = np.flatnonzero(bits.view(bool))
+    b = at.astype(np.uint16)
+    b &= 15
+    return np.right_shift(at, 4, out=at), b
 
 
-def _columns(wr, state, new):
-    """From the ADDR_X / VECT_BASE_X / VECT_12 / VECT_8 words: which are event words (index into
-    wr), the x of their first possible event and polarity; and for the vector words among them
-    (None if there is none) their index among the event words and their bit masks."""
-    vb = np.flatnonzero(wr >= (VECT_BASE_X << 12))
-    if vb.size == 0:  # only ADDR_X words: one event each, no vector state
-        return np.arange(wr.size), (wr & 0x7FF).astype(np.int32), (wr >> 11) & 1, None, None
-    base_v, pol_v = _bases(wr[vb], state, new)
-    r_ev = np.flatnonzero((wr >> 12) != VECT_BASE_X)  # VECT_BASE_X words make no event
-    we = wr[r_ev]
-    vec = np.flatnonzero(we >= (VECT_12 << 12))  # the vector words among the event words
-    x0 = (we & 0x7FF).astype(np.int32)
-    pol = (we >> 11) & 1
-    x0[vec], pol[vec] = base_v, pol_v
-    wv = we[vec]
-    return r_ev, x0, pol, vec, wv & _MASK[wv >> 12]
+def _events_by_bits(k_e, we, vec, ctl):
+    """As _events_by_repeat, when most events come from vectors: the set bits of the masks of
+    the ADDR_X / vector words (an ADDR_X: bit 0), unpacked 16 per word, give the word and the
+    x offset of every event at once, in stream order; word values are gathered by event."""
+    is_ev = np.ones(we.size, bool)
+    is_ev[vec.base_at] = False
+    ev = np.flatnonzero(is_ev)  # the ADDR_X and vector words
+    e = we[ev]
+    mask = (e < (VECT_BASE_X << 12)).astype(np.uint16)  # ADDR_X: one event, at bit 0
+    mask[vec.ev_at] = vec.mask
+    x0, p0 = e & 0x7FF, (e >= ((ADDR_X << 12) | 0x800)).view(np.uint8)
+    x0[vec.ev_at], p0[vec.ev_at] = vec.base, vec.pol
+    row, dx = _set_bits(mask)  # the event's word among `ev`, its x offset
+    x = np.take(x0, row)
+    x += dx
+    k = k_e[ev]
+    cols = [x, np.take(np.take(ctl.y, k), row), np.take(ctl.t_us[k], row), np.take(p0, row)]
+    n_prefix = int(np.searchsorted(row, np.searchsorted(k, ctl.unknown)))
+    no_col = np.zeros(0, np.intp)
+    if vec.n_unknown:  # events of the first vectors, which lie before all others' events
+        last = int(vec.ev_at[vec.n_unknown - 1])
+        unknown = np.zeros(last + 1, bool)
+        unknown[vec.ev_at[:vec.n_unknown]] = True
+        no_col = np.flatnonzero(unknown[row[:np.searchsorted(row, last, side="right")]])
+    return cols, n_prefix, no_col
+
+
+def _drop_unknown(cols, n_prefix, no_col, new):
+    """Drops (and counts) the events whose time, row or column is unknown: the first n_prefix
+    (before the first time / row when the block starts without one) and `no_col`, those of the
+    vectors before the first VECT_BASE_X. They all lie in a prefix of the events, which is
+    compacted in place; the columns returned are views of the rest."""
+    size = max(n_prefix, int(no_col[-1]) + 1 if no_col.size else 0)
+    if size == 0:
+        return cols
+    keep = np.ones(size, bool)
+    keep[:n_prefix] = False
+    keep[no_col] = False
+    kept = int(np.count_nonzero(keep))
+    new.dropped += size - kept
+    out = []
+    for c in cols:
+        c[size - kept:size] = c[:size][keep]
+        out.append(c[size - kept:])
+    return out
 
 
 def _count(flags: np.ndarray) -> np.ndarray:
     """Number of flagged words up to and including each word (as indices; fast on a bool view)."""
     return np.cumsum(flags.view(np.int8), dtype=np.intp)
-
-
-class _Spread:
-    """Places per-word values at their events: a word's first event at `first[word]`, the 2nd,
-    3rd, ... events of vector words at `extra_pos` (copies of word `extra_src`, x moved by
-    `extra_dx`). Scatters instead of np.repeat, which is slow for many small counts."""
-
-    def __init__(self, first, total, words, extra_src, extra_pos, extra_dx):
-        self.first, self.total, self.words = first, total, words
-        self.extra_src, self.extra_pos, self.extra_dx = extra_src, extra_pos, extra_dx
-
-    def __call__(self, values: np.ndarray) -> np.ndarray:
-        out = np.empty(self.total, values.dtype)
-        out[self.first] = values if self.words is None else values[self.words]
-        out[self.extra_pos] = values[self.extra_src]
-        return out
-
-
-class _Gather:
-    """Every event gathers its word's values (`rows`); x moved by `extra_dx` (every event)."""
-
-    def __init__(self, rows, dx):
-        self.rows, self.extra_pos, self.extra_dx = rows, slice(None), dx
-
-    def __call__(self, values: np.ndarray) -> np.ndarray:
-        return values[self.rows]
-
-
-def _gather_rows(vec, mask_v, n_ev, first, total):
-    """(source word of each event, x offset of each event from its word's x0). The source word
-    is a cumulative count of "first event of a word" flags (np.repeat is slow for many small
-    counts); the offsets come from a table of set-bit positions."""
-    starts = np.zeros(total + 1, bool)
-    starts[first] = True  # a word without events (empty mask) shares the next word's start
-    if n_ev.all():
-        rows = np.cumsum(starts[:total].view(np.int8), dtype=np.intp) - 1
-    else:  # map each event to the last word starting at or before it
-        nz = np.flatnonzero(n_ev)
-        rows = nz[np.searchsorted(first[nz], np.arange(total), side="right") - 1]
-    mask = np.ones(n_ev.size, np.intp)  # ADDR_X: one event at bit 0
-    mask[vec] = mask_v
-    rank = np.arange(total) - first[rows]  # rank of each event within its word
-    return rows, _BIT_POS[mask[rows] * 12 + rank]
-
-
-def _expand(x0: np.ndarray, vec: np.ndarray, mask_v: np.ndarray) -> _Spread | None:
-    """Vector words make one event per set bit, in bit order. Moves x0 of each vector word to its
-    first set bit (in place); returns how to spread word values over events (None: one event per
-    word), with the x offsets of the 2nd, 3rd, ... events from a table of set-bit positions."""
-    n_v = _POPCOUNT[mask_v]
-    if (n_v == 1).all():
-        x0[vec] += _BIT_POS[mask_v * 12]
-        return None
-    n_ev = np.ones(x0.size, np.intp)
-    n_ev[vec] = n_v
-    first = np.cumsum(n_ev) - n_ev  # index of each word's first event
-    total = int(first[-1] + n_ev[-1])
-    if total > 2 * x0.size:  # mostly multi-event vectors: gather by source word is cheaper
-        return _Gather(*_gather_rows(vec, mask_v, n_ev, first, total))
-    x0[vec] += _BIT_POS[mask_v * 12]
-    multi = n_v > 1
-    src = vec[multi]
-    more = n_v[multi] - 1  # events after the first
-    extra_src = np.repeat(src, more)
-    k = 1 + np.arange(extra_src.size) - np.repeat(np.cumsum(more) - more, more)
-    m12 = np.repeat(mask_v[multi], more) * 12
-    dx = _BIT_POS[m12 + k] - _BIT_POS[m12]
-    words = None if (n_v > 0).all() else np.flatnonzero(n_ev)  # empty vectors make none
-    return _Spread(first if words is None else first[words], total, words, extra_src,
-                   first[extra_src] + k, dx)
 
 
 def _times(wt: np.ndarray, state: Evt3State, new: Evt3State) -> np.ndarray:
@@ -217,38 +279,35 @@ def _times(wt: np.ndarray, state: Evt3State, new: Evt3State) -> np.ndarray:
     return times
 
 
-def _bases(wv, state, new):
-    """For the VECT_BASE_X / VECT_12 / VECT_8 words: x of each vector's bit 0 and its polarity.
-    A vector's base is the last VECT_BASE_X plus the 12 / 8 steps of the vectors since. As the
+def _bases(wb, bi, vi, is_12, state, new):
+    """x of each vector's bit 0 (uint16, wrapped like the output x), its polarity and the
+    number of VECT_BASE_X words before it, from the bases' words `wb`, where the bases and the
+    vectors are among the base / vector words (bi, vi) and which vectors are VECT_12. A
+    vector's base is the last VECT_BASE_X plus the 12 / 8 steps of the vectors since. As the
     words are only bases and vectors, a vector's position minus its rank counts the bases
     before it (and a base's position minus its rank, the vectors before it)."""
-    tv = wv >> 12
-    bi = np.flatnonzero(tv == VECT_BASE_X)
-    vi = np.flatnonzero(tv != VECT_BASE_X)
-    steps = np.concatenate([[0], np.cumsum(np.where(tv[vi] == VECT_12, 12, 8))])
-    wb = wv[bi]
+    steps = np.zeros(vi.size + 1, np.intp)  # steps of the vectors before each, and in all
+    np.cumsum(np.where(is_12, 12, 8), out=steps[1:])
     # origin of base j: its x minus the steps of the vectors before it; [0]: the carried state
-    origin = np.concatenate([[state.base_x], (wb & 0x7FF).astype(np.intp)
-                             - steps[bi - np.arange(bi.size)]])
-    pols = np.concatenate([[state.pol], (wb >> 11) & 1])
+    origin = np.empty(bi.size + 1, np.intp)
+    origin[0] = state.base_x
+    np.bitwise_and(wb, 0x7FF, out=origin[1:])
+    origin[1:] -= steps[bi - np.arange(bi.size)]
+    pols = np.empty(bi.size + 1, np.uint8)
+    pols[0] = max(state.pol, 0)
+    pols[1:] = wb >= ((VECT_BASE_X << 12) | 0x800)  # bit 11
     n_base = vi - np.arange(vi.size)  # bases before each vector
-    base = origin[n_base] + steps[:-1]
-    if state.base_x < 0:  # vectors before the first VECT_BASE_X have no column
-        base[n_base == 0] = -1
+    base = origin[n_base]
+    base += steps[:-1]
     if bi.size or state.base_x >= 0:
         new.base_x = int(origin[-1] + steps[-1])
-    new.pol = int(pols[-1])
-    return base, pols[n_base]
+    if bi.size:
+        new.pol = int(pols[-1])
+    return base.astype(np.uint16), pols[n_base], n_base
 
 
-def _bit_tables() -> tuple[np.ndarray, np.ndarray]:
-    """Popcount of every 12-bit mask, and _BIT_POS[12 m + k] = position of the k-th set bit of m."""
-    bits = (np.arange(4096)[:, None] >> np.arange(12)) & 1
-    order = np.argsort(1 - bits, axis=1, kind="stable")  # set bits first, in bit order
-    return bits.sum(1).astype(np.int32), order.astype(np.int32).ravel()
-
-
-_POPCOUNT, _BIT_POS = _bit_tables()
+# popcount of every 12-bit mask (events per vector word)
+_POPCOUNT = ((np.arange(4096)[:, None] >> np.arange(12)) & 1).sum(1).astype(np.intp)
 
 
 def encode_evt3(t_us: np.ndarray, x: np.ndarray, y: np.ndarray, p: np.ndarray,
