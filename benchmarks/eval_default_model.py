@@ -25,16 +25,21 @@ from evaedge.models import load_checkpoint
 from evaedge.models.data import load_windows
 from evaedge.models.train import pad_to_32
 
-# (name, motion, seed, seconds): seeds disjoint from scripts/train_default.sh
-EVAL_SETS = [("mixed_1000", "mixed", 1000, 2.0), ("curved_1001", "curved", 1001, 2.0),
-             ("linear_1002", "linear", 1002, 1.0), ("rotation_1003", "rotation", 1003, 1.0)]
+# (name, motion, seed, seconds, other synth options): seeds disjoint from scripts/train_default.sh.
+# The still-camera sets: objects at the default speed, and slow ones (25 px/s, ~1 px per 50 ms
+# window, like the person in the real sample.aedat4) with hot pixels and more noise.
+EVAL_SETS = [("mixed_1000", "mixed", 1000, 2.0, {}), ("curved_1001", "curved", 1001, 2.0, {}),
+             ("linear_1002", "linear", 1002, 1.0, {}), ("rotation_1003", "rotation", 1003, 1.0, {}),
+             ("objects_1004", "objects", 1004, 2.0, {}),
+             ("objects_slow_1005", "objects", 1005, 2.0,
+              dict(speed_px_s=25.0, spin=0.25, noise_rate_hz=1.0, hot_pixel_fraction=2e-4))]
 
 
-def make_recording(work, name, motion, seed, seconds, meta):
+def make_recording(work, name, motion, seed, seconds, meta, options):
     path = os.path.join(work, name)
     if not os.path.exists(os.path.join(path, "flow_gt.h5")):
         synthesize(path, seconds=seconds, motion=motion, seed=seed, height=meta["height"],
-                   width=meta["width"], tau_us=meta["tau_us"], bins=meta["bins"])
+                   width=meta["width"], tau_us=meta["tau_us"], bins=meta["bins"], **options)
     return path
 
 
@@ -101,13 +106,17 @@ def main() -> None:
     parser.add_argument("--work", default="out/eval", help="where the eval recordings are kept")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--json", action="store_true", help="print JSON only")
+    parser.add_argument("--sets", nargs="+", choices=[e[0] for e in EVAL_SETS],
+                        help="only these recordings (default: all)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     model = load_checkpoint(args.checkpoint)
     meta = model.meta
     results, t0 = {}, time.perf_counter()
-    for name, motion, seed, seconds in EVAL_SETS:
-        path = make_recording(args.work, name, motion, seed, seconds, meta)
+    for name, motion, seed, seconds, options in EVAL_SETS:
+        if args.sets and name not in args.sets:
+            continue
+        path = make_recording(args.work, name, motion, seed, seconds, meta, options)
         results[name] = evaluate_recording(model, path, meta)
     report = {"checkpoint": args.checkpoint, "preset": meta.get("preset"), "bins": meta["bins"],
               "tau_us": meta["tau_us"], "size": f"{meta['height']}x{meta['width']}",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+import json
 
 import h5py
 import numpy as np
@@ -402,8 +403,22 @@ def test_cli_randomize_and_hot_pixels(tmp_path):
     with h5py.File(tmp_path / "r" / "flow_gt.h5") as f:
         assert f.attrs["motion"] == cfg.motion and f.attrs["seed"] == 206
     assert f"motion {cfg.motion}" in r.output
+    o = runner.invoke(app, ["synth", str(tmp_path / "o"), "--randomize", "--seed", "206",
+                            "--motion", "curved", "--speed", "20", "--spin", "0", *args])
+    assert o.exit_code == 0, o.output
+    with h5py.File(tmp_path / "o" / "flow_gt.h5") as f:
+        drawn = json.loads(f.attrs["synth_config"])
+    assert (drawn["motion"], drawn["speed_px_s"], drawn["spin"]) == ("curved", 20.0, 0.0)
+    assert drawn["contrast"] == cfg.contrast  # the rest is still the seed's draw
     h = runner.invoke(app, ["synth", str(tmp_path / "h"), "--hot-pixels", "0.05", "--motion",
                             "objects", *args])
     assert h.exit_code == 0, h.output
     bad = runner.invoke(app, ["synth", str(tmp_path / "b"), "--hot-pixels", "0.5", *args])
     assert bad.exit_code == 1 and "hot_pixel_fraction" in bad.output
+
+
+def test_spin_zero_objects_do_not_turn():
+    scene = scene_for(small_config(motion="objects", spin=0.0))
+    assert all(layer.trajectory.angle.is_constant for layer in scene.layers[1:])
+    spun = scene_for(small_config(motion="objects"))
+    assert not all(layer.trajectory.angle.is_constant for layer in spun.layers[1:])

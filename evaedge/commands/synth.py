@@ -22,10 +22,11 @@ def synth(
     height: Annotated[int, typer.Option("--height", help="Sensor height (px).")] = 240,
     width: Annotated[int, typer.Option("--width", help="Sensor width (px).")] = 320,
     seed: Annotated[int, typer.Option("--seed", help="Random seed: the same seed and options give identical files.")] = 0,
-    motion: Annotated[str, typer.Option("--motion", metavar="linear|curved|rotation|mixed|objects", help=MOTION_HELP)] = "mixed",
+    motion: Annotated[Optional[str], typer.Option("--motion", metavar="linear|curved|rotation|mixed|objects", help=MOTION_HELP + " [default: mixed]")] = None,
     tau_us: Annotated[int, typer.Option("--tau", parser=duration_us, metavar="DURATION", help="Bin spacing τ, e.g. 5ms.")] = "5ms",
     bins: Annotated[int, typer.Option("--bins", help="Bins per window N (window = (N−1)·τ).")] = 21,
     speed: Annotated[Optional[float], typer.Option("--speed", help="Typical peak image speed, px/s (default: half the width per second).")] = None,
+    spin: Annotated[Optional[float], typer.Option("--spin", help="Scale of the objects' spin rates (0: no spin) [default: 1].")] = None,
     objects: Annotated[Optional[int], typer.Option("--objects", help="Moving objects in --motion mixed / objects (default: 2 to 5 / 1 to 3 at random).")] = None,
     noise_rate: Annotated[float, typer.Option("--noise-rate", help="Background-activity noise, events per pixel per second.")] = 0.1,
     hot_pixels: Annotated[float, typer.Option("--hot-pixels", help="Share of hot pixels (fire on their own, one polarity each), e.g. 1e-4.")] = 0.0,
@@ -34,7 +35,7 @@ def synth(
     contrast_std: Annotated[float, typer.Option("--contrast-std", help="Pixel-to-pixel threshold mismatch (std).")] = 0.03,
     refractory_us: Annotated[int, typer.Option("--refractory", parser=duration_us, metavar="DURATION", help="Refractory period after an event, e.g. 100us.")] = "100us",
     t0_us: Annotated[int, typer.Option("--t0-us", help="Absolute start time in µs (the DSEC t_offset).")] = 0,
-    randomize: Annotated[bool, typer.Option("--randomize", help="Draw motion, sensor (thresholds, mismatch, noise, hot pixels, refractory), speed and texture from --seed (domain randomisation for training data); only the size, timing and length options apply.")] = False,
+    randomize: Annotated[bool, typer.Option("--randomize", help="Draw motion, sensor (thresholds, mismatch, noise, hot pixels, refractory), speed and texture from --seed (domain randomisation for training data); --motion, --speed and --spin, when given, override the draw; the other sensor options do not apply.")] = False,
 ) -> None:
     """Render a moving textured scene, simulate an event camera on it, and write OUT_DIR/events.h5
     (DSEC layout) and OUT_DIR/flow_gt.h5 (flow from each window start to every bin centre, with a
@@ -43,10 +44,12 @@ def synth(
 
     shape = dict(seconds=seconds, height=height, width=width, seed=seed, tau_us=tau_us, bins=bins,
                  t0_us=t0_us)
+    given = {k: v for k, v in (("motion", motion), ("speed_px_s", speed), ("spin", spin))
+             if v is not None}
     if randomize:
-        config = randomized_config(**shape)
+        config = randomized_config(**shape, **given)
     else:
-        config = SynthConfig(**shape, motion=motion, speed_px_s=speed, objects=objects,
+        config = SynthConfig(**shape, **{"motion": "mixed", **given}, objects=objects,
                              contrast=contrast, contrast_std=contrast_std,
                              refractory_us=float(refractory_us), noise_rate_hz=noise_rate,
                              hot_pixel_fraction=hot_pixels, hot_pixel_rate_hz=hot_pixel_rate)

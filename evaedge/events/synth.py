@@ -47,6 +47,7 @@ class SynthConfig:
     t0_us: int = 0  # absolute start time (DSEC t_offset)
     speed_px_s: float | None = None  # typical peak speed; None: 0.5 × width per second
     objects: int | None = None  # sprites in "mixed"; None: 2..5 at random
+    spin: float = 1.0  # scale of the objects' spin rates (0: objects translate and breathe only)
     max_step_us: float | None = None  # render step; None: τ/10
     contrast: float = 0.2  # mean event threshold (log intensity)
     contrast_std: float = 0.03
@@ -123,8 +124,8 @@ def _validate(cfg: SynthConfig) -> None:
         bad(f"seed must be >= 0 (got {cfg.seed})")
     if cfg.contrast <= 0 or cfg.contrast_std < 0 or cfg.noise_rate_hz < 0 or cfg.refractory_us < 0:
         bad("contrast must be > 0; contrast_std, noise_rate and refractory must be >= 0")
-    if cfg.speed < 0 or (cfg.objects is not None and cfg.objects < 0):
-        bad("speed and objects must be >= 0")
+    if cfg.speed < 0 or (cfg.objects is not None and cfg.objects < 0) or cfg.spin < 0:
+        bad("speed, objects and spin must be >= 0")
     if not 0 <= cfg.hot_pixel_fraction <= 0.1 or cfg.hot_pixel_rate_hz < 0:
         bad("hot_pixel_fraction must be in [0, 0.1] and hot_pixel_rate_hz >= 0")
 
@@ -193,7 +194,8 @@ def build_scene(cfg: SynthConfig, rng: np.random.Generator) -> Scene:
         for _ in range(count):
             radius = min(h, w) * rng.uniform(*((0.12, 0.35) if big else (0.08, 0.2)))
             sprite = random_sprite(rng, radius, cfg.texture_contrast)
-            layers.append(Layer(sprite.texture, object_trajectory(rng, h, w, speed), sprite))
+            layers.append(Layer(sprite.texture, object_trajectory(rng, h, w, speed, cfg.spin),
+                                sprite))
     return Scene(layers, h, w)
 
 

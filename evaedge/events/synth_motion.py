@@ -122,9 +122,10 @@ def rotation_trajectory(rng, height: int, width: int, anchor, speed_px_s: float)
                       Path(np.zeros(1), np.zeros(1), z_amp, z_om, z_ph))
 
 
-def object_trajectory(rng, height: int, width: int, speed_px_s: float) -> Trajectory:
+def object_trajectory(rng, height: int, width: int, speed_px_s: float,
+                      spin_scale: float = 1.0) -> Trajectory:
     """An object wandering over the frame (slow large sines) along a wiggly, turning path,
-    spinning and breathing a little; its origin starts somewhere in the frame."""
+    spinning (rates × spin_scale) and breathing a little; its origin starts somewhere in the frame."""
     start = rng.uniform([0.1 * width, 0.1 * height], [0.9 * width, 0.9 * height])
     wander = np.array([width, height]) * rng.uniform(0.15, 0.35, 2)
     w_om = rng.uniform(0.4, 1.5, (1, 2))
@@ -133,8 +134,8 @@ def object_trajectory(rng, height: int, width: int, speed_px_s: float) -> Trajec
     amp = np.concatenate([w_amp, f_amp])
     omega = np.concatenate([np.minimum(w_om, speed_px_s * 0.6 / wander), f_om])
     phase = np.concatenate([rng.uniform(0, 2 * np.pi, (1, 2)), f_ph])
-    spin = Path(np.array([rng.uniform(0, 2 * np.pi)]), np.array([rng.normal(0, 1.0)]),
-                *_waves(rng, 1, 1, (3.0, 10.0), rng.uniform(0.0, 2.0)))
+    spin = Path(np.array([rng.uniform(0, 2 * np.pi)]), np.array([rng.normal(0, 1.0) * spin_scale]),
+                *_waves(rng, 1, 1, (3.0, 10.0), rng.uniform(0.0, 2.0) * spin_scale))
     breathe = Path(np.zeros(1), np.zeros(1), *_waves(rng, 1, 1, (2.0, 8.0), rng.uniform(0.0, 0.6)))
     return Trajectory(np.zeros(2), start, Path(np.zeros(2), np.zeros(2), amp, omega, phase),
                       spin, breathe)
