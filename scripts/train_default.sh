@@ -1,13 +1,18 @@
 #!/usr/bin/env bash
-# Reproduce the shipped default model models/evaflow-small-synth.pt, in two stages:
+# Reproduce the shipped default model models/evaflow-small-synth.pt, in three stages:
 # 1. synth training data (mixed/curved/linear/rotation, several seeds and noise levels, 240×320,
 #    τ = 5 ms, 11 bins), a held-out validation seed, then `evaedge train --preset small`;
 # 2. fine-tuning (`--init`) on those plus 20 domain-randomised recordings (`evaedge synth
 #    --randomize`: still cameras with moving objects, hot pixels, noise up to 5 Hz/px, contrast
-#    thresholds 0.1-0.45) — what real sensors look like.
+#    thresholds 0.1-0.45) — what real sensors look like;
+# 3. fine-tuning on all of it plus 20 slow randomised recordings (12-70 px/s, i.e. ~1-3 px per
+#    window, objects barely spinning: a person or a car seen by a still camera).
+# The shipped model's stage 2 was stopped by hand at step 3250 (2,406 s of a 3,900 s schedule) to
+# start stage 3; this script runs stage 2 on a 2,400 s schedule instead.
 # Usage: scripts/train_default.sh [WORKDIR]   (default out/default; STEPS / TIME_LIMIT bound stage
-# 1, FT_STEPS / FT_TIME_LIMIT stage 2: whichever comes first; the LR schedule follows it)
-# Two CPU cores: about 4 min of data generation, ~40 + ~65 min of training.
+# 1, FT_STEPS / FT_TIME_LIMIT stage 2, FT3_STEPS / FT3_TIME_LIMIT stage 3: whichever comes first;
+# the LR schedule follows it)
+# Two CPU cores: about 8 min of data generation, ~40 + 40 + 50 min of training.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 WORK=${1:-out/default}
@@ -48,7 +53,7 @@ evaedge train $TRAIN_DIRS --preset small --steps "$STEPS" --batch 4 --crop 96x12
 
 # stage 2: domain-randomised recordings (name seed seconds), then fine-tuning on everything
 FT_STEPS=${FT_STEPS:-20000}
-FT_TIME_LIMIT=${FT_TIME_LIMIT:-3900s}
+FT_TIME_LIMIT=${FT_TIME_LIMIT:-2400s}
 { for s in $(seq 201 220); do echo "train_rand_$s $s 2"; done; echo "val_rand_950 950 1"; } |
   xargs -P 2 -L 1 sh -c '[ -f "$0/$1/flow_gt.h5" ] || evaedge synth "$0/$1" --randomize --seed "$2" \
     --seconds "$3" --bins 11 --height 240 --width 320 > /dev/null' "$WORK"
@@ -58,7 +63,25 @@ evaedge train $FT_DIRS --preset small --steps "$FT_STEPS" --batch 4 --crop 96x12
   --time-limit "$FT_TIME_LIMIT" --all-bins-loss --ckpt-every 250 --val "$WORK/val_mixed_900" \
   --val "$WORK/val_rand_950" --threads 2 --init "$WORK/evaflow-small-synth-train.pt" \
   --out "$WORK/evaflow-small-synth-ft.pt" --resume
+
+# stage 3: slow randomised recordings (name seed seconds motion speed_px_s), then everything
+FT3_STEPS=${FT3_STEPS:-20000}
+FT3_TIME_LIMIT=${FT3_TIME_LIMIT:-3000s}
+speeds="12 20 30 45 70"
+{ i=0; for s in $(seq 301 320); do
+    case $((i % 10)) in 7|8) m=mixed ;; 9) m=curved ;; *) m=objects ;; esac
+    echo "train_slow_$s $s 2 $m $(echo $speeds | cut -d' ' -f$((i % 5 + 1)))"; i=$((i + 1))
+  done; echo "val_slow_960 960 1 objects 25"; } |
+  xargs -P 2 -L 1 sh -c '[ -f "$0/$1/flow_gt.h5" ] || evaedge synth "$0/$1" --randomize --seed "$2" \
+    --seconds "$3" --motion "$4" --speed "$5" --spin 0.25 --bins 11 --height 240 --width 320 \
+    > /dev/null' "$WORK"
+FT3_DIRS=$(ls -d "$WORK"/train_*)
+# shellcheck disable=SC2086
+evaedge train $FT3_DIRS --preset small --steps "$FT3_STEPS" --batch 4 --crop 96x128 --lr 3e-4 \
+  --time-limit "$FT3_TIME_LIMIT" --all-bins-loss --ckpt-every 250 --val "$WORK/val_mixed_900" \
+  --val "$WORK/val_rand_950" --val "$WORK/val_slow_960" --threads 2 \
+  --init "$WORK/evaflow-small-synth-ft.pt" --out "$WORK/evaflow-small-synth-ft3.pt" --resume
 # ship the weights without the optimizer state
 python -c "from evaedge.models.checkpoint import strip_checkpoint as s; import sys; s(sys.argv[1], sys.argv[2])" \
-  "$WORK/evaflow-small-synth-ft.pt" models/evaflow-small-synth.pt
+  "$WORK/evaflow-small-synth-ft3.pt" models/evaflow-small-synth.pt
 ls -l models/evaflow-small-synth.pt
