@@ -39,7 +39,9 @@ def sh(cmd: list[str]) -> None:
 
 
 def _sum_sq_splat(xw, yw, height, width) -> float:
-    """Σ IWE² of points splatted bilinearly (one-pixel border so nothing is clipped)."""
+    """Σ IWE² of points splatted bilinearly, clamped into a one-pixel border. Not metrics._splat,
+    which drops points off the image: with it the search picks other shifts and the yardstick
+    reads 1.085 / 1.023 / 1.000 instead of the 1.109 / 1.030 / 1.030 that README quotes."""
     x0, y0 = np.floor(xw), np.floor(yw)
     fx, fy = xw - x0, yw - y0
     img = np.zeros((height + 2) * (width + 2))

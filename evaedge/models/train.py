@@ -137,20 +137,22 @@ class Trainer:
             self.net = torch.nn.parallel.DistributedDataParallel(self.model)
         self.rng = np.random.default_rng([opts.seed, self.rank, self.step])
 
+    def _load_weights(self, path: str, option: str) -> dict:
+        """The checkpoint at `path` (its weights loaded), which must have this model's config."""
+        data = read_checkpoint(path)
+        if data.get("config") != self.model.config.to_dict():
+            raise EvaedgeError(f"{path}: {option} checkpoint has a different model config "
+                               f"(preset {data.get('meta', {}).get('preset')!r}, bins, τ or widths)")
+        self.model.load_state_dict(data["model"], strict=True)
+        return data
+
     def _init_from(self, path: str):
         """Weights of another checkpoint of the same architecture; step, optimizer and schedule
         start afresh (a fine-tuning run)."""
-        data = read_checkpoint(path)
-        if data.get("config") != self.model.config.to_dict():
-            raise EvaedgeError(f"{path}: --init checkpoint has a different model config "
-                               f"(preset {data.get('meta', {}).get('preset')!r}, bins, τ or widths)")
-        self.model.load_state_dict(data["model"], strict=True)
+        self._load_weights(path, "--init")
 
     def _resume(self):
-        data = read_checkpoint(self.opts.out)
-        if data.get("config") != self.model.config.to_dict():
-            raise EvaedgeError(f"{self.opts.out}: --resume checkpoint has a different model config")
-        self.model.load_state_dict(data["model"])
+        data = self._load_weights(self.opts.out, "--resume")
         state = data.get("train") or {}
         if "optimizer" in state:
             self.optimizer.load_state_dict(state["optimizer"])
