@@ -302,3 +302,17 @@ def synthesize(out_dir, config: SynthConfig | None = None, *,
     duration = cfg.num_windows * cfg.window_us + cfg.tau_us
     return SynthResult(events_path, flow_path, count, frames, duration,
                        time.perf_counter() - started, cfg)
+
+
+def random_recording(path, *, height: int, width: int, duration_us: int, event_rate: float,
+                     seed: int = 0) -> None:
+    """A DSEC-layout file of uniform random events, for timing (compute does not depend on the content)."""
+    from .dsec import write_dsec
+
+    rng = np.random.default_rng(seed)
+    n = max(int(event_rate * duration_us / 1e6), 1)
+    t_us = np.sort(rng.integers(0, duration_us, n)).astype(np.int64)
+    events = EventArray(rng.integers(0, width, n).astype(np.uint16),
+                        rng.integers(0, height, n).astype(np.uint16), t_us,
+                        rng.integers(0, 2, n).astype(np.uint8), width, height)
+    write_dsec(path, events, t_offset_us=0)

@@ -15,7 +15,7 @@ import numpy as np
 
 from ..errors import EvaedgeError
 from ..flowio import FlowWriter
-from .profile import StageTimer
+from .timing import StageTimer, timer_or_null
 from .session import Runtime
 from .stream import FlowFrame, FlowStream
 
@@ -38,7 +38,7 @@ class RunResult:
     sensor: tuple[int, int]
     model_input: tuple[int, int]
     latencies_s: list[float] = field(default_factory=list)
-    timer: StageTimer | None = None
+    timer: StageTimer | None = None  # a NullTimer when the run was not profiled
     pngs: list[str] = field(default_factory=list)
 
 
@@ -68,6 +68,7 @@ def run_recording(runtime: Runtime, source, *, out_path=None, tau_us: int | None
         raise EvaedgeError(f"{source.path}: the recording has no events")
     t0 = recording_start_us(source) if start_us is None else int(start_us)
     end = source.t_end_us if end_us is None else int(end_us)
+    timer = timer_or_null(timer)
     stream = FlowStream(runtime, t0, source.height, source.width, tau_us, bins,
                         backwards="error", timer=timer, rectifier=rectifier)
     result = RunResult(0, 0, 0, 0, 0.0, t0, end, stream.tau_us, stream.bins,
@@ -122,8 +123,7 @@ def _timed_chunks(source, chunk_us, start_us, end_us, timer):
         except (OSError, RuntimeError, ValueError, KeyError) as exc:
             raise EvaedgeError(f"{source.path}: cannot read events at {t} us, truncated or corrupt "
                                f"({exc})") from None
-        if timer is not None:
-            timer.add("read", perf_counter() - t_read)
+        timer.add("read", perf_counter() - t_read)
         yield chunk, t1
         t = t1
 
@@ -159,8 +159,7 @@ def _emit(frames: list[FlowFrame], writer, result: RunResult, viz_dir, viz_all) 
         if writer is not None:
             t = perf_counter()
             writer.append(frame.flow, frame.t_us, frame.window_start_us)
-            if result.timer is not None:
-                result.timer.add("write", perf_counter() - t)
+            result.timer.add("write", perf_counter() - t)
         if viz_dir is not None and (final or viz_all):
             result.pngs.append(_write_png(viz_dir, frame))
 

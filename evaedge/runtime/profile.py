@@ -16,28 +16,9 @@ from time import perf_counter
 
 import numpy as np
 
+from .timing import StageTimer, percentiles_ms  # noqa: F401  (re-exported: older imports)
+
 STAGES = ("read", "uvg", "rectify", "inference", "write")
-
-
-class StageTimer:
-    """Collects durations (seconds) per stage; `skip` drops the first samples (warm-up)."""
-
-    def __init__(self):
-        self.samples: dict[str, list[float]] = {}
-
-    def add(self, stage: str, seconds: float) -> None:
-        self.samples.setdefault(stage, []).append(seconds)
-
-    def summary(self, stage: str, skip: int = 0) -> dict | None:
-        values = self.samples.get(stage, [])[skip:]
-        return percentiles_ms(values) if values else None
-
-
-def percentiles_ms(seconds) -> dict:
-    a = np.asarray(seconds, np.float64) * 1e3
-    p50, p90, p99 = np.percentile(a, [50, 90, 99])
-    return dict(p50=float(p50), p90=float(p90), p99=float(p99), max=float(a.max()),
-                mean=float(a.mean()), min=float(a.min()), n=int(a.size))
 
 
 def matmul_gmacs(seconds: float = 0.6, sizes=(512, 1024)) -> float:
@@ -136,21 +117,6 @@ def make_report(runtime, timer: StageTimer, *, height: int, width: int, tau_us: 
         matmul_gmacs=matmul_gmacs(matmul_s), versions=versions())
 
 
-def random_recording(path, *, height: int, width: int, duration_us: int, event_rate: float,
-                     seed: int = 0) -> None:
-    """A DSEC-layout file of uniform random events (compute does not depend on the content)."""
-    from ..events.array import EventArray
-    from ..events.dsec import write_dsec
-
-    rng = np.random.default_rng(seed)
-    n = max(int(event_rate * duration_us / 1e6), 1)
-    t_us = np.sort(rng.integers(0, duration_us, n)).astype(np.int64)
-    events = EventArray(rng.integers(0, width, n).astype(np.uint16),
-                        rng.integers(0, height, n).astype(np.uint16), t_us,
-                        rng.integers(0, 2, n).astype(np.uint8), width, height)
-    write_dsec(path, events, t_offset_us=0)
-
-
 def warm_up(runtime, height: int, width: int, steps: int) -> None:
     """Steps on random bins so that timed steps see warm caches and a sized memory arena."""
     rng = np.random.default_rng(1)
@@ -167,6 +133,7 @@ def profile_model(runtime, *, steps: int = 100, height: int | None = None, width
     from pathlib import Path
 
     from ..events import open_events
+    from ..events.synth import random_recording
     from .pipeline import run_recording
 
     h, w = runtime.contract.resolve_size(height or 480, width or 640) if runtime.contract.dynamic \

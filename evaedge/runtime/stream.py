@@ -17,12 +17,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from time import perf_counter
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..errors import EvaedgeError
 from ..uvg import UVGStream, normalize_bin
-from .session import Runtime
+from .timing import timer_or_null
+
+if TYPE_CHECKING:  # session.Runtime.stream() builds a FlowStream: a runtime import would be circular
+    from .session import Runtime
 
 
 @dataclass
@@ -64,7 +68,7 @@ class FlowStream:
         self.padded = (self.model_height, self.model_width) != (self.height, self.width)
         self._pad = np.zeros((self.model_height, self.model_width), np.float32) if self.padded else None
         self.backwards = backwards
-        self.timer = timer
+        self.timer = timer_or_null(timer)
         self.bins_stepped = 0
         self.frames_emitted = 0
         self.resets = 0
@@ -145,8 +149,7 @@ class FlowStream:
     def _uvg_push(self, arrival, x, y, t_us, p) -> list[FlowFrame]:
         t = perf_counter()
         ready = self._uvg.push(x, y, t_us, p)
-        if self.timer is not None:
-            self.timer.add("uvg", perf_counter() - t)
+        self.timer.add("uvg", perf_counter() - t)
         return self._run_bins(ready, arrival)
 
     def _run_bins(self, ready, arrival: float) -> list[FlowFrame]:
@@ -166,8 +169,7 @@ class FlowStream:
         state = self._state or self.runtime.initial_state(self.model_height, self.model_width)
         t = perf_counter()
         flow, self._state = self.runtime.step(self._model_bin(b), state, reset)
-        if self.timer is not None:
-            self.timer.add("inference", perf_counter() - t)
+        self.timer.add("inference", perf_counter() - t)
         self.bins_stepped += 1
         frame = None
         if not first:
@@ -186,8 +188,7 @@ class FlowStream:
         b = self.rectifier.rectify_bin(b)
         if self.runtime.contract.normalization == "bin":
             b = normalize_bin(b)
-        if self.timer is not None:
-            self.timer.add("rectify", perf_counter() - t)
+        self.timer.add("rectify", perf_counter() - t)
         return b
 
     def _model_bin(self, b: np.ndarray) -> np.ndarray:
