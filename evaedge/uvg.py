@@ -24,8 +24,8 @@ mean = (Σ v)/n and var = (Σ (v − mean)²)/n, std = sqrt(var), all in float64
 becomes float32((v − mean)/std), or float32(v − mean) if std == 0; zeros stay zero. Each Σ runs over
 the row-major flat array in 64 interleaved lanes: lane l (l = 0..63) adds the terms of the flat
 indices i ≡ l (mod 64) in increasing i, zeros adding nothing, and the lanes are then added in order
-l = 0, 1, ..., 63 (C: `double lane[64] = {0}`, `lane[i & 63] += v[i]`, then `s += lane[l]` for
-l = 0..63). `window` applies the same formula over the whole N×H×W window, flat index over all
+l = 0, 1, ..., 63 (C, runtime/src/uvg.c `lane_sum`: `double lane[64] = {0}`, `lane[i & 63] += v[i]`
+over the bin copied unpadded and zero-filled to a multiple of 64, then `s += lane[l]` for l = 0..63). `window` applies the same formula over the whole N×H×W window, flat index over all
 three axes (batch only, offline comparison: it needs every bin before the first is usable).
 
 Streaming: a bin j is emitted as soon as an event with t >= t_j + τ has arrived (`push`), or time

@@ -254,6 +254,44 @@ def test_uvg_bins_equal_python_at_640x480(cr):
         np.testing.assert_array_equal(v, u)
 
 
+def _dense_events(n, h, w, span_us, seed):
+    """n events over span_us: half uniform (every pixel gets some), half in Gaussian clusters (sums of
+    very different sizes, int16 overflows), so the normalisation sums run over ~H·W varied values."""
+    rng = np.random.default_rng(seed)
+    t = np.sort(rng.integers(0, span_us, n))
+    centres = rng.integers(0, (w, h), size=(40, 2))
+    pick = rng.integers(0, len(centres), n)
+    cx, cy = (centres[pick] + rng.normal(0, 25, (n, 2))).T
+    clustered = rng.random(n) < 0.5
+    x = np.where(clustered, np.clip(cx, 0, w - 1), rng.integers(0, w, n)).astype(np.uint16)
+    y = np.where(clustered, np.clip(cy, 0, h - 1), rng.integers(0, h, n)).astype(np.uint16)
+    return x, y, t, rng.integers(0, 2, n).astype(np.uint8)
+
+
+@pytest.mark.slow
+def test_dense_480x640_bins_and_flows_equal_python(cr, tiny_onnx_dynamic):
+    """Millions of events in three dense 480x640 bins: the 64-lane normalisation sums of
+    evaedge.uvg and runtime/src/uvg.c agree bit for bit (at small sizes any order is exact), and so
+    do the flows of the two streams on those bins."""
+    h, w, tau = 480, 640, 5000
+    events = _dense_events(3_000_000, h, w, 4 * tau, seed=16)
+    py_bins = _push_all(UVGStream(0, tau, h, w), events, 1 << 20)
+    c_bins = _push_all(cr.CUVGStream(0, tau, h, w), events, 1 << 20)
+    assert [tb for tb, _ in c_bins] == [tb for tb, _ in py_bins] and len(py_bins) == 4
+    for (_, a), (_, b) in zip(py_bins, c_bins):
+        assert np.count_nonzero(a) > 0.75 * h * w  # dense: the sums run over most pixels
+        np.testing.assert_array_equal(b, a)
+    py = FlowStream(Runtime(tiny_onnx_dynamic, threads=2), 0, h, w, bins=3)
+    with cr.CRuntime(tiny_onnx_dynamic, threads=2) as rt:
+        c = cr.CFlowStream(rt, 0, h, w, bins=3)
+        py_frames, c_frames = _push_all(py, events, 1 << 20), _push_all(c, events, 1 << 20)
+        c.close()
+    assert [(f.t_us, f.window_start_us) for f in c_frames] == [(f.t_us, f.window_start_us) for f in py_frames]
+    assert len(py_frames) == 3
+    for a, b in zip(py_frames, c_frames):
+        np.testing.assert_array_equal(b.flow, a.flow)
+
+
 def test_uvg_advance_to_and_late_events(cr):
     py, c = UVGStream(0, 1000, 8, 8), cr.CUVGStream(0, 1000, 8, 8)
     ev = ([1, 2, 3], [1, 2, 3], [100, 700, 900], [1, 0, 1])

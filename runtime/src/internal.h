@@ -77,7 +77,7 @@ typedef struct ee_uvg {
   uint32_t *list[2];   /* the pixels with a side-buffer sum, per slot */
   size_t list_len[2];
   int dirty;           /* acc may hold non-zeros (a restart must clear it) */
-  float *nonzero;      /* [H*W]: the emitted bin's non-zero values, row-major (normalisation) */
+  float *flat;         /* [H*W rounded up to 64]: the emitted bin, row-major (normalisation sums) */
   int64_t next;        /* j: index of the next bin to emit */
   int64_t t_next_us;   /* t_j = t0 + j*tau */
   int64_t last_t_us;   /* latest event time seen (valid when have_last) */

@@ -10,8 +10,9 @@
  * into a double side buffer and the pixel onto a short list, and emitting adds the two back:
  * the same exact A as Python's float64 sums, whatever tau (beyond 32767 us every event takes the
  * side path: exact, slower).
- * Normalisation: over the non-zero pixels in row-major order, mean and population variance with
- * plain left-to-right double sums, as evaedge.uvg.normalize_bin.
+ * Normalisation, as evaedge.uvg.normalize_bin: mean and population variance over the non-zero
+ * pixels, each sum in double over the row-major flat index i in 64 interleaved lanes (lane i & 63
+ * adds its terms in increasing i, zeros adding nothing), then the lanes added in order 0..63.
  */
 #define _DEFAULT_SOURCE /* posix_memalign, madvise */
 #include <math.h>
@@ -22,6 +23,7 @@
 #include "internal.h"
 
 #define MAX_TAU_US (INT64_C(1) << 30) /* one term s*(tau - r) must fit an int32 */
+#define LANES 64                       /* normalisation sums: interleaved double lanes */
 #define PREFETCH 24                    /* events ahead: covers a cache miss at ~150 Mev/s */
 
 static size_t pixels(const ee_uvg *u) { return (size_t)u->height * (size_t)u->width; }
@@ -57,8 +59,8 @@ evaedge_status ee_uvg_init(ee_uvg *u, int64_t t0_us, int64_t tau_us, int32_t h, 
   u->listed = calloc(n, 1);
   u->list[0] = malloc(n * sizeof *u->list[0]);
   u->list[1] = malloc(n * sizeof *u->list[1]);
-  u->nonzero = malloc((n + 1) * sizeof *u->nonzero);
-  if (!u->acc || !u->wide || !u->listed || !u->list[0] || !u->list[1] || !u->nonzero) {
+  u->flat = calloc((n + LANES - 1) / LANES * LANES, sizeof *u->flat); /* the tail stays zero */
+  if (!u->acc || !u->wide || !u->listed || !u->list[0] || !u->list[1] || !u->flat) {
     ee_uvg_free(u);
     return ee_fail(EVAEDGE_ERR_MEMORY, "out of memory for a %dx%d UVG builder", w, h);
   }
@@ -70,8 +72,8 @@ evaedge_status ee_uvg_init(ee_uvg *u, int64_t t0_us, int64_t tau_us, int32_t h, 
 }
 
 void ee_uvg_free(ee_uvg *u) {
-  free(u->acc), free(u->wide), free(u->listed), free(u->list[0]), free(u->list[1]), free(u->nonzero);
-  u->acc = NULL, u->wide = NULL, u->listed = NULL, u->list[0] = u->list[1] = NULL, u->nonzero = NULL;
+  free(u->acc), free(u->wide), free(u->listed), free(u->list[0]), free(u->list[1]), free(u->flat);
+  u->acc = NULL, u->wide = NULL, u->listed = NULL, u->list[0] = u->list[1] = NULL, u->flat = NULL;
 }
 
 /* Slot `slot`'s side-buffer pixels back to zero (after emitting them or to start over). */
@@ -323,30 +325,41 @@ static inline uint32_t nonzero_bits(float v) {
   return bits << 1;
 }
 
-/* The non-zero values in row-major order into u->nonzero (branch-free: every value is stored, the
- * count moves on only for non-zeros), so that the sequential sums run over them alone. */
-static size_t gather_nonzero(ee_uvg *u, const float *dst, size_t stride) {
-  float *restrict nz = u->nonzero;
+/* The bin in row-major order into u->flat (unpadded, zero-filled up to a multiple of LANES, which
+ * adds nothing to a sum); returns the number of non-zeros. */
+static size_t gather_flat(ee_uvg *u, const float *dst, size_t stride) {
+  float *restrict flat = u->flat;
   size_t n = 0;
   for (int32_t y = 0; y < u->height; y++) {
     const float *row = dst + (size_t)y * stride;
-    for (int32_t x = 0; x < u->width; x++) nz[n] = row[x], n += nonzero_bits(row[x]) != 0;
+    float *restrict out = flat + (size_t)y * u->width;
+    for (int32_t x = 0; x < u->width; x++) out[x] = row[x], n += nonzero_bits(row[x]) != 0;
   }
   return n;
 }
 
-/* Mean/std over the n non-zero entries, as evaedge.uvg.normalize_bin: both sums in double, left
- * to right in row-major order; each non-zero entry becomes (v - mean)/std (or v - mean). */
-static void normalize_bin(float *dst, size_t stride, int32_t h, int32_t w, const float *nz, size_t n) {
+/* squares = 0: the sum of flat[i]; 1: of (flat[i] - mean)^2 over the non-zeros. In the order of
+ * evaedge.uvg._lane_sum: lane l adds i = l, l + 64, ... in turn, then the lanes are added in order. */
+static double lane_sum(const float *flat, size_t padded, int squares, double mean) {
+  double lane[LANES] = {0};
+  for (size_t k = 0; k < padded; k += LANES)
+    for (size_t l = 0; l < LANES; l++) {
+      const float v = flat[k + l];
+      const double dev = (double)v - mean;
+      lane[l] += !squares ? (double)v : nonzero_bits(v) ? dev * dev : 0.0;
+    }
+  double s = 0.0;
+  for (size_t l = 0; l < LANES; l++) s += lane[l];
+  return s;
+}
+
+/* Mean/std over the n non-zero entries, as evaedge.uvg.normalize_bin (sums: lane_sum); each non-zero
+ * entry becomes (v - mean)/std (or v - mean). */
+static void normalize_bin(float *dst, size_t stride, int32_t h, int32_t w, const float *flat, size_t n) {
   if (n == 0) return;
-  double sum = 0.0, ss = 0.0;
-  for (size_t k = 0; k < n; k++) sum += (double)nz[k];
-  const double mean = sum / (double)n;
-  for (size_t k = 0; k < n; k++) {
-    const double dev = (double)nz[k] - mean;
-    ss += dev * dev;
-  }
-  const double std = sqrt(ss / (double)n);
+  const size_t padded = ((size_t)h * w + LANES - 1) / LANES * LANES;
+  const double mean = lane_sum(flat, padded, 0, 0.0) / (double)n;
+  const double std = sqrt(lane_sum(flat, padded, 1, mean) / (double)n);
   const double div = std > 0.0 ? std : 1.0; /* x / 1.0 == x: the std == 0 case, same loop */
   for (int32_t y = 0; y < h; y++) {
     float *restrict row = dst + (size_t)y * stride;
@@ -363,7 +376,7 @@ static void normalize_bin(float *dst, size_t stride, int32_t h, int32_t w, const
 int64_t ee_uvg_emit(ee_uvg *u, float *dst, size_t dst_stride) {
   write_values(u, (size_t)(u->next & 1), dst, dst_stride);
   if (u->normalize == EVAEDGE_NORMALIZE_BIN)
-    normalize_bin(dst, dst_stride, u->height, u->width, u->nonzero, gather_nonzero(u, dst, dst_stride));
+    normalize_bin(dst, dst_stride, u->height, u->width, u->flat, gather_flat(u, dst, dst_stride));
   const int64_t t_j = u->t_next_us;
   u->next++;
   u->t_next_us += u->tau_us;
