@@ -245,12 +245,18 @@ class UVGStream:
         self._acc = np.zeros((2, self._hw), np.float64)  # bin j's partial A in row j & 1
         self._scratch = (np.empty(self._hw, np.float32), np.empty(self._hw), np.empty(self._hw))
         self._next = 0  # index of the next bin to emit
+        self._drop_before = 0  # bins with a lower index are cleared instead of emitted
         self._last_t_us: int | None = None
 
     @property
     def next_bin_t_us(self) -> int:
         """Centre of the next bin to be emitted."""
         return self.t0_us + self._next * self.tau_us
+
+    def drop_until(self, t_us: int) -> None:
+        """Bins centred before t_us are discarded when they close, not built: a live consumer that
+        fell behind skips them (the bins from t_us on are exactly what they would have been)."""
+        self._drop_before = max(self._drop_before, -(-(int(t_us) - self.t0_us) // self.tau_us))
 
     def push(self, x, y, t_us, p) -> list[tuple[int, np.ndarray]]:
         t_us = np.asarray(t_us, np.int64)
@@ -323,6 +329,10 @@ class UVGStream:
     def _emit_while(self, ready) -> list[tuple[int, np.ndarray]]:
         out = []
         while ready(self.next_bin_t_us):
-            out.append((self.next_bin_t_us, self._take_bin(self._acc[self._next & 1])))
+            slot = self._acc[self._next & 1]
+            if self._next < self._drop_before:
+                slot[:] = 0.0
+            else:
+                out.append((self.next_bin_t_us, self._take_bin(slot)))
             self._next += 1
         return out

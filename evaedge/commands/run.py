@@ -24,6 +24,8 @@ def run(
     profile: Annotated[bool, typer.Option("--profile", help="Print per-stage latency, throughput and MAC rate.")] = False,
     rectify_map: Annotated[Optional[Path], typer.Option("--rectify-map", help="DSEC rectify_map.h5: bin at the distorted pixel, resample into the rectified frame (flows line up with DSEC's rectified ground truth).")] = None,
     threads: Annotated[Optional[int], typer.Option("--threads", min=1, help="onnxruntime intra-op threads (default: physical cores).")] = None,
+    realtime: Annotated[bool, typer.Option("--realtime", help="Replay the recording at its own speed, as a camera delivers events, and stay live: when a step is slower than τ, drop to the newest bin and start a new window there (see docs/live.md).")] = False,
+    stats: Annotated[Optional[Path], typer.Option("--stats", metavar="S.json", help="Write latency_ms {p50, p99, max, max_per_second}, step_ms {p50, p99}, bins_total, dropped_bins as JSON.")] = None,
 ) -> None:
     """Stream EVENTS through the model every τ and write the flows (displacement from each window's
     start to each bin centre) to flows.h5."""
@@ -31,9 +33,10 @@ def run(
     from ..events.rectify import Rectifier
     from ..runtime import Runtime, resolve_model_path
     from ..runtime.pipeline import run_recording
+    from ..runtime.live import live_stats, stats_lines, write_stats
     from ..runtime.profile import StageTimer, make_report
 
-    timer = StageTimer() if profile else None
+    timer = StageTimer() if profile or stats is not None else None
     with open_events(events) as source:  # the recording first: its errors name the user's file
         rectifier = None if rectify_map is None else Rectifier(rectify_map)
         runtime = Runtime(resolve_model_path(model), threads=threads)
@@ -41,14 +44,18 @@ def run(
         with _progress(source, start_us) as on_progress:
             result = run_recording(runtime, source, out_path=out, tau_us=tau, bins=n_bins,
                                    start_us=start_us, viz_dir=viz, viz_all=viz_all, timer=timer,
-                                   on_progress=on_progress, rectifier=rectifier)
+                                   on_progress=on_progress, rectifier=rectifier, realtime=realtime)
     for line in summary_lines(runtime, result, events):
         typer.echo(line)
+    live = None if timer is None else live_stats(result, timer.samples.get("inference", []), result.dropped_bins)
+    if stats is not None:
+        write_stats(stats, live)
+        typer.echo(f"wrote {stats}")
     if profile:
         h, w = result.model_input
         report = make_report(runtime, timer, height=h, width=w, tau_us=tau,
                              latencies_s=result.latencies_s, wall_s=result.wall_s, bins=result.bins)
-        for line in report.lines():
+        for line in report.lines() + stats_lines(live):
             typer.echo(line)
 
 

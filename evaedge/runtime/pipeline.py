@@ -15,6 +15,7 @@ import numpy as np
 
 from ..errors import EvaedgeError
 from ..flowio import FlowWriter
+from .live import EventFeed, ReplayClock
 from .timing import StageTimer, timer_or_null
 from .session import Runtime
 from .stream import FlowFrame, FlowStream
@@ -40,6 +41,9 @@ class RunResult:
     latencies_s: list[float] = field(default_factory=list)
     timer: StageTimer | None = None  # a NullTimer when the run was not profiled
     pngs: list[str] = field(default_factory=list)
+    frame_t_us: list[int] = field(default_factory=list)  # t_us of each frame, beside latencies_s
+    dropped_bins: int = 0  # --realtime: bins skipped to stay live
+    realtime: bool = False
 
 
 def recording_start_us(source) -> int:
@@ -61,25 +65,32 @@ def run_recording(runtime: Runtime, source, *, out_path=None, tau_us: int | None
                   bins: int | None = None, start_us: int | None = None, end_us: int | None = None,
                   viz_dir=None, viz_all: bool = False, timer: StageTimer | None = None,
                   on_progress=None, chunk_us: int = READ_CHUNK_US,
-                  packet_us: int = PACKET_US, rectifier=None) -> RunResult:
+                  packet_us: int = PACKET_US, rectifier=None, realtime: bool = False) -> RunResult:
     """Stream `source` (an EventSource) through `runtime`; write flows to `out_path` if given.
-    `rectifier` (events.rectify.Rectifier): flows in DSEC's rectified frame."""
+    `rectifier` (events.rectify.Rectifier): flows in DSEC's rectified frame. `realtime`: replay at
+    the recording's own speed with the stream in live mode (runtime/live.py)."""
     if source.num_events == 0:
         raise EvaedgeError(f"{source.path}: the recording has no events")
     t0 = recording_start_us(source) if start_us is None else int(start_us)
     end = source.t_end_us if end_us is None else int(end_us)
     timer = timer_or_null(timer)
+    replay = ReplayClock(t0 - (tau_us or runtime.contract.tau_us), packet_us) if realtime else None
     stream = FlowStream(runtime, t0, source.height, source.width, tau_us, bins,
-                        backwards="error", timer=timer, rectifier=rectifier)
+                        backwards="error", timer=timer, rectifier=rectifier, live=realtime,
+                        clock=None if replay is None else replay.delivered_s)
     result = RunResult(0, 0, 0, 0, 0.0, t0, end, stream.tau_us, stream.bins,
                        None if out_path is None else os.fspath(out_path),
                        (stream.height, stream.width), (stream.model_height, stream.model_width),
-                       timer=timer)
+                       timer=timer, realtime=realtime)
     writer = None if out_path is None else FlowWriter(out_path, stream.height, stream.width,
                                                       run_attrs(runtime, stream, source))
     try:
-        _stream_all(source, stream, writer, result, viz_dir, viz_all, on_progress, chunk_us,
-                    packet_us)
+        if replay is None:
+            _stream_all(source, stream, writer, result, viz_dir, viz_all, on_progress, chunk_us,
+                        packet_us)
+        else:
+            _stream_live(source, stream, writer, result, viz_dir, viz_all, on_progress, chunk_us,
+                         replay)
     except BaseException:
         if writer is not None:
             writer.close(ok=False)
@@ -102,9 +113,40 @@ def _stream_all(source, stream, writer, result, viz_dir, viz_all, on_progress, c
                   viz_dir, viz_all)
         if on_progress is not None:
             on_progress(chunk_end_us=chunk_end_us, result=result, wall_s=perf_counter() - t_begin)
+    _finish(source, stream, writer, result, viz_dir, viz_all, t_begin)
+
+
+def _stream_live(source, stream, writer, result, viz_dir, viz_all, on_progress, chunk_us,
+                 replay: ReplayClock) -> None:
+    """As a camera delivers: at each return from the model, everything due by the wall clock."""
+    chunks = _ordered_chunks(source, _timed_chunks(source, chunk_us, replay.base_us,
+                                                   result.t_end_us, result.timer))
+    feed = EventFeed(chunks, source.width, source.height)
+    t_begin = perf_counter()
+    replay.start()
+    delivered_us = replay.base_us
+    while delivered_us < result.t_end_us:
+        delivered_us = min(replay.wait_for_next_packet(delivered_us), result.t_end_us)
+        events = feed.take_until(delivered_us)
+        frames = stream.push(events.x, events.y, events.t_us, events.p) if len(events) else []
+        _emit(frames + stream.advance_to(delivered_us), writer, result, viz_dir, viz_all)
+        if on_progress is not None:
+            on_progress(chunk_end_us=delivered_us, result=result, wall_s=perf_counter() - t_begin)
+    _finish(source, stream, writer, result, viz_dir, viz_all, t_begin)
+
+
+def _ordered_chunks(source, chunks):
+    last_t = None
+    for chunk, chunk_end_us in chunks:
+        last_t = _check_order(source.path, chunk.t_us, last_t)
+        yield chunk, chunk_end_us
+
+
+def _finish(source, stream, writer, result, viz_dir, viz_all, t_begin: float) -> None:
     _emit(stream.flush(), writer, result, viz_dir, viz_all)
     result.wall_s = perf_counter() - t_begin
     result.bins, result.resets = stream.bins_stepped, stream.resets
+    result.dropped_bins = stream.dropped_bins
     if result.frames == 0:
         raise EvaedgeError(
             f"{source.path}: no flow frame: the events from the window start {result.t0_us} us "
@@ -154,6 +196,7 @@ def _emit(frames: list[FlowFrame], writer, result: RunResult, viz_dir, viz_all) 
     for frame in frames:
         result.frames += 1
         result.latencies_s.append(frame.latency_s)
+        result.frame_t_us.append(frame.t_us)
         final = frame.bin_index == result.bins_per_window - 1
         result.windows += final
         if writer is not None:

@@ -11,13 +11,24 @@ pixel, resampled into the rectified frame and only then normalised, as the offic
 
 A time jump (an event earlier than the one before it, or a gap longer than one window) ends the
 current segment — its pending bins are flushed — and starts a fresh one at the event after the jump.
+
+Live mode (`live=True`), for a model slower than the camera: the stream stays live instead of
+queueing. When one push completes several bins and stepping the oldest would bring its flow later
+than `latency_budget_s` after the bin completed (default τ + 2 × the median recent step), the older
+bins are dropped (counted in `dropped_bins`) and a new window starts at the newest (reset=1, as at a
+stream's first bin). No bin inside a window is ever skipped, so every frame is exactly the flow from
+its window_start_us to its t_us. The caller must hand over everything that has arrived in one push
+(drain the camera queue): the stream can only drop to the newest bin it has been given. `clock`
+(t_us -> perf_counter seconds when the sensor delivered that instant) dates each bin's completion;
+without it a bin completes at the push() that completed it.
 """
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 from time import perf_counter
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
@@ -29,6 +40,9 @@ if TYPE_CHECKING:  # session.Runtime.stream() builds a FlowStream: a runtime imp
     from .session import Runtime
 
 
+STEP_HISTORY = 16  # live mode: steps in the running median that predicts the next step's time
+
+
 @dataclass
 class FlowFrame:
     """Flow from window_start_us to t_us (a bin centre), float32 [2,H,W] in pixels."""
@@ -37,7 +51,7 @@ class FlowFrame:
     window_start_us: int
     flow: np.ndarray
     bin_index: int  # position of the bin in its window, 1 .. N−1
-    latency_s: float = 0.0  # wall time from the push() that completed this bin to this flow
+    latency_s: float = 0.0  # wall time from this bin's completion (its push() or `clock`) to this flow
 
 
 class FlowStream:
@@ -45,7 +59,8 @@ class FlowStream:
 
     def __init__(self, runtime: Runtime, t0_us: int | None = None, height: int | None = None,
                  width: int | None = None, tau_us: int | None = None, bins: int | None = None, *,
-                 backwards: str = "reset", timer=None, rectifier=None):
+                 backwards: str = "reset", timer=None, rectifier=None, live: bool = False,
+                 latency_budget_s: float | None = None, clock: Callable[[int], float] | None = None):
         c = runtime.contract
         self.runtime = runtime
         self.tau_us = int(tau_us or c.tau_us)
@@ -69,7 +84,10 @@ class FlowStream:
         self._pad = np.zeros((self.model_height, self.model_width), np.float32) if self.padded else None
         self.backwards = backwards
         self.timer = timer_or_null(timer)
+        self.live, self.latency_budget_s, self.clock = live, latency_budget_s, clock
+        self._recent_steps_s: deque[float] = deque(maxlen=STEP_HISTORY)
         self.bins_stepped = 0
+        self.dropped_bins = 0
         self.frames_emitted = 0
         self.resets = 0
         self.reset(t0_us)
@@ -147,6 +165,8 @@ class FlowStream:
         return (np.flatnonzero((d < 0) | (d > self.window_us)) + 1).tolist()
 
     def _uvg_push(self, arrival, x, y, t_us, p) -> list[FlowFrame]:
+        if self.live:
+            self._drop_stale(int(t_us[-1]), arrival)
         t = perf_counter()
         ready = self._uvg.push(x, y, t_us, p)
         self.timer.add("uvg", perf_counter() - t)
@@ -154,13 +174,47 @@ class FlowStream:
 
     def _run_bins(self, ready, arrival: float) -> list[FlowFrame]:
         frames = []
-        for t_j, b in ready:
+        pending = deque(ready)
+        while pending:
+            if self.live and len(pending) > 1 and self._behind(pending[0][0], arrival):
+                self._drop_to_newest(pending)
+            t_j, b = pending.popleft()
             frame = self._step(int(t_j), self._rectified(b))
             if frame is not None:
-                frame.latency_s = perf_counter() - arrival
+                frame.latency_s = perf_counter() - self._completed_s(frame.t_us, arrival)
                 frames.append(frame)
         self.frames_emitted += len(frames)
         return frames
+
+    def _completed_s(self, t_j: int, arrival: float) -> float:
+        """Wall time at which bin t_j was complete: its support closed at t_j + τ."""
+        return arrival if self.clock is None else self.clock(t_j + self.tau_us)
+
+    def _behind(self, t_j: int, arrival: float) -> bool:
+        """Live mode: would stepping bin t_j now give its flow later than the latency budget?"""
+        step_s = float(np.median(self._recent_steps_s)) if self._recent_steps_s else 0.0
+        budget_s = self.latency_budget_s
+        if budget_s is None:
+            budget_s = self.tau_us / 1e6 + 2 * step_s
+        return perf_counter() - self._completed_s(int(t_j), arrival) + step_s > budget_s
+
+    def _drop_stale(self, t_last_us: int, arrival: float) -> None:
+        """Live mode, before a push: if it completes several bins and we are behind, only the newest
+        is built (the others are never normalised or stepped) and a new window starts there."""
+        uvg, tau = self._uvg, self.tau_us
+        oldest_t = uvg.next_bin_t_us
+        newest_t = uvg.t0_us + ((t_last_us - uvg.t0_us) // tau - 1) * tau  # t_j + τ <= last event
+        if newest_t > oldest_t and self._behind(oldest_t, arrival):
+            self.dropped_bins += (newest_t - oldest_t) // tau
+            uvg.drop_until(newest_t)
+            self._window_start_us = None
+
+    def _drop_to_newest(self, pending: deque) -> None:
+        """Skip to the newest ready bin and start a new window there (a window never skips bins)."""
+        self.dropped_bins += len(pending) - 1
+        while len(pending) > 1:
+            pending.popleft()
+        self._window_start_us = None
 
     def _step(self, t_j: int, b: np.ndarray) -> FlowFrame | None:
         first = self._window_start_us is None
@@ -169,7 +223,9 @@ class FlowStream:
         state = self._state or self.runtime.initial_state(self.model_height, self.model_width)
         t = perf_counter()
         flow, self._state = self.runtime.step(self._model_bin(b), state, reset)
-        self.timer.add("inference", perf_counter() - t)
+        step_s = perf_counter() - t
+        self.timer.add("inference", step_s)
+        self._recent_steps_s.append(step_s)
         self.bins_stepped += 1
         frame = None
         if not first:

@@ -1,0 +1,151 @@
+"""Live mode: a model slower than the camera stays live (bounded latency, dropped bins counted) and
+every frame it emits is exactly the flow of its (window_start_us, t_us); `run --realtime --stats`.
+
+The toy step graph (tests/fixtures/toy_onnx.py) makes frames checkable value by value: in a window
+started at bin w, the frame of bin j has flow[0] = bin_w + ... + bin_j and flow[1] = j − w.
+"""
+
+import json
+import time
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from evaedge.cli import app
+from evaedge.events import open_events
+from evaedge.events.synth import random_recording
+from evaedge.flowio import read_flow_file
+from evaedge.runtime import FlowStream, Runtime
+from evaedge.runtime.live import latency_goal_ms, live_stats, max_per_second_ms
+from evaedge.runtime.pipeline import run_recording
+from evaedge.runtime.timing import StageTimer
+from evaedge.uvg import unified_voxel_grid
+from fixtures.events import make_random_events
+from fixtures.toy_onnx import TOY_BINS, TOY_TAU_US
+
+H, W = 32, 64
+TAU = TOY_TAU_US
+
+
+class SlowRuntime:
+    """The toy Runtime with every step `delay_s` slower: a model that cannot keep up with τ."""
+
+    def __init__(self, inner: Runtime, delay_s: float):
+        self.inner, self.delay_s = inner, delay_s
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def step(self, bin, state, reset=False):
+        time.sleep(self.delay_s)
+        return self.inner.step(bin, state, reset)
+
+
+@pytest.fixture(scope="module")
+def toy(toy_onnx):
+    return Runtime(toy_onnx, threads=1)
+
+
+def _assert_frames_match_their_windows(t_us, window_start_us, flows, bins, t0_us):
+    """Each frame is the toy's flow over exactly the bins of its window, none skipped."""
+    assert len(t_us) > 0
+    for t, start, flow in zip(t_us, window_start_us, flows):
+        j, w = (int(t) - t0_us) // TAU, (int(start) - t0_us) // TAU
+        assert 1 <= j - w <= TOY_BINS - 1
+        acc = bins[w].copy()
+        for i in range(w + 1, j + 1):
+            acc = (acc + bins[i]).astype(np.float32)
+        np.testing.assert_array_equal(flow[1], np.full((H, W), j - w, np.float32))
+        np.testing.assert_array_equal(flow[0], acc)
+
+
+def test_live_stream_on_time_is_the_ordinary_stream(toy):
+    """Bins that come in on time are all stepped: the same frames as without live mode."""
+    ev = make_random_events(4000, (W, H), seed=1, t0_us=0, duration_us=80_000)
+    on_time = FlowStream(toy, 0, H, W, live=True, clock=lambda t_us: time.perf_counter())
+    plain = FlowStream(toy, 0, H, W)
+    cuts = list(range(0, len(ev), 150)) + [len(ev)]
+    a, b = [], []
+    for lo, hi in zip(cuts[:-1], cuts[1:]):
+        a += on_time.push(ev.x[lo:hi], ev.y[lo:hi], ev.t_us[lo:hi], ev.p[lo:hi])
+        b += plain.push(ev.x[lo:hi], ev.y[lo:hi], ev.t_us[lo:hi], ev.p[lo:hi])
+    assert on_time.dropped_bins == 0 and len(a) == len(b) > 10
+    for fa, fb in zip(a, b):
+        assert (fa.t_us, fa.window_start_us) == (fb.t_us, fb.window_start_us)
+        np.testing.assert_array_equal(fa.flow, fb.flow)
+
+
+def test_late_push_drops_to_the_newest_bin_and_starts_a_window_there(toy):
+    ev = make_random_events(6000, (W, H), seed=2, t0_us=0, duration_us=120_000)
+    lag_s = [0.0]  # how long ago the sensor delivered what is being pushed
+    stream = FlowStream(toy, 0, H, W, live=True, clock=lambda t_us: time.perf_counter() - lag_s[0])
+
+    def push(t0_us, t1_us, lag):
+        lag_s[0] = lag
+        part = ev.time_slice(t0_us, t1_us)
+        return stream.push(part.x, part.y, part.t_us, part.p)
+
+    frames = push(-TAU, 30_000, 0.0)  # on time: bins 0..4 complete (5 closes at 30 ms), all stepped
+    assert stream.dropped_bins == 0 and [f.t_us for f in frames] == [5000 * k for k in range(1, 5)]
+    late = push(30_000, 62_000, 1.0)  # a second late: bins 5..11 complete, only 11 is built
+    assert late == [] and stream.dropped_bins == 6
+    frames_after = push(62_000, 120_000, 0.0)  # on time again: bins 12..22, the window from bin 11
+    assert frames_after[0].window_start_us == 55_000 and frames_after[0].t_us == 60_000
+    assert stream.bins_stepped + stream.dropped_bins == 23  # bins 0..22 closed by the last event
+    bins = unified_voxel_grid(ev.x, ev.y, ev.t_us, ev.p, t0_us=0, tau_us=TAU, bins=24, height=H, width=W)
+    emitted = frames + frames_after
+    _assert_frames_match_their_windows([f.t_us for f in emitted], [f.window_start_us for f in emitted],
+                                       [f.flow for f in emitted], bins, 0)
+
+
+@pytest.fixture(scope="module")
+def random_rec(tmp_path_factory):
+    path = tmp_path_factory.mktemp("live") / "events.h5"
+    random_recording(path, height=H, width=W, duration_us=1_200_000, event_rate=50_000, seed=4)
+    return path
+
+
+def test_realtime_run_with_a_slow_model_stays_live(toy, random_rec, tmp_path):
+    """12 ms steps against τ = 5 ms: bins are dropped, latency stays bounded and flat."""
+    timer = StageTimer()
+    with open_events(random_rec) as source:
+        result = run_recording(SlowRuntime(toy, 0.012), source, out_path=tmp_path / "flows.h5",
+                               timer=timer, realtime=True)
+        offline = run_recording(toy, source)
+    stats = live_stats(result, timer.samples["inference"], result.dropped_bins)
+    assert stats["dropped_bins"] > 0 and stats["bins_total"] == offline.bins
+    goal = latency_goal_ms(stats)
+    assert stats["step_ms"]["p50"] >= 12.0
+    assert stats["latency_ms"]["p99"] <= goal, stats
+    per_second = stats["latency_ms"]["max_per_second"]
+    assert len(per_second) == 2 and all(v is not None and v <= goal + stats["step_ms"]["p99"]
+                                        for v in per_second), stats
+    flows = read_flow_file(tmp_path / "flows.h5")
+    with open_events(random_rec) as source:
+        ev = source.read_all()
+    n_bins = offline.bins + 2
+    bins = unified_voxel_grid(ev.x, ev.y, ev.t_us, ev.p, t0_us=result.t0_us, tau_us=TAU, bins=n_bins,
+                              height=H, width=W)
+    _assert_frames_match_their_windows(flows.t_us, flows.window_start_us, flows.flow, bins,
+                                       result.t0_us)
+
+
+def test_max_per_second_keeps_empty_seconds():
+    assert max_per_second_ms([100, 2_500_000, 2_600_000], [0.001, 0.004, 0.002], 0) == [1.0, None, 4.0]
+    assert max_per_second_ms([], [], 0) == []
+
+
+def test_cli_realtime_stats_keys_and_profile(toy_onnx, random_rec, tmp_path):
+    stats_path = tmp_path / "s.json"
+    res = CliRunner().invoke(app, ["run", str(random_rec), "--model", str(toy_onnx), "-o",
+                                   str(tmp_path / "flows.h5"), "--realtime", "--stats", str(stats_path),
+                                   "--profile"])
+    assert res.exit_code == 0, res.output
+    stats = json.loads(stats_path.read_text())
+    assert set(stats["latency_ms"]) == {"p50", "p99", "max", "max_per_second"}
+    assert set(stats["step_ms"]) == {"p50", "p99"}
+    assert len(stats["latency_ms"]["max_per_second"]) == 2
+    assert stats["bins_total"] >= 239 and 0 <= stats["dropped_bins"] < stats["bins_total"]
+    assert stats["latency_ms"]["p50"] <= stats["latency_ms"]["p99"] <= stats["latency_ms"]["max"]
+    assert "dropped" in res.output and "latency max per second" in res.output
