@@ -34,6 +34,8 @@ is declared to have passed (`advance_to`); `flush` emits the rest up to the last
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 NORMALIZATIONS = ("none", "bin", "window")
@@ -50,7 +52,7 @@ def _split_time(t_us: np.ndarray, t0_us: int, tau_us: int) -> tuple[np.ndarray, 
 
 
 def _is_integer(x, y) -> bool:
-    return np.issubdtype(x.dtype, np.integer) and np.issubdtype(y.dtype, np.integer)
+    return x.dtype.kind in "iu" and y.dtype.kind in "iu"  # np.issubdtype(.., np.integer), 20x cheaper
 
 
 def _spatial_check(x, y, height: int, width: int) -> None:
@@ -109,6 +111,7 @@ def _accumulate(slot: np.ndarray, r: np.ndarray, x, y, p, *, tau_us: int, height
 # -- normalisation -------------------------------------------------------------------------------
 
 LANES = 64  # normalisation sums: 64 interleaved float64 lanes (fast in numpy, SIMD-friendly in C)
+SPARSE_FRACTION = 4  # streaming: a bin with events on at most 1/4 of its pixels is built sparsely
 
 
 def _lane_sum(v: np.ndarray) -> float:
@@ -118,10 +121,29 @@ def _lane_sum(v: np.ndarray) -> float:
     pad = (-v.size) % LANES
     if pad:
         v = np.concatenate([v, np.zeros(pad, v.dtype)])
+    return _lane_total(v.reshape(-1, LANES).sum(axis=0, dtype=np.float64))
+
+
+def _lane_total(lanes) -> float:
     total = 0.0
-    for lane in v.reshape(-1, LANES).sum(axis=0, dtype=np.float64).tolist():
+    for lane in np.asarray(lanes, np.float64).tolist():
         total += lane
     return total
+
+
+def _normalize_sparse(pix: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """normalize_bin's values for the non-zero `values` at sorted flat indices `pix` (the rest of
+    the bin zero): np.bincount adds each lane's terms in index order, as the dense lane sum does,
+    and the zeros it leaves out add nothing there."""
+    n = values.size
+    if n == 0:
+        return values
+    lane = pix & (LANES - 1)
+    mean = _lane_total(np.bincount(lane, values, LANES)) / n
+    dev = np.subtract(values, mean, dtype=np.float64)
+    std = math.sqrt(_lane_total(np.bincount(lane, dev * dev, LANES)) / n)
+    # float64 divide, then round; (v - mean)/std is never -0.0 here (v == mean gives +0.0)
+    return np.divide(dev, std if std > 0 else 1.0, out=np.empty(n, np.float32), casting="unsafe")
 
 
 def normalize_bin(b: np.ndarray) -> np.ndarray:
@@ -243,6 +265,9 @@ class UVGStream:
         self.normalize = normalize
         self._hw = self.height * self.width
         self._acc = np.zeros((2, self._hw), np.float64)  # bin j's partial A in row j & 1
+        # per row: the flat pixels that got terms (with repeats), None once they are too many
+        self._touched: list[list | None] = [[], []]
+        self._touched_n = [0, 0]
         self._scratch = (np.empty(self._hw, np.float32), np.empty(self._hw), np.empty(self._hw))
         self._next = 0  # index of the next bin to emit
         self._drop_before = 0  # bins with a lower index are cleared instead of emitted
@@ -313,10 +338,60 @@ class UVGStream:
             lo, hi = (w_lo, w_hi) if q is None else (w_lo * q, w_hi * q)
             if j >= 0:  # bin -1 does not exist
                 np.add.at(self._acc[j & 1], pix, lo)
+                self._note_touched(j & 1, pix)
             np.add.at(self._acc[(j + 1) & 1], pix, hi)
+            self._note_touched((j + 1) & 1, pix)
 
-    def _take_bin(self, slot: np.ndarray) -> np.ndarray:
-        """The finished bin from its accumulator (float64 divide, then round), which is cleared."""
+    def _take_bin(self, row: int) -> np.ndarray:
+        """The finished bin from accumulator `row` (float64 divide, then round), which is cleared.
+        Only the pixels that got events are read when they are few (the fixed cost of a bin is
+        then an allocation of zeros and a sort of its events' pixels); the same values either way."""
+        pix = self._touched_pixels(row)
+        if pix is None:
+            return self._take_dense(self._acc[row])
+        acc = self._acc[row]
+        values = np.divide(acc[pix], float(self.tau_us), out=np.empty(pix.size, np.float32),
+                           casting="unsafe")
+        acc[pix] = 0.0
+        b = np.zeros(self._hw, np.float32)
+        if self.normalize == "bin":
+            keep = values != 0  # a pixel whose events cancelled is a zero
+            if not keep.all():
+                pix, values = pix[keep], values[keep]
+            values = _normalize_sparse(pix, values)
+        b[pix] = values
+        return b.reshape(self.height, self.width)
+
+    def _note_touched(self, row: int, pix: np.ndarray) -> None:
+        touched = self._touched[row]
+        if touched is None:
+            return
+        touched.append(pix)
+        self._touched_n[row] += pix.size
+        if self._touched_n[row] > self._hw // SPARSE_FRACTION:
+            self._touched[row] = None  # a dense bin: built over every pixel
+
+    def _touched_pixels(self, row: int) -> np.ndarray | None:
+        """The sorted distinct pixels of row's events (the order the lane sums need), or None for a
+        dense bin; forgets them."""
+        touched = self._touched[row]
+        self._touched[row], self._touched_n[row] = [], 0
+        if touched is None:
+            return None
+        if not touched:
+            return np.zeros(0, np.int64)
+        pix = np.sort(np.concatenate(touched) if len(touched) > 1 else touched[0])  # np.unique is many times slower here (numpy 2.4)
+        return pix[np.concatenate(([True], pix[1:] != pix[:-1]))]
+
+    def _clear(self, row: int) -> None:
+        pix = self._touched_pixels(row)
+        if pix is None:
+            self._acc[row] = 0.0
+        else:
+            self._acc[row, pix] = 0.0
+
+    def _take_dense(self, slot: np.ndarray) -> np.ndarray:
+        """_take_bin over every pixel (a bin where most pixels got events)."""
         b = np.empty(self._hw, np.float32)
         raw, dev, sq = self._scratch
         np.divide(slot, float(self.tau_us), out=raw if self.normalize == "bin" else b,
@@ -329,10 +404,9 @@ class UVGStream:
     def _emit_while(self, ready) -> list[tuple[int, np.ndarray]]:
         out = []
         while ready(self.next_bin_t_us):
-            slot = self._acc[self._next & 1]
             if self._next < self._drop_before:
-                slot[:] = 0.0
+                self._clear(self._next & 1)
             else:
-                out.append((self.next_bin_t_us, self._take_bin(slot)))
+                out.append((self.next_bin_t_us, self._take_bin(self._next & 1)))
             self._next += 1
         return out
