@@ -236,3 +236,43 @@ def test_bad_arguments():
         unified_voxel_grid(x + 20, y, t, p, t0_us=10_000, tau_us=TAU, bins=3, height=H, width=W)
     with pytest.raises(ValueError, match="tau"):
         unified_voxel_grid(x, y, t, p, t0_us=10_000, tau_us=0, bins=3, height=H, width=W)
+
+
+@pytest.mark.parametrize("float_coords", [False, True])
+@pytest.mark.parametrize("mode", ["none", "bin"])
+def test_sparse_bins_equal_dense_ones(float_coords, mode):
+    """Bins with events on few pixels are built from those pixels only; bins with many take the
+    dense path (one crosses the threshold half-way): both give the batch builder's bits."""
+    h, w, tau, t0 = 120, 160, 1000, 0
+    rng = np.random.default_rng(11)
+    counts = [3, 400, 40, 2 * h * w, 0, 1500, 7]  # events per bin-width span; the 4th goes dense
+    t = np.sort(np.concatenate([rng.integers(k * tau - tau, k * tau, c) for k, c in enumerate(counts)]))
+    n = t.size
+    if float_coords:
+        x, y = rng.uniform(-0.5, w - 0.5, n).astype(np.float32), rng.uniform(-0.5, h - 0.5, n).astype(np.float32)
+    else:
+        x, y = rng.integers(0, w, n).astype(np.uint16), rng.integers(0, h, n).astype(np.uint16)
+    x[: n // 3], y[: n // 3] = x[0], y[0]  # repeats: one pixel takes many events, some cancel
+    p = rng.integers(0, 2, n).astype(np.uint8)
+    s = UVGStream(t0_us=t0, tau_us=tau, height=h, width=w, normalize=mode)
+    out = []
+    for lo in range(0, n, 97):
+        out += s.push(x[lo:lo + 97], y[lo:lo + 97], t[lo:lo + 97], p[lo:lo + 97])
+    out += s.flush()
+    batch = unified_voxel_grid(x, y, t, p, t0_us=t0, tau_us=tau, bins=len(out), height=h, width=w,
+                               normalize=mode)
+    assert len(out) == len(counts) - 1
+    for k, (_, b) in enumerate(out):
+        np.testing.assert_array_equal(b, batch[k], err_msg=f"bin {k}")
+
+
+def test_drop_until_skips_bins_and_keeps_the_later_ones_exact():
+    x, y, t, p = _events(3000, seed=8, bins=12)
+    s = UVGStream(t0_us=10_000, tau_us=TAU, height=H, width=W)
+    first = s.push(x[:200], y[:200], t[:200], p[:200])
+    s.drop_until(10_000 + 8 * TAU)
+    rest = s.push(x[200:], y[200:], t[200:], p[200:]) + s.flush()
+    batch = unified_voxel_grid(x, y, t, p, t0_us=10_000, tau_us=TAU, bins=13, height=H, width=W)
+    assert [tj for tj, _ in rest][0] == 10_000 + 8 * TAU
+    for tj, b in first + rest:
+        np.testing.assert_array_equal(b, batch[(tj - 10_000) // TAU])
