@@ -60,12 +60,17 @@ class ProfileReport:
     realtime_factor: float = 0.0
     achieved_gmacs: float = 0.0
     matmul_fraction: float = 0.0
+    per_bin_ms: dict = field(default_factory=dict)  # stage -> CPU-path time per stepped bin (ms)
     versions: dict = field(default_factory=dict)
 
     def __post_init__(self):
         self.bins_per_s = self.bins / self.wall_s if self.wall_s > 0 else 0.0
         # stream time processed per wall second: > 1 means faster than real time
         self.realtime_factor = self.bins_per_s * self.tau_us / 1e6
+        # a stage's samples are per chunk (read), per push (uvg), per step or per frame (write):
+        # their total over the bins stepped puts every stage on the same footing, beside τ
+        self.per_bin_ms = {name: st["mean"] * st["n"] / self.bins for name, st in self.stages.items()
+                           if self.bins}
         inf = self.stages.get("inference")
         if inf and self.macs_per_step:
             self.achieved_gmacs = self.macs_per_step / (inf["p50"] / 1e3) / 1e9
@@ -77,12 +82,20 @@ class ProfileReport:
     def lines(self) -> list[str]:
         out = [f"model {self.model}  input {self.input_size}  threads {self.threads}  "
                f"tau {self.tau_us} us",
-               f"{'stage':<12}{'p50':>9}{'p90':>9}{'p99':>9}{'max':>9}   (ms, n)"]
+               f"{'stage':<12}{'p50':>9}{'p90':>9}{'p99':>9}{'max':>9}{'per bin':>9}{'of tau':>8}"
+               f"   (ms, n)"]
         rows = [(s, self.stages.get(s)) for s in STAGES] + [("end-to-end", self.latency)]
+        tau_ms = self.tau_us / 1e3
         for name, st in rows:
             if st:
+                per_bin = self.per_bin_ms.get(name)
+                share = "" if per_bin is None else f"{per_bin:9.2f}{100 * per_bin / tau_ms:7.0f}%"
                 out.append(f"{name:<12}{st['p50']:9.2f}{st['p90']:9.2f}{st['p99']:9.2f}"
-                           f"{st['max']:9.2f}   n={st['n']}")
+                           f"{st['max']:9.2f}{share:<17}   n={st['n']}")
+        if self.per_bin_ms:
+            total = sum(self.per_bin_ms.values())
+            out.append(f"{'all stages':<12}{'':36}{total:9.2f}{100 * total / tau_ms:7.0f}%   "
+                       f"per bin, beside tau = {tau_ms:g} ms")
         out.append(f"throughput {self.bins_per_s:.1f} bins/s, real-time factor "
                    f"{self.realtime_factor:.2f}x (bins of {self.tau_us} us)")
         if self.macs_per_step:
