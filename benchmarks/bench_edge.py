@@ -1,0 +1,167 @@
+"""Step latency per model and precision beside this CPU's float32 matmul rate (issue 13, item 5).
+
+For each model (an embedded one by name: `default`, `edge`, ...; or any .onnx) and precision, at
+288x352 (a DAVIS346 padded to /32) and 480x640: p50/p99 of the onnxruntime step over a real rollout
+(states fed back, reset at window ends), bins/s, the real-time factor at τ = 5 ms, and the p99 step
+expressed in G matmul-MACs (p99 seconds × the float32 numpy matmul rate of the same process: the
+issue's budget for `edge` is 0.55 G at 288x352). Variants are interleaved round by round (the
+machine is shared); the matmul rate is the best of one measurement per round.
+
+    nice -n 10 python benchmarks/bench_edge.py                           # default (+ edge if embedded)
+    python benchmarks/bench_edge.py --models default edge my.onnx --precisions fp32 int8 --md table.md
+
+A precision other than the model file's own is looked up beside it (NAME_int8.onnx, NAME-int8.onnx,
+NAME.int8.onnx); a missing variant is listed as skipped, never guessed. A fixed-size model runs at
+its own size only. Needs only the runtime (onnxruntime, numpy): no torch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+from pathlib import Path
+
+import numpy as np
+
+from evaedge.runtime import Runtime
+from evaedge.runtime.profile import matmul_gmacs
+from evaedge.runtime.timing import percentiles_ms
+
+ASSETS = Path(__file__).resolve().parents[1] / "evaedge" / "assets"
+TAU_US = 5000
+
+
+def parse_args():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--models", nargs="+", default=None,
+                    help="embedded model names or .onnx paths (default: every embedded model)")
+    ap.add_argument("--precisions", nargs="+", default=["fp32"], help="e.g. fp32 int8")
+    ap.add_argument("--sizes", nargs="+", default=["288x352", "480x640"], help="HxW (dynamic models)")
+    ap.add_argument("--steps", type=int, default=30, help="timed steps per variant per round")
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--warmup", type=int, default=5)
+    ap.add_argument("--threads", type=int, default=None, help="intra-op threads (default: physical cores)")
+    ap.add_argument("--json", default=None, help="write every figure here")
+    ap.add_argument("--md", default=None, help="write the markdown table here")
+    return ap.parse_args()
+
+
+def resolve(spec: str) -> Path | None:
+    """An embedded model by name (evaedge/assets/NAME.onnx) or a path."""
+    path = Path(spec)
+    if path.suffix == ".onnx" or path.exists():
+        return path if path.is_file() else None
+    embedded = ASSETS / f"{spec}.onnx"
+    return embedded if embedded.is_file() else None
+
+
+def variant(path: Path, precision: str, own: str) -> Path | None:
+    if precision == own:
+        return path
+    for name in (f"{path.stem}_{precision}.onnx", f"{path.stem}-{precision}.onnx",
+                 f"{path.stem}.{precision}.onnx"):
+        if (path.parent / name).is_file():
+            return path.parent / name
+    return None
+
+
+def sizes_for(rt: Runtime, sizes: list[str]) -> list[tuple[int, int]]:
+    c = rt.contract
+    if not c.dynamic:
+        return [(c.height, c.width)]
+    return [tuple(map(int, s.lower().split("x"))) for s in sizes]
+
+
+def timed_steps(rt: Runtime, height: int, width: int, steps: int, warmup: int) -> list[float]:
+    """Step times (s) of a rollout on random bins, resets every bins_per_window − 1 steps."""
+    from time import perf_counter
+
+    rng = np.random.default_rng(0)
+    bins = rng.standard_normal((8, height, width)).astype(np.float32)
+    state = rt.initial_state(height, width)
+    period = rt.contract.bins_per_window - 1
+    times = []
+    for k in range(warmup + steps):
+        t = perf_counter()
+        _, state = rt.step(bins[k % len(bins)], state, reset=k % period == 0)
+        if k >= warmup:
+            times.append(perf_counter() - t)
+    return times
+
+
+def main() -> None:
+    args = parse_args()
+    specs = args.models or sorted(p.stem for p in ASSETS.glob("*.onnx"))
+    variants, skipped = [], []
+    for spec in specs:
+        path = resolve(spec)
+        if path is None:
+            skipped.append(f"{spec}: no such model (embedded names: "
+                           f"{', '.join(sorted(p.stem for p in ASSETS.glob('*.onnx')))})")
+            continue
+        own = Runtime(path, threads=1).contract.precision
+        for precision in args.precisions:
+            found = variant(path, precision, own)
+            if found is None:
+                skipped.append(f"{spec} {precision}: no {precision} variant beside {path} "
+                               f"(make one with `evaedge export --precision {precision}`)")
+            else:
+                variants.append((spec, precision, Runtime(found, threads=args.threads)))
+    samples = {}  # (spec, precision, size) -> step seconds
+    matmul = 0.0
+    for _ in range(args.rounds):
+        matmul = max(matmul, matmul_gmacs(0.4))
+        for spec, precision, rt in variants:
+            for h, w in sizes_for(rt, args.sizes):
+                samples.setdefault((spec, precision, f"{h}x{w}"), []).extend(
+                    timed_steps(rt, h, w, args.steps, args.warmup))
+    rows = []
+    for (spec, precision, size), times in samples.items():
+        st = percentiles_ms(times)
+        bins_per_s = 1e3 / st["mean"]
+        rows.append(dict(model=spec, precision=precision, size=size, p50_ms=st["p50"], p99_ms=st["p99"],
+                         bins_per_s=bins_per_s, realtime_factor=bins_per_s * TAU_US / 1e6,
+                         p99_matmul_gmacs=st["p99"] / 1e3 * matmul, n=st["n"]))
+    cpu = cpu_line()
+    table = markdown(rows, matmul, cpu, variants[0][2].threads if variants else 0)
+    print(table)
+    for line in skipped:
+        print(f"skipped: {line}")
+    if args.md:
+        Path(args.md).write_text(table + "\n")
+    if args.json:
+        Path(args.json).write_text(json.dumps(dict(rows=rows, matmul_gmacs=matmul, cpu=cpu,
+                                                   skipped=skipped), indent=2))
+
+
+def markdown(rows, matmul: float, cpu: str, threads: int) -> str:
+    out = ["| model | precision | input | step p50 ms | step p99 ms | p99 in G matmul-MACs | bins/s | "
+           "real-time factor (τ = 5 ms) |", "|---|---|---|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        out.append(f"| {r['model']} | {r['precision']} | {r['size']} | {r['p50_ms']:.1f} | {r['p99_ms']:.1f} | "
+                   f"{r['p99_matmul_gmacs']:.2f} | {r['bins_per_s']:.0f} | {r['realtime_factor']:.2f}x |")
+    out.append(f"\nfloat32 matmul {matmul:.1f} GMAC/s in the same process; {threads} threads; {cpu}")
+    return "\n".join(out)
+
+
+def cpu_line() -> str:
+    model, flags = platform.processor() or "?", set()
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                key, _, value = line.partition(":")
+                if key.strip() == "model name":
+                    model = value.strip()
+                elif key.strip() == "flags":
+                    flags = set(value.split())
+                    break
+    except OSError:
+        pass
+    simd = [f for f in ("avx2", "avx512f", "avx512_vnni", "amx_tile") if f in flags]
+    return f"{model} ({', '.join(simd) or 'no avx2'}), {os.cpu_count()} logical CPUs, load {os.getloadavg()[0]:.1f}"
+
+
+if __name__ == "__main__":
+    main()
