@@ -107,16 +107,16 @@ def random_rec(tmp_path_factory):
 
 
 def test_realtime_run_with_a_slow_model_stays_live(toy, random_rec, tmp_path):
-    """12 ms steps against τ = 5 ms: bins are dropped, latency stays bounded and flat."""
+    """30 ms steps against τ = 5 ms: bins are dropped, latency stays bounded and flat."""
     timer = StageTimer()
     with open_events(random_rec) as source:
-        result = run_recording(SlowRuntime(toy, 0.012), source, out_path=tmp_path / "flows.h5",
+        result = run_recording(SlowRuntime(toy, 0.03), source, out_path=tmp_path / "flows.h5",
                                timer=timer, realtime=True)
         offline = run_recording(toy, source)
     stats = live_stats(result, timer.samples["inference"], result.dropped_bins)
     assert stats["dropped_bins"] > 0 and stats["bins_total"] == offline.bins
     goal = latency_goal_ms(stats)
-    assert stats["step_ms"]["p50"] >= 12.0
+    assert stats["step_ms"]["p50"] >= 30.0
     assert stats["latency_ms"]["p99"] <= goal, stats
     per_second = stats["latency_ms"]["max_per_second"]
     assert len(per_second) == 2 and all(v is not None and v <= goal + stats["step_ms"]["p99"]
