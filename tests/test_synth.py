@@ -422,3 +422,64 @@ def test_spin_zero_objects_do_not_turn():
     assert all(layer.trajectory.angle.is_constant for layer in scene.layers[1:])
     spun = scene_for(small_config(motion="objects"))
     assert not all(layer.trajectory.angle.is_constant for layer in spun.layers[1:])
+
+
+# ---- camera shake (issue 12) ----
+
+def _shake(seed=1):
+    return generate(small_config(motion="shake", seconds=0.05, height=96, width=128, seed=seed))
+
+
+def _segmented_iwe(metrics, ev, gt, flows, t0):
+    """IWE of a window whose events in (t_{j-1}, t_j] are warped by flows[j] to t0."""
+    h, w = gt.flow.shape[2:]
+    image, lo = np.zeros((h, w)), t0
+    for k, flow in enumerate(flows):
+        seg = ev.time_slice(lo, int(gt.t_us[k]) + 1)
+        image += metrics.iwe(seg.x, seg.y, seg.t_us, seg.p, flow, t0_us=t0, t1_us=int(gt.t_us[k]),
+                             height=h, width=w)
+        lo = int(gt.t_us[k]) + 1
+    return image / image.sum()
+
+
+def test_shake_ground_truth_is_exact_and_interpolating_it_errs():
+    """Events warped bin by bin with the shake ground truth sharpen (RFWL > 1 = zero flow), more than
+    with the final flow interpolated in time, which misses the motion's turn by over a pixel."""
+    metrics = _metrics()
+    rec = _shake()
+    gt, n = rec.gt, rec.config.bins - 1
+    t0, t1 = int(gt.window_start_us[0]), int(gt.t_us[n - 1])
+    ev = rec.events.time_slice(t0, t1 + 1)
+    interp = [gt.flow[n - 1] * (j + 1) / n for j in range(n)]
+    plain = _segmented_iwe(metrics, ev, gt, [np.zeros_like(f) for f in interp], t0).var()
+    dense = _segmented_iwe(metrics, ev, gt, gt.flow[:n], t0).var() / plain
+    linear = _segmented_iwe(metrics, ev, gt, interp, t0).var() / plain
+    assert dense > 1.3 and dense > linear + 0.2, (dense, linear)
+    valid = gt.valid[:n]
+    err = np.linalg.norm(gt.flow[:n] - np.stack(interp), axis=1)[valid].mean()
+    assert err > 1.0, err
+
+
+def test_shake_turns_back_inside_a_window_and_is_deterministic():
+    rec = _shake(seed=2)
+    n = rec.config.bins - 1
+    centre = rec.gt.flow[:n, :, 48, 64]  # [n, 2] displacement of the centre pixel over the window
+    reach = np.linalg.norm(centre, axis=1)
+    assert reach.max() > 2.0  # several px inside 50 ms
+    assert reach.max() > np.linalg.norm(centre[-1]) + 0.5  # it went further, then came back
+    again = _shake(seed=2)
+    for x, y in zip(_arrays(rec), _arrays(again)):
+        assert x.tobytes() == y.tobytes()
+
+
+def test_randomize_draws_shake_without_changing_other_seeds():
+    """Seeds that do not shake keep the configs they had before shake was added (values pinned
+    from that version)."""
+    from evaedge.events.synth import randomized_config
+
+    before = {0: ("mixed", 0.11293399804244042), 1: ("curved", 0.24188730388084076),
+              2: ("rotation", 0.28416561884698127), 7: ("objects", 0.29880666237519593)}
+    configs = {s: randomized_config(s, height=48, width=64, seconds=0.05, bins=11) for s in range(12)}
+    assert {s: (configs[s].motion, configs[s].contrast) for s in before} == before
+    assert configs[3].motion == "shake" and configs[3].contrast == 0.17535876050622112
+    assert sum(c.motion == "shake" for c in configs.values()) >= 2

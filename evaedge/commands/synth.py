@@ -13,7 +13,9 @@ from ._common import duration_us
 MOTION_HELP = ("linear: constant camera translation; curved: accelerating, turning translation; "
                "rotation: camera rotation and zoom about a point; mixed: independent objects "
                "over a moving background, with occlusion; objects: a still camera (the background gives only "
-               "noise) and a few large objects moving in front of it.")
+               "noise) and a few large objects moving in front of it; shake: camera shake, translation "
+               "and rotation oscillating at 5-30 Hz (the motion turns back inside a window), over an "
+               "optional slow drift.")
 
 
 def synth(
@@ -22,7 +24,7 @@ def synth(
     height: Annotated[int, typer.Option("--height", help="Sensor height (px).")] = 240,
     width: Annotated[int, typer.Option("--width", help="Sensor width (px).")] = 320,
     seed: Annotated[int, typer.Option("--seed", help="Random seed: the same seed and options give identical files.")] = 0,
-    motion: Annotated[Optional[str], typer.Option("--motion", metavar="linear|curved|rotation|mixed|objects", help=MOTION_HELP + " Default: mixed.")] = None,
+    motion: Annotated[Optional[str], typer.Option("--motion", metavar="linear|curved|rotation|mixed|objects|shake", help=MOTION_HELP + " Default: mixed.")] = None,
     tau_us: Annotated[int, typer.Option("--tau", parser=duration_us, metavar="DURATION", help="Bin spacing τ, e.g. 5ms.")] = "5ms",
     bins: Annotated[int, typer.Option("--bins", help="Bins per window N (window = (N−1)·τ).")] = 21,
     speed: Annotated[Optional[float], typer.Option("--speed", help="Typical peak image speed, px/s (default: half the width per second).")] = None,

@@ -26,11 +26,12 @@ from ..errors import EvaedgeError
 from .array import EventArray
 from .synth_camera import CameraConfig, EventCamera
 from .synth_motion import (MOTIONS, Path, Trajectory, curved_shift, linear_shift, object_trajectory,
-                           rotation_trajectory)
+                           rotation_trajectory, shake_trajectory)
 from .synth_render import Layer, Scene
 from .synth_scene import dead_leaves, random_sprite
 
 GT_MODES = ("all", "final", "none")
+SHAKE_SHARE = 0.2  # share of --randomize draws that are camera shake
 
 
 @dataclass(frozen=True)
@@ -102,6 +103,10 @@ def randomized_config(seed: int, **fixed) -> SynthConfig:
         hot_pixel_rate_hz=float(np.exp(rng.uniform(np.log(20.0), np.log(500.0)))),
         refractory_us=rng.uniform(0.0, 500.0), speed_px_s=0.5 * width * rng.uniform(0.2, 1.6),
         texture_contrast=rng.uniform(0.3, 1.2), texture_density=rng.uniform(0.5, 2.5))
+    # shake is decided on its own stream, after the draw above, so seeds that do not shake keep
+    # exactly the configs (and recordings) they had before shake existed
+    if np.random.default_rng(np.random.SeedSequence([seed, 0x5EED, 1])).random() < SHAKE_SHARE:
+        draw["motion"] = "shake"
     draw.update(fixed)
     return SynthConfig(**draw)
 
@@ -183,6 +188,8 @@ def build_scene(cfg: SynthConfig, rng: np.random.Generator) -> Scene:
         traj = Trajectory(anchor, pivot, curved_shift(rng, speed))
     elif cfg.motion == "rotation":
         traj = rotation_trajectory(rng, h, w, anchor, speed)
+    elif cfg.motion == "shake":
+        traj = shake_trajectory(rng, h, w, anchor, speed)
     elif cfg.motion == "objects":  # a still camera
         traj = Trajectory(anchor, pivot, Path.fixed(0.0, 2))
     else:

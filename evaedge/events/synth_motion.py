@@ -16,9 +16,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-MOTIONS = ("linear", "curved", "rotation", "mixed", "objects")
+MOTIONS = ("linear", "curved", "rotation", "mixed", "objects", "shake")
 # "objects": a still camera (the background does not move, so it only gives noise events) and
 # a few large textured objects moving in front of it — what a fixed camera sees in the real world
+# "shake": camera shake (handheld, drone, rough road) — translation and rotation oscillating at
+# several frequencies in 5..30 Hz, so the motion reverses inside a 50 ms window
+SHAKE_HZ = (5.0, 30.0)
 
 
 @dataclass(frozen=True)
@@ -139,3 +142,22 @@ def object_trajectory(rng, height: int, width: int, speed_px_s: float,
     breathe = Path(np.zeros(1), np.zeros(1), *_waves(rng, 1, 1, (2.0, 8.0), rng.uniform(0.0, 0.6)))
     return Trajectory(np.zeros(2), start, Path(np.zeros(2), np.zeros(2), amp, omega, phase),
                       spin, breathe)
+
+
+def shake_trajectory(rng, height: int, width: int, anchor, speed_px_s: float) -> Trajectory:
+    """Camera shake: translation (three sines per axis) and rotation (two sines) at 5..30 Hz about a
+    point near the centre, over an optional slow drift. The first, dominant translation wave is
+    at 12..30 Hz (a half period ≤ 42 ms), so the image moves several px and turns back inside a
+    50 ms window; peak shake speeds are 1.5..3 × speed_px_s."""
+    lo, hi = (2 * np.pi * f for f in SHAKE_HZ)
+    omega = np.concatenate([rng.uniform(2 * np.pi * 12.0, hi, (1, 2)), rng.uniform(lo, hi, (2, 2))])
+    share = rng.dirichlet([3.0, 1.0, 1.0], 2).T  # [3, 2]: the fast wave carries most of the speed
+    peak = speed_px_s * rng.uniform(1.5, 3.0)
+    amp = peak * share / omega * rng.choice([-1.0, 1.0], (3, 2))
+    phase = rng.uniform(0, 2 * np.pi, (3, 2))
+    drift = _direction(rng) * speed_px_s * rng.uniform(0.0, 0.3) if rng.random() < 0.5 else np.zeros(2)
+    pivot = np.array([width, height]) * (0.5 + rng.uniform(-0.15, 0.15, 2))
+    reach = float(np.hypot(width, height)) * 0.6  # distance of a far pixel from the pivot
+    roll = _waves(rng, 2, 1, (lo, hi), peak / reach * rng.uniform(0.1, 0.5))
+    return Trajectory(np.asarray(anchor, float), pivot, Path(np.zeros(2), drift, amp, omega, phase),
+                      Path(np.zeros(1), np.zeros(1), *roll))
