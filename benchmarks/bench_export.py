@@ -37,8 +37,8 @@ import torch
 from evaedge.export import export_model, export_step_graph
 from evaedge.export.metadata import build_contract, write_metadata
 from evaedge.export.onnx_export import export_onnx
-from evaedge.export.parity import (check_parity, iter_steps, ort_session, rollout, session_contract,
-                                   window_resets)
+from evaedge.export.parity import check_parity, iter_steps, rollout, window_resets
+from evaedge.runtime import Runtime
 from evaedge.export.simplify import node_count, simplify
 from evaedge.export.timing import step_latency_ms
 from evaedge.export.wrapper import StepGraph
@@ -97,9 +97,9 @@ def save_graph(model, proto, path, height, width, dynamic) -> Path:
 
 
 def latency(paths: dict[str, Path], args, height, width) -> dict[str, np.ndarray]:
-    sessions = {name: ort_session(p, args.threads) for name, p in paths.items()}
-    contract = session_contract(next(iter(sessions.values())))
-    return step_latency_ms(sessions, contract, height, width, warmup=args.warmup, steps=args.steps,
+    runtimes = {name: Runtime(p, args.threads) for name, p in paths.items()}
+    contract = next(iter(runtimes.values())).contract
+    return step_latency_ms(runtimes, contract, height, width, warmup=args.warmup, steps=args.steps,
                            clock=args.clock)
 
 
@@ -167,14 +167,14 @@ def section_int8(args, work):
     model = load_model(args)
     h, w = size_of(args, model)
     fp32 = export_model(model, work / "fp32.onnx", height=h, width=w).path
-    s32 = ort_session(fp32, args.threads)
-    contract = session_contract(s32)
+    s32 = Runtime(fp32, args.threads)
+    contract = s32.contract
     n = contract.bins_per_window
     split = calibration_windows(n) * (n - 1)
     bins = synth_bins(contract, split + 2 * (n - 1) + 1, h, w)
-    feeds = [f for f, _ in iter_steps(s32, bins[:split], window_resets(split, n), contract)]
+    feeds = [f for f, _ in iter_steps(s32, bins[:split], window_resets(split, n))]
     ev, resets = bins[split:], window_resets(len(bins) - split, n)
-    ref = rollout(s32, ev, resets, contract)[1:]
+    ref = rollout(s32, ev, resets)[1:]
     print(f"[int8] {model.config.name} at {h}x{w}: calibrated on {split} synth bins, error on the next "
           f"2 windows ({len(ev) - 1} bins); fp32 mean |flow| {np.sqrt((ref ** 2).sum(1)).mean():.3f} px")
     convq = [nd.name for nd in onnx.load(str(fp32)).graph.node if "gru/convq" in nd.name]
@@ -184,7 +184,7 @@ def section_int8(args, work):
         path = work / f"{name.replace(' ', '_').replace(',', '_')}.onnx"
         _quantize(fp32, path, feeds, ops, True, exclude)
         paths[name] = path
-        ours = rollout(ort_session(path, args.threads), ev, resets, contract)[1:]
+        ours = rollout(Runtime(path, args.threads), ev, resets)[1:]
         epe = np.sqrt(((ours - ref) ** 2).sum(1)).mean((1, 2))
         print(f"  {name:<14s} EPE vs fp32: mean {epe.mean():.4f} px, window-final bins "
               f"{epe[n - 2::n - 1].mean():.4f} px")
@@ -225,8 +225,7 @@ def section_int8gt(args, work):
     zero = np.mean([epe(np.zeros_like(rec.gt.flow[i]), rec.gt.flow[i], rec.gt.valid[i]) for i in last])
     print(f"  zero flow       final-bin EPE {zero:.4f} px")
     for name, path in paths.items():
-        session = ort_session(path, args.threads)
-        flows = [f for _, f in iter_steps(session, bins, resets, session_contract(session))][1:]
+        flows = [f for _, f in iter_steps(Runtime(path, args.threads), bins, resets)][1:]
         errs = [epe(flows[i][:, :rh, :rw], rec.gt.flow[i], rec.gt.valid[i]) for i in range(len(flows))]
         print(f"  {name:<14s}  final-bin EPE {np.mean([errs[i] for i in last]):.4f} px, "
               f"all bins {np.mean(errs):.4f} px")

@@ -295,7 +295,8 @@ def test_int8_refuses_a_recording_too_short_to_calibrate(tmp_path, tiny_flow_che
 
 def _final_bin_epe(path, rec, contract, height, width) -> float:
     """Mean EPE against ground truth at the last bin of each window (the paper's metric)."""
-    from evaedge.export.parity import ort_session, rollout, window_resets
+    from evaedge.export.parity import rollout, window_resets
+    from evaedge.runtime import Runtime
     from evaedge.metrics import epe
     from evaedge.uvg import unified_voxel_grid
 
@@ -304,7 +305,7 @@ def _final_bin_epe(path, rec, contract, height, width) -> float:
     bins = np.zeros((count, height, width), np.float32)
     bins[:, :rh, :rw] = unified_voxel_grid(ev.x, ev.y, ev.t_us, ev.p, t0_us=rec.config.t0_us,
                                            tau_us=contract.tau_us, bins=count, height=rh, width=rw)
-    flows = rollout(ort_session(path), bins, window_resets(count, n), contract)[1:, :, :rh, :rw]
+    flows = rollout(Runtime(path), bins, window_resets(count, n))[1:, :, :rh, :rw]
     last = range(n - 2, count - 1, n - 1)
     return float(np.mean([epe(flows[i], rec.gt.flow[i], rec.gt.valid[i]) for i in last]))
 

@@ -1,4 +1,4 @@
-"""Parity: the ONNX step loop in onnxruntime against the PyTorch window forward.
+"""Parity: the shipped ONNX step loop (`evaedge.runtime.Runtime`) against the PyTorch window forward.
 
 The loop chains windows as the runtime does (the last bin of a window is the first of the next,
 stepped once with reset=1), so it checks the reset semantics too: window k's flows must equal a
@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..contract import INPUT_BIN, INPUT_RESET, OUTPUT_FLOW, Contract, state_input_name, state_output_name
+from ..runtime import Runtime
 
 FP32_TOLERANCE_PX = 1e-4
 MIN_PARITY_BINS = 20  # DESIGN.md: parity over >= 20 bins
@@ -34,42 +34,24 @@ class ParityReport:
                 f"{self.mean_abs_flow_px:.3f} px)")
 
 
-def ort_session(path, threads: int | None = None):
-    import onnxruntime as ort
-
-    options = ort.SessionOptions()
-    options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    if threads:
-        options.intra_op_num_threads = threads
-    return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
-
-
-def session_contract(session, source: str = "model") -> Contract:
-    return Contract.from_metadata(session.get_modelmeta().custom_metadata_map, source)
-
-
 def window_resets(count: int, bins_per_window: int) -> np.ndarray:
     """reset[j] = 1 where a window starts: j = 0, N-1, 2(N-1), ..."""
     return (np.arange(count) % (bins_per_window - 1) == 0).astype(np.float32)
 
 
-def iter_steps(session, bins: np.ndarray, resets: np.ndarray, contract: Contract):
-    """The ONNX step loop: yields (feeds, flow [2,H,W]) per bin, states fed straight back."""
-    height, width = bins.shape[1:]
-    state = {state_input_name(s): np.zeros(contract.state_shape(s, height, width), np.float32)
-             for s in contract.state_names}
-    outputs = [OUTPUT_FLOW] + [state_output_name(s) for s in contract.state_names]
+def iter_steps(runtime: Runtime, bins: np.ndarray, resets: np.ndarray):
+    """The shipped step (`Runtime.feeds` then `step_feeds`, i.e. `Runtime.step`): yields
+    (feeds, flow [2,H,W]) per bin, the states fed straight back."""
+    state = runtime.initial_state(*bins.shape[1:])
     for b, r in zip(bins, resets):
-        feeds = {INPUT_BIN: b[None, None], INPUT_RESET: np.array([r], np.float32), **state}
-        flow, *new_state = session.run(outputs, feeds)
-        state = {state_input_name(s): v for s, v in zip(contract.state_names, new_state)}
-        yield feeds, flow[0]
+        feeds = runtime.feeds(b, state, r)
+        flow, state = runtime.step_feeds(feeds)
+        yield feeds, flow
 
 
-def rollout(session, bins: np.ndarray, resets: np.ndarray, contract: Contract) -> np.ndarray:
+def rollout(runtime: Runtime, bins: np.ndarray, resets: np.ndarray) -> np.ndarray:
     """Flows [K,2,H,W] of the step loop over bins [K,H,W]."""
-    return np.stack([flow for _, flow in iter_steps(session, bins, resets, contract)])
+    return np.stack([flow for _, flow in iter_steps(runtime, bins, resets)])
 
 
 def parity_bin_count(bins_per_window: int) -> tuple[int, int]:
@@ -105,14 +87,13 @@ def torch_reference(model, bins: np.ndarray, bins_per_window: int) -> np.ndarray
 def check_parity(model, onnx_path, height: int, width: int, bins: np.ndarray | None = None
                  ) -> ParityReport:
     """Max abs flow difference between onnxruntime and torch (bin 0 excluded: it means nothing)."""
-    session = ort_session(onnx_path)
-    contract = session_contract(session, str(onnx_path))
-    n = contract.bins_per_window
+    runtime = Runtime(onnx_path)
+    n = runtime.contract.bins_per_window
     count, windows = parity_bin_count(n)
     if bins is None:
         bins = random_bins(count, height, width)
     bins = bins[:count]
-    ours = rollout(session, bins, window_resets(len(bins), n), contract)
+    ours = rollout(runtime, bins, window_resets(len(bins), n))
     ref = torch_reference(model, bins, n)
     return ParityReport(height, width, len(bins), windows,
                         float(np.abs(ours[1:] - ref[1:]).max()), float(np.abs(ref[1:]).mean()))

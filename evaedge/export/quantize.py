@@ -19,7 +19,8 @@ import onnx
 from ..contract import Contract
 from .calibration import recording_bins, synth_bins
 from .metadata import write_metadata
-from .parity import iter_steps, ort_session, rollout, window_resets
+from ..runtime import Runtime
+from .parity import iter_steps, rollout, window_resets
 from .timing import step_latency_ms
 
 # Measured (benchmarks/bench_export.py, small preset): quantizing every op was 4-5x less accurate
@@ -77,8 +78,8 @@ def quantize_step_graph(fp32_path, out_path, contract: Contract, height: int, wi
     else:
         bins, source = recording_bins(calibration, contract, count, height, width), str(calibration)
     split = windows * (n - 1)
-    fp32 = ort_session(fp32_path)
-    feeds = [f for f, _ in iter_steps(fp32, bins[:split], window_resets(split, n), contract)]
+    fp32 = Runtime(fp32_path)
+    feeds = [f for f, _ in iter_steps(fp32, bins[:split], window_resets(split, n))]
     quantized = Path(work_dir) / "int8.onnx"
     _quantize(fp32_path, quantized, feeds, op_types, per_channel)
     int8_contract = dataclasses.replace(contract, precision="int8")
@@ -116,9 +117,9 @@ def _root_log_level(level: int):
 def _evaluate(paths: dict, bins, contract, source, calibration_bins, height, width) -> Int8Report:
     """Flow error int8 vs fp32 over one window, and the step time ratio (1-thread CPU time)."""
     resets = window_resets(len(bins), contract.bins_per_window)
-    ref, ours = (rollout(ort_session(paths[p]), bins, resets, contract)[1:] for p in ("fp32", "int8"))
+    ref, ours = (rollout(Runtime(paths[p]), bins, resets)[1:] for p in ("fp32", "int8"))
     epe = np.sqrt(((ours - ref) ** 2).sum(axis=1)).mean(axis=(1, 2))  # per bin
-    single = {name: ort_session(path, threads=1) for name, path in paths.items()}
+    single = {name: Runtime(path, threads=1) for name, path in paths.items()}
     times = step_latency_ms(single, contract, height, width, clock="cpu")
     return Int8Report(contract, source, calibration_bins, len(bins), float(epe.mean()),
                       float(epe[-1]), float(np.sqrt((ref ** 2).sum(axis=1)).mean()),

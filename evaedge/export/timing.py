@@ -1,4 +1,4 @@
-"""Step latency of onnxruntime sessions, measured interleaved (fair on a noisy, shared machine).
+"""Step latency of runtimes (`evaedge.runtime.Runtime`), measured interleaved (fair on a noisy, shared machine).
 
 clock="wall": elapsed time, what a user sees (disturbed by every other process on the machine).
 clock="cpu": CPU time of the calling thread; with single-threaded sessions (intra_op_num_threads=1,
@@ -17,14 +17,14 @@ from .parity import iter_steps, random_bins, window_resets
 CLOCKS = {"wall": time.perf_counter, "cpu": time.thread_time}
 
 
-def step_latency_ms(sessions: dict, contract, height: int, width: int, *, warmup: int = 5,
+def step_latency_ms(runtimes: dict, contract, height: int, width: int, *, warmup: int = 5,
                     steps: int = 20, seed: int = 0, clock: str = "wall") -> dict[str, np.ndarray]:
-    """Per-step times (ms) of each session over the same rollout with evolving states."""
+    """Per-step times (ms) of each runtime over the same rollout with evolving states."""
     now = CLOCKS[clock]
     bins = random_bins(warmup + steps, height, width, seed)
     resets = window_resets(len(bins), contract.bins_per_window)
-    loops = {name: iter_steps(s, bins, resets, contract) for name, s in sessions.items()}
-    times = {name: [] for name in sessions}
+    loops = {name: iter_steps(rt, bins, resets) for name, rt in runtimes.items()}
+    times = {name: [] for name in runtimes}
     for i in range(len(bins)):
         for name, loop in loops.items():  # interleave: drift hits every session alike
             t0 = now()

@@ -116,13 +116,21 @@ class Runtime:
 
         Pure: `bin` and `state` are never modified; the returned state arrays are onnxruntime's
         outputs, meant to be passed straight back in (no copies)."""
+        return self.step_feeds(self.feeds(bin, state, reset))
+
+    def step_feeds(self, feeds: dict[str, np.ndarray]):
+        """`step` on inputs already checked by `feeds` -> (flow float32 [2,H,W], new state)."""
+        outs = self.session.run(self._outputs, feeds)
+        return outs[0][0], dict(zip(self.state_names, outs[1:]))
+
+    def feeds(self, bin: np.ndarray, state: State, reset: bool | float = False) -> dict[str, np.ndarray]:
+        """The checked onnxruntime inputs of one `step` (int8 calibration records them)."""
         b = self._check_bin(bin)
         shapes = self.state_shapes(b.shape[2], b.shape[3])
         feeds = {INPUT_BIN: b, INPUT_RESET: np.full(1, 1.0 if reset else 0.0, np.float32)}
         for name, shape in shapes.items():
             feeds[state_input_name(name)] = self._check_state(state, name, shape)
-        outs = self.session.run(self._outputs, feeds)
-        return outs[0][0], dict(zip(self.state_names, outs[1:]))
+        return feeds
 
     def stream(self, t0_us: int | None = None, height: int | None = None, width: int | None = None,
                **options):
