@@ -23,7 +23,7 @@ from evaedge.events.synth import synthesize
 from evaedge.metrics import npe, rfwl
 from evaedge.models import load_checkpoint
 from evaedge.models.data import load_windows
-from evaedge.models.train import pad_to_32
+from evaedge.models.train import pad_to_multiple
 
 # (name, motion, seed, seconds, other synth options): seeds disjoint from scripts/train_default.sh.
 # The still-camera sets: objects at the default speed, and slow ones (25 px/s, ~1 px per 50 ms
@@ -61,7 +61,7 @@ def evaluate_recording(model, path, meta) -> dict:
         for k in range(len(data)):
             bins = torch.from_numpy(data.bins[k:k + 1].astype(np.float32))
             with torch.no_grad():
-                pred = model(pad_to_32(bins))[0, :, :, :h, :w].numpy()
+                pred = model(pad_to_multiple(bins))[0, :, :, :h, :w].numpy()
             gt = data.flows[k].astype(np.float32)  # [N-1,2,H,W] for bins 1..N-1
             valid = data.valid[k]
             final_pred, final_gt, v = pred[-1], gt[-1], valid[-1]

@@ -8,6 +8,7 @@ import subprocess
 import sys
 import zlib
 
+import h5py
 import numpy as np
 import pytest
 
@@ -165,6 +166,31 @@ def test_dsec_layout_windows_match_synth(synth_dir, tmp_path):
         load_windows([seq], bins=BINS, tau_us=TAU_US, dense=True)
     with pytest.raises(EvaedgeError, match="do not equal"):
         load_windows([seq], bins=BINS + 2, tau_us=TAU_US)
+
+
+def _write_rectify_map(path, shift_x: float) -> None:
+    yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
+    with h5py.File(path, "w") as f:
+        f["rectify_map"] = np.stack([xx + shift_x, yy], axis=-1)
+
+
+def test_dsec_layout_rectify_map_moves_events(synth_dir, tmp_path):
+    """rectify_map.h5 is applied per event (evaedge.events.rectify.Rectifier); events leaving the
+    image are dropped: an identity map changes nothing, a one-pixel shift moves every column."""
+    seq = _dsec_sequence(synth_dir, tmp_path)
+    plain = load_windows([seq], bins=BINS, tau_us=TAU_US, normalize="none")
+    _write_rectify_map(seq / "rectify_map.h5", 0.0)
+    same = load_windows([seq], bins=BINS, tau_us=TAU_US, normalize="none")
+    _write_rectify_map(seq / "rectify_map.h5", 1.0)
+    moved = load_windows([seq], bins=BINS, tau_us=TAU_US, normalize="none")
+    assert np.abs(plain.bins[..., :-1]).max() > 0 and np.abs(plain.bins[..., -1]).max() > 0
+    assert np.array_equal(same.bins, plain.bins)
+    assert np.array_equal(moved.bins[..., 1:], plain.bins[..., :-1])
+    assert not moved.bins[..., 0].any()  # nothing maps there; the last column's events left
+    with h5py.File(seq / "rectify_map.h5", "a") as f:
+        del f["rectify_map"]
+    with pytest.raises(EvaedgeError, match="no 'rectify_map' dataset"):
+        load_windows([seq], bins=BINS, tau_us=TAU_US)
 
 
 def test_unknown_data_dir(tmp_path):

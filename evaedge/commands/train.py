@@ -7,6 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
+from ..contract import DEFAULT_SIZE_MULTIPLE
 from ._common import duration_us, require_extra
 
 
@@ -15,8 +16,9 @@ def _parse_crop(text: str) -> tuple[int, int]:
         h, w = (int(v) for v in text.lower().split("x"))
     except ValueError:
         raise typer.BadParameter(f"{text!r}: expected HxW, e.g. 128x160") from None
-    if h <= 0 or w <= 0 or h % 32 or w % 32:
-        raise typer.BadParameter(f"{text!r}: crop height and width must be positive multiples of 32")
+    m = DEFAULT_SIZE_MULTIPLE
+    if h <= 0 or w <= 0 or h % m or w % m:
+        raise typer.BadParameter(f"{text!r}: crop height and width must be positive multiples of {m}")
     return h, w
 
 
@@ -28,7 +30,7 @@ def train(
     out: Annotated[Path, typer.Option(help="checkpoint path (written atomically every --ckpt-every steps)")],
     batch: Annotated[int, typer.Option(min=1, help="windows per step (per process under torchrun)")] = 4,
     lr: Annotated[float, typer.Option(help="Adam learning rate (warm-up, then cosine to 5 %)")] = 5e-4,
-    crop: Annotated[str, typer.Option(help="random crop HxW (multiples of 32)")] = "128x160",
+    crop: Annotated[str, typer.Option(help=f"random crop HxW (multiples of {DEFAULT_SIZE_MULTIPLE})")] = "128x160",
     bins: Annotated[Optional[int], typer.Option(min=2, help="bins per window [preset's]")] = None,
     tau: Annotated[Optional[str], typer.Option(help="bin spacing τ, e.g. 5ms [preset's]")] = None,
     val: Annotated[Optional[list[Path]], typer.Option(help="held-out data for validation EPE "
@@ -48,7 +50,7 @@ def train(
 ) -> None:
     """Train EVA-Flow (L1 on the final flow, Adam, crop + flip); resumable; DDP under torchrun."""
     require_extra("train")
-    from ..models.commands_train import run_training
+    from .training import run_training
 
     run_training(data=[str(p) for p in data], preset=preset, steps=steps, out=str(out), batch=batch,
                  lr=lr, crop=_parse_crop(crop), bins=bins,

@@ -1,4 +1,6 @@
-"""The `evaedge train` command body: load data, build the Trainer, show progress."""
+"""The `evaedge train` command body (torch): load data, build the Trainer, show progress.
+
+Imported by commands/train.py only after its torch check, so the CLI starts without torch."""
 
 from __future__ import annotations
 
@@ -8,9 +10,9 @@ import torch
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from .config import get_preset
-from .data import load_windows
-from .train import Trainer, TrainOptions, init_distributed
+from ..models.config import get_preset
+from ..models.data import load_windows
+from ..models.train import Trainer, TrainOptions, init_distributed
 
 
 def run_training(*, data, preset, steps, out, batch, lr, crop, bins, tau_us, val, ckpt_every,

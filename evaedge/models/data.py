@@ -21,6 +21,7 @@ import h5py
 import numpy as np
 
 from ..errors import EvaedgeError
+from ..events.rectify import Rectifier
 
 
 @dataclass
@@ -141,23 +142,16 @@ def _dsec_windows(path, n, tau_us, normalize, progress) -> WindowSet:
     gts = [read_dsec_flow_png(p) for p in pngs]
     flows = np.stack([f for f, _ in gts])[:, None].astype(np.float16)
     valid = np.stack([v for _, v in gts])[:, None]
-    rect_map = _read_rectify_map(rect) if rect else None
+    rectifier = Rectifier(rect) if rect else None
     starts = [int(t) for t in stamps[:, 0]]
-    bins = _uvg_windows(events, starts, n, tau_us, normalize, rect_map, progress,
+    bins = _uvg_windows(events, starts, n, tau_us, normalize, rectifier, progress,
                         label=os.path.basename(path.rstrip("/")), size=flows.shape[-2:])
     return WindowSet(bins, flows, valid, (n - 1,), [f"{p}" for p in pngs])
 
 
-def _read_rectify_map(path) -> np.ndarray:
-    with h5py.File(path, "r") as f:
-        if "rectify_map" not in f:
-            raise EvaedgeError(f"{path}: missing dataset 'rectify_map'")
-        return f["rectify_map"][:].astype(np.float32)
-
-
 # --- UVG ------------------------------------------------------------------------------------------
 
-def _uvg_windows(events_path, starts, n, tau_us, normalize, rect_map, progress, label, size=None):
+def _uvg_windows(events_path, starts, n, tau_us, normalize, rectifier, progress, label, size=None):
     """UVG bins [K,N,H,W] f16 for windows starting at `starts` (absolute µs)."""
     from ..events import open_events
     from ..uvg import unified_voxel_grid
@@ -169,8 +163,8 @@ def _uvg_windows(events_path, starts, n, tau_us, normalize, rect_map, progress, 
             ev = src.read(t0 - tau_us, t0 + n * tau_us)  # supports (t_j − τ, t_j + τ) of every bin
             x, y = ev.x, ev.y
             t, p = ev.t_us, ev.p
-            if rect_map is not None:
-                x, y, t, p = _rectify(rect_map, x, y, t, p, width, height)
+            if rectifier is not None:
+                x, y, t, p = _rectify(rectifier, x, y, t, p, width, height)
             out[k] = unified_voxel_grid(x, y, t, p, t0_us=t0, tau_us=tau_us, bins=n, height=height,
                                         width=width, normalize=normalize)
             if progress is not None:
@@ -178,9 +172,8 @@ def _uvg_windows(events_path, starts, n, tau_us, normalize, rect_map, progress, 
     return out
 
 
-def _rectify(rect_map, x, y, t, p, width, height):
+def _rectify(rectifier: Rectifier, x, y, t, p, width, height):
     """Distorted pixel -> rectified float coordinates; events that leave the image are dropped."""
-    xy = rect_map[y.astype(np.int64), x.astype(np.int64)]
-    xr, yr = xy[:, 0], xy[:, 1]
+    xr, yr = rectifier.rectify_events(x, y)
     keep = (xr >= 0) & (xr <= width - 1) & (yr >= 0) & (yr <= height - 1)
     return xr[keep], yr[keep], t[keep], p[keep]

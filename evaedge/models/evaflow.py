@@ -15,6 +15,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from ..contract import DEFAULT_SIZE_MULTIPLE
 from ..errors import EvaedgeError
 from .config import LEVELS, STRIDES, ModelConfig
 from .layers import (BilinearUpsampler, ConvexUpsampler, ConvGRU, Encoder, FlowHead,
@@ -161,6 +162,7 @@ class EvaFlow(nn.Module):
 
 
 def _check_size(height: int, width: int) -> None:
-    if height % 32 or width % 32 or height <= 0 or width <= 0:
+    m = DEFAULT_SIZE_MULTIPLE
+    if height % m or width % m or height <= 0 or width <= 0:
         raise EvaedgeError(f"input size {height}x{width}: height and width must be positive "
-                           "multiples of 32")
+                           f"multiples of {m}")

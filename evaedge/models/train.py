@@ -15,6 +15,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from ..contract import DEFAULT_SIZE_MULTIPLE
 from ..errors import EvaedgeError
 from .checkpoint import read_checkpoint, save_checkpoint
 from .config import ModelConfig
@@ -76,21 +77,21 @@ def flow_loss(pred, gt, valid, gt_bins, all_bins: bool):
 
 # --- evaluation --------------------------------------------------------------------------------
 
-def pad_to_32(bins: torch.Tensor) -> torch.Tensor:
-    """Zero-pad H, W (bottom/right) up to multiples of 32, as the runtime does."""
+def pad_to_multiple(bins: torch.Tensor, multiple: int = DEFAULT_SIZE_MULTIPLE) -> torch.Tensor:
+    """Zero-pad H, W (bottom/right) up to multiples of the contract's size multiple, as the runtime does."""
     h, w = bins.shape[-2:]
-    return F.pad(bins, (0, -w % 32, 0, -h % 32))
+    return F.pad(bins, (0, -w % multiple, 0, -h % multiple))
 
 
 @torch.no_grad()
 def final_epe(model, data: WindowSet, batch: int = 4) -> float:
-    """Mean final-bin EPE over valid pixels of all windows (full frames, padded to /32)."""
+    """Mean final-bin EPE over valid pixels of all windows (full frames, padded to the size multiple)."""
     model.eval()
     total, count = 0.0, 0
     h, w = data.size
     for s in range(0, len(data), batch):
         bins = torch.from_numpy(data.bins[s:s + batch].astype(np.float32))
-        pred = model(pad_to_32(bins))[:, -1, :, :h, :w]
+        pred = model(pad_to_multiple(bins))[:, -1, :, :h, :w]
         gt = torch.from_numpy(data.flows[s:s + batch, -1].astype(np.float32))
         valid = torch.from_numpy(data.valid[s:s + batch, -1])
         epe = torch.linalg.vector_norm(pred - gt, dim=1)
