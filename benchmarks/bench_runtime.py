@@ -258,7 +258,7 @@ def main() -> None:
     import onnxruntime
     import torch
 
-    from evaedge.runtime import physical_cores
+    from evaedge.runtime.session import physical_cores
 
     threads = args.threads or physical_cores()
     workdir = Path(args.workdir)

@@ -7,12 +7,6 @@ import typer
 from ..units import parse_duration
 
 
-def not_done(issue: int, what: str) -> None:
-    """For a command whose issue has not landed: say so, exit 2. Nothing pretends."""
-    typer.echo(f"evaedge {what}: not implemented yet (issue {issue})", err=True)
-    raise typer.Exit(2)
-
-
 def duration_us(text: str) -> int:
     """typer parser for durations: "5ms" -> 5000."""
     try:

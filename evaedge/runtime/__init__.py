@@ -7,11 +7,10 @@ import os
 from pathlib import Path
 
 from ..errors import EvaedgeError
-from .session import Runtime, physical_cores
+from .session import Runtime
 from .stream import FlowFrame, FlowStream
 
-__all__ = ["Runtime", "FlowStream", "FlowFrame", "default_model_path", "resolve_model_path",
-           "physical_cores"]
+__all__ = ["Runtime", "FlowStream", "FlowFrame", "default_model_path", "resolve_model_path"]
 
 
 def default_model_path() -> Path:
