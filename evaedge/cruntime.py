@@ -20,6 +20,7 @@ from .errors import EvaedgeError
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_LIBRARY = REPO_ROOT / "runtime" / "build" / "libevaedge.so"
 FLOW_DUMP_MAGIC = b"EVEFLOW1"
+NO_FRAME = 9  # EVAEDGE_NO_FRAME: evaedge_stream_next has used up the accepted events (not an error)
 
 
 class CRuntimeError(EvaedgeError):
@@ -30,7 +31,9 @@ class CRuntimeError(EvaedgeError):
         self.status = status
 
 
-class _Events(C.Structure):
+class _EventsStruct(C.Structure):
+    """evaedge_events: pointers into an _EventArrays."""
+
     _fields_ = [("x", C.POINTER(C.c_uint16)), ("y", C.POINTER(C.c_uint16)),
                 ("t_us", C.POINTER(C.c_int64)), ("p", C.POINTER(C.c_uint8)), ("count", C.c_size_t)]
 
@@ -74,15 +77,17 @@ _SIGNATURES = {
     "evaedge_runtime_info": (C.c_int, [_P, C.POINTER(_ModelInfo)]),
     "evaedge_uvg_create": (C.c_int, [C.POINTER(_UvgConfig), C.POINTER(_P)]),
     "evaedge_uvg_destroy": (None, [_P]),
-    "evaedge_uvg_push": (C.c_int, [_P, C.POINTER(_Events), C.POINTER(C.c_size_t),
+    "evaedge_uvg_push": (C.c_int, [_P, C.POINTER(_EventsStruct), C.POINTER(C.c_size_t),
                                    C.POINTER(_Frame), _P, C.c_size_t]),
     "evaedge_uvg_advance_to": (C.c_int, [_P, C.c_int64, C.POINTER(_Frame), _P, C.c_size_t]),
     "evaedge_uvg_flush": (C.c_int, [_P, C.POINTER(_Frame), _P, C.c_size_t]),
     "evaedge_stream_create": (C.c_int, [_P, C.POINTER(_StreamConfig), C.POINTER(_P)]),
     "evaedge_stream_destroy": (None, [_P]),
     "evaedge_stream_flow_shape": (C.c_int, [_P, C.POINTER(C.c_size_t * 3)]),
-    "evaedge_stream_push": (C.c_int, [_P, C.POINTER(_Events), C.POINTER(C.c_size_t),
+    "evaedge_stream_push": (C.c_int, [_P, C.POINTER(_EventsStruct), C.POINTER(C.c_size_t),
                                       C.POINTER(_Frame), _P, C.c_size_t]),
+    "evaedge_stream_accept": (C.c_int, [_P, C.POINTER(_EventsStruct)]),
+    "evaedge_stream_next": (C.c_int, [_P, C.POINTER(_Frame), _P, C.c_size_t]),
     "evaedge_stream_advance_to": (C.c_int, [_P, C.c_int64, C.POINTER(_Frame), _P, C.c_size_t]),
     "evaedge_stream_flush": (C.c_int, [_P, C.POINTER(_Frame), _P, C.c_size_t]),
     "evaedge_stream_reset": (C.c_int, [_P, C.POINTER(C.c_int64)]),
@@ -135,7 +140,7 @@ class CFrame:
     ort_ns: int
 
 
-class _Events_:
+class _EventArrays:
     """Contiguous typed copies of an event chunk, kept alive while C reads them."""
 
     def __init__(self, x, y, t_us, p):
@@ -146,11 +151,11 @@ class _Events_:
         self.p = np.ascontiguousarray(p if p.dtype == np.uint8 else p > 0, np.uint8)
         self.n = int(self.t.shape[0])
 
-    def at(self, offset: int) -> _Events:
+    def at(self, offset: int) -> _EventsStruct:
         def ptr(a, ctype):
             return a[offset:].ctypes.data_as(C.POINTER(ctype)) if self.n else None
-        return _Events(ptr(self.x, C.c_uint16), ptr(self.y, C.c_uint16), ptr(self.t, C.c_int64),
-                       ptr(self.p, C.c_uint8), self.n - offset)
+        return _EventsStruct(ptr(self.x, C.c_uint16), ptr(self.y, C.c_uint16), ptr(self.t, C.c_int64),
+                             ptr(self.p, C.c_uint8), self.n - offset)
 
 
 class _Handle:
@@ -174,6 +179,35 @@ class _Handle:
         self.close()
 
 
+class _Producer(_Handle):
+    """A C handle whose push/advance_to/flush calls fill one output buffer and `_frame` per call;
+    subclasses give `_out()` (the call's output arguments) and `_take()` (one result)."""
+
+    _frame: _Frame
+
+    def _push(self, call, x, y, t_us, p) -> list:
+        """Push a whole chunk: call again with the rest after every produced result."""
+        ev, out, offset = _EventArrays(x, y, t_us, p), [], 0
+        used = C.c_size_t()
+        while True:
+            chunk = ev.at(offset)
+            _check(call(self._h, C.byref(chunk), C.byref(used), *self._out()))
+            offset += used.value
+            if self._frame.ready:
+                out.append(self._take())
+            elif offset >= ev.n:
+                return out
+
+    def _drain(self, call, *args) -> list:
+        """Repeat a call while it produces results."""
+        out = []
+        while True:
+            _check(call(self._h, *args, *self._out()))
+            if not self._frame.ready:
+                return out
+            out.append(self._take())
+
+
 class CRuntime(_Handle):
     """A model loaded by the C runtime: `.info` (dict), `.path`; free with close() or `with`."""
 
@@ -192,7 +226,7 @@ class CRuntime(_Handle):
             self.info[key] = self.info[key].decode()
 
 
-class CFlowStream(_Handle):
+class CFlowStream(_Producer):
     """The C stream, with FlowStream's calls: push/advance_to/flush return lists of CFrame."""
 
     _destroy = "evaedge_stream_destroy"
@@ -209,6 +243,7 @@ class CFlowStream(_Handle):
         self.flow_shape = tuple(shape)
         self._flow = np.zeros(self.flow_shape, np.float32)
         self._frame = _Frame()
+        self._accepted: _EventArrays | None = None
 
     def _out(self):
         return C.byref(self._frame), self._flow.ctypes.data, self._flow.size
@@ -218,24 +253,22 @@ class CFlowStream(_Handle):
         return CFrame(f.t_us, f.window_start_us, self._flow.copy(), f.bin_in_window, f.step_ns, f.ort_ns)
 
     def push(self, x, y, t_us, p) -> list[CFrame]:
-        ev, frames, offset = _Events_(x, y, t_us, p), [], 0
-        used = C.c_size_t()
-        while True:
-            chunk = ev.at(offset)
-            _check(self._lib.evaedge_stream_push(self._h, C.byref(chunk), C.byref(used), *self._out()))
-            offset += used.value
-            if self._frame.ready:
-                frames.append(self._take())
-            elif offset >= ev.n:
-                return frames
+        return self._push(self._lib.evaedge_stream_push, x, y, t_us, p)
 
-    def _drain(self, call, *args) -> list[CFrame]:
-        frames = []
-        while True:
-            _check(call(self._h, *args, *self._out()))
-            if not self._frame.ready:
-                return frames
-            frames.append(self._take())
+    def accept(self, x, y, t_us, p) -> None:
+        """evaedge_stream_accept: the chunk is kept alive here until `next()` has taken it all."""
+        events = _EventArrays(x, y, t_us, p)
+        _check(self._lib.evaedge_stream_accept(self._h, C.byref(events.at(0))))
+        self._accepted = events  # only once C holds its pointers (a refused chunk leaves the old one)
+
+    def next(self) -> CFrame | None:
+        """evaedge_stream_next: the next frame from the accepted events, None when they are used up."""
+        status = self._lib.evaedge_stream_next(self._h, *self._out())
+        if status == NO_FRAME:
+            self._accepted = None
+            return None
+        _check(status)
+        return self._take()
 
     def advance_to(self, t_us: int) -> list[CFrame]:
         return self._drain(self._lib.evaedge_stream_advance_to, C.c_int64(int(t_us)))
@@ -255,7 +288,7 @@ class CFlowStream(_Handle):
         return self._flow.copy()
 
 
-class CUVGStream(_Handle):
+class CUVGStream(_Producer):
     """The C UVG builder with UVGStream's calls: push/advance_to/flush -> [(t_us, bin [H,W])]."""
 
     _destroy = "evaedge_uvg_destroy"
@@ -274,25 +307,11 @@ class CUVGStream(_Handle):
     def _out(self):
         return C.byref(self._frame), self._bin.ctypes.data, self._bin.size
 
-    def push(self, x, y, t_us, p) -> list[tuple[int, np.ndarray]]:
-        ev, out, offset = _Events_(x, y, t_us, p), [], 0
-        used = C.c_size_t()
-        while True:
-            chunk = ev.at(offset)
-            _check(self._lib.evaedge_uvg_push(self._h, C.byref(chunk), C.byref(used), *self._out()))
-            offset += used.value
-            if self._frame.ready:
-                out.append((self._frame.t_us, self._bin.copy()))
-            elif offset >= ev.n:
-                return out
+    def _take(self) -> tuple[int, np.ndarray]:
+        return self._frame.t_us, self._bin.copy()
 
-    def _drain(self, call, *args):
-        out = []
-        while True:
-            _check(call(self._h, *args, *self._out()))
-            if not self._frame.ready:
-                return out
-            out.append((self._frame.t_us, self._bin.copy()))
+    def push(self, x, y, t_us, p) -> list[tuple[int, np.ndarray]]:
+        return self._push(self._lib.evaedge_uvg_push, x, y, t_us, p)
 
     def advance_to(self, t_us: int):
         return self._drain(self._lib.evaedge_uvg_advance_to, C.c_int64(int(t_us)))

@@ -57,6 +57,17 @@ def _push_all(stream, events, size):
     return out + stream.flush()
 
 
+def _accept_all(stream, events, size):
+    """The sherpa-onnx-style calls: accept a chunk, then next() until it is used up."""
+    x, y, t, p = events
+    out = []
+    for sl in _chunks(len(t), size):
+        stream.accept(x[sl], y[sl], t[sl], p[sl])
+        while (frame := stream.next()) is not None:
+            out.append(frame)
+    return out + stream.flush()
+
+
 def _status(exc) -> str:
     return exc.value.status
 
@@ -157,7 +168,7 @@ def test_stream_argument_errors(cr, c_toy_models):
         assert stream.flow_shape == (2, 64, 96)
         lib, frame, used = cr.load_library(), cr._Frame(), C.c_size_t()
         small = np.zeros(2 * 64 * 96 - 1, np.float32)
-        ev = cr._Events_(np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1)).at(0)
+        ev = cr._EventArrays(np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1)).at(0)
         st = lib.evaedge_stream_push(stream._h, C.byref(ev), C.byref(used), C.byref(frame),
                                      small.ctypes.data, small.size)
         assert lib.evaedge_status_name(st) == b"EVAEDGE_ERR_BUFFER"
@@ -278,19 +289,62 @@ def _compare_frames(py_frames, c_frames):
     return worst
 
 
-def test_stream_matches_python_on_toy_with_padding_and_jumps(cr, c_toy_models):
-    """50x70 sensor on a dynamic model (padded to 64x96); a backwards jump and a long gap."""
-    h, w = 50, 70
+def _toy_events_with_jumps(h, w):
     x, y, t, p = toy_events(1, 40_000, h, w, 1_000_000, 200_000)
     t = t.copy()
     t[12_000:] -= 50_000  # backwards: a new segment
     t[16_000:] += 300_000  # a gap longer than a window: another
+    return x, y, t, p
+
+
+def test_stream_matches_python_on_toy_with_padding_and_jumps(cr, c_toy_models):
+    """50x70 sensor on a dynamic model (padded to 64x96); a backwards jump and a long gap."""
+    h, w = 50, 70
+    events = _toy_events_with_jumps(h, w)
     path = c_toy_models["dynamic"]
     py = FlowStream(Runtime(path, threads=1), None, h, w)
     with cr.CRuntime(path, threads=1) as rt:
         c = cr.CFlowStream(rt, None, h, w)
-        _compare_frames(_push_all(py, (x, y, t, p), 2500), _push_all(c, (x, y, t, p), 2500))
+        _compare_frames(_push_all(py, events, 2500), _push_all(c, events, 2500))
         c.close()
+
+
+def test_accept_next_gives_the_push_frames(cr, c_toy_models):
+    """evaedge_stream_accept + evaedge_stream_next: the very frames of the push loop."""
+    h, w = 50, 70
+    events = _toy_events_with_jumps(h, w)
+    with cr.CRuntime(c_toy_models["dynamic"], threads=1) as rt:
+        with cr.CFlowStream(rt, None, h, w) as a, cr.CFlowStream(rt, None, h, w) as b:
+            pushed, accepted = _push_all(a, events, 2500), _accept_all(b, events, 2500)
+    assert len(pushed) > 10
+    assert [(f.t_us, f.window_start_us, f.bin_index) for f in accepted] == \
+        [(f.t_us, f.window_start_us, f.bin_index) for f in pushed]
+    assert all(np.array_equal(f.flow, g.flow) for f, g in zip(accepted, pushed))
+
+
+def test_accept_next_errors_and_reset(cr, c_toy_models):
+    lib = cr.load_library()
+    assert lib.evaedge_status_name(cr.NO_FRAME) == b"EVAEDGE_NO_FRAME"
+    frame, flow = cr._Frame(), np.zeros(10, np.float32)
+    assert lib.evaedge_stream_next(None, C.byref(frame), flow.ctypes.data, 10) == 1
+    assert lib.evaedge_stream_accept(None, None) == 1
+    x, y, t, p = toy_events(2, 20_000, 64, 96, 1_000_000, 100_000)
+    with cr.CRuntime(c_toy_models["fixed"], threads=1) as rt, cr.CFlowStream(rt) as stream:
+        assert stream.next() is None  # nothing accepted yet
+        stream.accept(x, y, t, p)
+        first = stream.next()
+        assert first is not None
+        with pytest.raises(cr.CRuntimeError, match="not taken yet") as exc:
+            stream.accept(x[:1], y[:1], t[:1], p[:1])
+        assert _status(exc) == "EVAEDGE_ERR_ARGUMENT"
+        assert stream.next() is not None  # the first chunk goes on
+        stream.reset()
+        assert stream.next() is None  # reset forgets the accepted events
+        stream.accept(np.array([5, 96]), np.array([5, 5]), np.array([0, 1]) + t[-1], np.array([1, 1]))
+        with pytest.raises(cr.CRuntimeError) as exc:
+            stream.next()
+        assert _status(exc) == "EVAEDGE_ERR_EVENTS" and "outside the 96x64 sensor" in str(exc.value)
+        assert stream.next() is None  # the rest of a failing chunk is dropped
 
 
 def test_window_chaining_gives_the_toy_models_known_flows(cr, toy_onnx_dynamic):

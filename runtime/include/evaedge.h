@@ -34,10 +34,10 @@
  *   2. evaedge_stream_config sc = {0}; sc.height = 480; sc.width = 640;   windows from the 1st event
  *      evaedge_stream_create(rt, &sc, &s);
  *   3. evaedge_stream_flow_shape(s, shape); float *flow = malloc(shape[0]*shape[1]*shape[2]*4);
- *   4. for each chunk of events: off = 0; while (off < n) {
- *          evaedge_events ev = {x + off, y + off, t_us + off, p + off, n - off};
- *          evaedge_stream_push(s, &ev, &used, &frame, flow, len); off += used;
- *          if (frame.ready) use(frame.t_us, frame.window_start_us, flow); }
+ *   4. for each chunk of events: evaedge_events ev = {x, y, t_us, p, n}; evaedge_stream_accept(s, &ev);
+ *          while (evaedge_stream_next(s, &frame, flow, len) == EVAEDGE_OK)
+ *            use(frame.t_us, frame.window_start_us, flow);       then EVAEDGE_NO_FRAME: chunk used up
+ *      (the same by hand: evaedge_stream_push(s, &ev, &used, ...) and push the rest again)
  *      at the end: while (evaedge_stream_flush(s, &frame, flow, len) == EVAEDGE_OK && frame.ready) use(...);
  *   5. evaedge_stream_destroy(s); evaedge_runtime_destroy(rt); free(flow);
  *   Check every status; on failure print evaedge_last_error().
@@ -60,7 +60,8 @@
 extern "C" {
 #endif
 
-/** Result of every call. EVAEDGE_OK is 0; anything else comes with evaedge_last_error(). */
+/** Result of every call. EVAEDGE_OK is 0; anything else but EVAEDGE_NO_FRAME is a failure and comes
+ *  with evaedge_last_error(). */
 typedef enum evaedge_status {
   EVAEDGE_OK = 0,
   EVAEDGE_ERR_ARGUMENT = 1, /**< NULL handle or pointer, bad size, bad config value */
@@ -70,7 +71,10 @@ typedef enum evaedge_status {
   EVAEDGE_ERR_ORT = 5,      /**< onnxruntime failed (environment, session, step) */
   EVAEDGE_ERR_MEMORY = 6,   /**< out of memory */
   EVAEDGE_ERR_BUFFER = 7,   /**< a caller buffer is smaller than the query function says */
-  EVAEDGE_ERR_EVENTS = 8    /**< an event outside the sensor */
+  EVAEDGE_ERR_EVENTS = 8,   /**< an event outside the sensor, or time going backwards: an event before a
+                                 bin already emitted, or (backwards_error = 1) before its predecessor */
+  EVAEDGE_NO_FRAME = 9      /**< not a failure: evaedge_stream_next has taken all accepted events and
+                                 has no frame; accept the next chunk */
 } evaedge_status;
 
 /** Message of the latest failing call on this thread ("" if none). Successful calls leave it. */
@@ -233,9 +237,23 @@ EVAEDGE_API evaedge_status evaedge_stream_advance_to(evaedge_stream *stream, int
  *  call until frame->ready == 0. Then the stream is reset: the next event starts a new window. */
 EVAEDGE_API evaedge_status evaedge_stream_flush(evaedge_stream *stream, evaedge_frame *frame,
                                                 float *flow, size_t flow_len);
-/** Start over without flushing: zero state, empty bins; the next window starts at *t0_us, or at
- *  the next event when t0_us is NULL. */
+/** Start over without flushing: zero state, empty bins, accepted events forgotten; the next window
+ *  starts at *t0_us, or at the next event when t0_us is NULL. */
 EVAEDGE_API evaedge_status evaedge_stream_reset(evaedge_stream *stream, const int64_t *t0_us);
+/**
+ * Convenience, sherpa-onnx style (the push loop done for the caller, still allocation-free):
+ *     evaedge_stream_accept(s, &events);
+ *     while ((st = evaedge_stream_next(s, &frame, flow, len)) == EVAEDGE_OK) use(&frame, flow);
+ *     if (st != EVAEDGE_NO_FRAME) fail(st);
+ * accept only records the chunk: its arrays must stay valid, unchanged, until evaedge_stream_next
+ * returns EVAEDGE_NO_FRAME (or an error, which drops the rest of the chunk) or the stream is reset
+ * or destroyed. Accepting while events of the previous chunk are left is EVAEDGE_ERR_ARGUMENT.
+ * next pushes the accepted events (evaedge_stream_push) until a frame is ready (EVAEDGE_OK,
+ * frame->ready = 1) or none are left (EVAEDGE_NO_FRAME, frame->ready = 0). End of stream: flush.
+ */
+EVAEDGE_API evaedge_status evaedge_stream_accept(evaedge_stream *stream, const evaedge_events *events);
+EVAEDGE_API evaedge_status evaedge_stream_next(evaedge_stream *stream, evaedge_frame *frame, float *flow,
+                                               size_t flow_len);
 /**
  * Low level: one model step on a bin the caller built (height*width floats at the sensor size,
  * already normalised) with the given reset flag; updates the stream's recurrent state, not its

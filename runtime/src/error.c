@@ -41,6 +41,7 @@ EVAEDGE_API const char *evaedge_status_name(evaedge_status status) {
     case EVAEDGE_ERR_MEMORY: return "EVAEDGE_ERR_MEMORY";
     case EVAEDGE_ERR_BUFFER: return "EVAEDGE_ERR_BUFFER";
     case EVAEDGE_ERR_EVENTS: return "EVAEDGE_ERR_EVENTS";
+    case EVAEDGE_NO_FRAME: return "EVAEDGE_NO_FRAME";
   }
   return "EVAEDGE_ERR_UNKNOWN";
 }

@@ -33,6 +33,7 @@ struct evaedge_stream {
   OrtValue **outputs[2];      /* outputs[c]: flow, state side 1 - c */
   int cur;                    /* the side holding the current state */
   size_t state_floats;
+  evaedge_events accepted;    /* evaedge_stream_accept: the caller's events not yet pushed */
 };
 
 /* --- set-up --------------------------------------------------------------------------------- */
@@ -342,6 +343,7 @@ EVAEDGE_API evaedge_status evaedge_stream_flush(evaedge_stream *s, evaedge_frame
 EVAEDGE_API evaedge_status evaedge_stream_reset(evaedge_stream *s, const int64_t *t0_us) {
   if (!s) return ee_fail(EVAEDGE_ERR_ARGUMENT, "evaedge_stream_reset: stream is NULL");
   end_segment(s);
+  s->accepted.count = 0;
   s->has_t0 = t0_us != NULL;
   s->t0_us = t0_us ? *t0_us : 0;
   return EVAEDGE_OK;
@@ -362,4 +364,30 @@ EVAEDGE_API evaedge_status evaedge_stream_step(evaedge_stream *s, const float *b
   frame->ready = 1;
   frame->step_ns = ee_now_ns() - t;
   return EVAEDGE_OK;
+}
+
+/* --- accept/next: the push loop for the caller (sherpa-onnx's AcceptWaveform / Decode shape) -- */
+EVAEDGE_API evaedge_status evaedge_stream_accept(evaedge_stream *s, const evaedge_events *events) {
+  if (!s) return ee_fail(EVAEDGE_ERR_ARGUMENT, "evaedge_stream_accept: stream is NULL");
+  evaedge_status st = ee_check_events(events, "evaedge_stream_accept");
+  if (st) return st;
+  if (s->accepted.count)
+    return ee_fail(EVAEDGE_ERR_ARGUMENT, "evaedge_stream_accept: %zu events of the previous chunk are not "
+                   "taken yet (call evaedge_stream_next until it returns EVAEDGE_NO_FRAME)", s->accepted.count);
+  s->accepted = *events;
+  return EVAEDGE_OK;
+}
+
+EVAEDGE_API evaedge_status evaedge_stream_next(evaedge_stream *s, evaedge_frame *frame, float *flow,
+                                               size_t flow_len) {
+  evaedge_status st = check_call(s, frame, flow, flow_len, "evaedge_stream_next");
+  evaedge_events *ev = s ? &s->accepted : NULL;
+  while (!st && ev->count) {
+    size_t used = 0;
+    st = evaedge_stream_push(s, ev, &used, frame, flow, flow_len);
+    if (st) ev->count = 0; /* the rest of a failing chunk is dropped */
+    else ev->x += used, ev->y += used, ev->t_us += used, ev->p += used, ev->count -= used;
+    if (!st && frame->ready) return EVAEDGE_OK;
+  }
+  return st ? st : EVAEDGE_NO_FRAME;
 }
