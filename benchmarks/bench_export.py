@@ -256,8 +256,9 @@ def section_full(args, work):
         t0, cpu0 = time.perf_counter(), time.process_time()
         r = export_step_graph(ckpt, work / f"full{dynamic}.onnx", height=h, width=w, dynamic=dynamic)
         print(f"[full] {model.config.name} {h}x{w} {'dynamic' if dynamic else 'fixed'}: "
-              f"{time.perf_counter() - t0:.1f} s wall, {time.process_time() - cpu0:.1f} s CPU (trace {r.export_s:.1f} s, simplify {r.simplify_s:.1f} s,"
-              f" parity {r.parity_s:.1f} s), {r.nodes_before} -> {r.nodes_after} nodes, "
+              f"{time.perf_counter() - t0:.1f} s wall, {time.process_time() - cpu0:.1f} s CPU "
+              f"(trace {r.export_s:.1f} s, simplify {r.simplify_s:.1f} s, parity {r.parity_s:.1f} s), "
+              f"{r.nodes_before} -> {r.nodes_after} nodes, "
               f"parity {r.max_parity_px:.1e} px, {r.macs.summary()}, PyTorch {r.torch_macs:,} MACs")
 
 

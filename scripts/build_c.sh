@@ -52,7 +52,11 @@ fetch_header() {
     say "download attempt $attempt failed"; sleep $((attempt * 2))
   done
   local tgz="$tmp/$NPM_PKG-$NPM_VER.tgz"
-  if [ "$ok" != 1 ] || [ ! -f "$tgz" ]; then rm -rf "$tmp"; die "could not download $NPM_PKG@$NPM_VER (npm registry unreachable?); set ONNXRUNTIME_ROOT to an onnxruntime release instead"; fi
+  if [ "$ok" != 1 ] || [ ! -f "$tgz" ]; then
+    rm -rf "$tmp"
+    die "could not download $NPM_PKG@$NPM_VER (npm registry unreachable?);" \
+      "set ONNXRUNTIME_ROOT to an onnxruntime release instead"
+  fi
   local sum
   sum=$(sha1sum "$tgz" | cut -d' ' -f1)
   if [ "$sum" != "$NPM_SHA1" ]; then rm -rf "$tmp"; die "$tgz: sha1 $sum, expected $NPM_SHA1"; fi

@@ -9,13 +9,18 @@ import typer
 
 
 def profile(
-    model: Annotated[Optional[Path], typer.Argument(help="Step model (.onnx); default: the embedded one.")] = None,
+    model: Annotated[Optional[Path], typer.Argument(
+        help="Step model (.onnx); default: the embedded one.")] = None,
     steps: Annotated[int, typer.Option("--steps", min=2, help="Timed bins (after the warm-up).")] = 100,
-    threads: Annotated[Optional[int], typer.Option("--threads", min=1, help="onnxruntime intra-op threads (default: physical cores).")] = None,
+    threads: Annotated[Optional[int], typer.Option(
+        "--threads", min=1, help="onnxruntime intra-op threads (default: physical cores).")] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print the report as JSON (for scripts).")] = False,
-    height: Annotated[Optional[int], typer.Option("--height", help="Input height for a dynamic model (default 480).")] = None,
-    width: Annotated[Optional[int], typer.Option("--width", help="Input width for a dynamic model (default 640).")] = None,
-    event_rate: Annotated[float, typer.Option("--event-rate", help="Events per second in the generated recording.")] = 2e6,
+    height: Annotated[Optional[int], typer.Option(
+        "--height", help="Input height for a dynamic model (default 480).")] = None,
+    width: Annotated[Optional[int], typer.Option(
+        "--width", help="Input width for a dynamic model (default 640).")] = None,
+    event_rate: Annotated[float, typer.Option(
+        "--event-rate", help="Events per second in the generated recording.")] = 2e6,
     warmup: Annotated[int, typer.Option("--warmup", min=0, help="Untimed steps first.")] = 10,
 ) -> None:
     """Run a random recording of STEPS bins through read -> UVG -> model -> flows.h5 and report

@@ -54,7 +54,10 @@ def run_demo(runtime: Runtime, out_dir, *, seconds: float = 0.4, height: int = 2
         log(f"running {Path(runtime.path).name} bin by bin ...")
         result = run_recording(runtime, source, out_path=flows_path, timer=timer)
     scores = _scores(flows_path, synth.flow_path, c.bins_per_window)
-    demo = DemoResult(out, result.frames, *scores["epe"], _mean_rfwl(synth.events_path, flows_path, c),
+    epe_final, epe_intermediate, epe_zero_final = scores["epe"]
+    demo = DemoResult(out_dir=out, frames=result.frames, epe_final=epe_final,
+                      epe_intermediate=epe_intermediate, epe_zero_final=epe_zero_final,
+                      rfwl_final=_mean_rfwl(synth.events_path, flows_path, c),
                       latency_ms=percentiles_ms(result.latencies_s),
                       inference_ms=timer.summary("inference"),
                       gmacs_per_step=c.macs_at(*result.model_input) / 1e9, wall_s=result.wall_s,
