@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
 
 from ._common import duration_us
+from ._progress import progress_bar
 
 
 def convert(
@@ -60,22 +62,8 @@ def _write(src, out, kind, transform, width, height, t_offset, chunk_us) -> int:
     return writer.count
 
 
-class _progress:
-    """A rich progress bar over recording time, on stderr."""
-
-    def __init__(self, total_us: int):
-        self.total_us = max(1, int(total_us))
-
-    def __enter__(self):
-        from rich.console import Console
-        from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, \
-            TimeRemainingColumn
-
-        self.bar = Progress(TextColumn("convert"), BarColumn(), TaskProgressColumn(),
-                            TimeRemainingColumn(), transient=True, console=Console(stderr=True))
-        self.bar.__enter__()
-        task = self.bar.add_task("convert", total=self.total_us)
-        return lambda step_us: self.bar.advance(task, step_us)
-
-    def __exit__(self, *exc) -> None:
-        self.bar.__exit__(*exc)
+@contextlib.contextmanager
+def _progress(total_us: int):
+    """A progress bar over recording time; yields advance(step_us)."""
+    with progress_bar("convert", max(1, int(total_us))) as bar:
+        yield bar.advance

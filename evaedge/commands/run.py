@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -9,6 +10,7 @@ import typer
 
 from ..units import format_duration
 from ._common import duration_us
+from ._progress import progress_bar
 
 
 def run(
@@ -87,35 +89,17 @@ def summary_lines(runtime, result, events) -> list[str]:
     return lines
 
 
-class _progress:
-    """A rich progress bar over the recording's time span, showing the real-time factor."""
+@contextlib.contextmanager
+def _progress(source, start_us):
+    """A progress bar over the recording's time span, showing the real-time factor; yields
+    run_recording's on_progress."""
+    from ..runtime.pipeline import recording_start_us
 
-    def __init__(self, source, start_us):
-        from ..runtime.pipeline import recording_start_us
+    t0 = recording_start_us(source) if start_us is None else int(start_us)
+    with progress_bar("run", max((source.t_end_us - t0) / 1e3, 1e-3), note=True) as bar:
+        def on_progress(chunk_end_us, result, wall_s):
+            done_ms = (chunk_end_us - t0) / 1e3
+            bar.set(done_ms, f"{done_ms / 1e3 / wall_s:.2f}x real time" if wall_s > 0 else "")
 
-        self.t0 = recording_start_us(source) if start_us is None else int(start_us)
-        self.total_ms = max((source.t_end_us - self.t0) / 1e3, 1e-3)
-        self.bar = None
-
-    def __enter__(self):
-        from rich.console import Console
-        from rich.progress import (BarColumn, Progress, TaskProgressColumn, TextColumn,
-                                   TimeRemainingColumn)
-
-        console = Console(stderr=True)
-        self.bar = Progress(TextColumn("run"), BarColumn(), TaskProgressColumn(),
-                            TextColumn("{task.fields[rtf]}"), TimeRemainingColumn(),
-                            console=console, transient=True, disable=not console.is_terminal)
-        self.bar.__enter__()
-        self.task = self.bar.add_task("run", total=self.total_ms, rtf="")
-        return self.update
-
-    def update(self, chunk_end_us, result, wall_s):
-        done_ms = (chunk_end_us - self.t0) / 1e3
-        rtf = f"{done_ms / 1e3 / wall_s:.2f}x real time" if wall_s > 0 else ""
-        self.bar.update(self.task, completed=min(done_ms, self.total_ms), rtf=rtf)
-
-    def __exit__(self, *exc):
-        self.bar.__exit__(*exc)
-        return False
+        yield on_progress
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -9,6 +10,7 @@ import typer
 
 from ..units import format_duration
 from ._common import duration_us
+from ._progress import progress_bar
 
 MOTION_HELP = ("linear: constant camera translation; curved: accelerating, turning translation; "
                "rotation: camera rotation and zoom about a point; mixed: independent objects "
@@ -65,23 +67,8 @@ def synth(
                f"{covered_s / result.wall_s:.2f} s of recording per second")
 
 
-class _progress:
-    """A rich progress bar over windows, on stderr."""
-
-    def __init__(self, total: int):
-        self.total, self.bar = total, None
-
-    def __enter__(self):
-        from rich.console import Console
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, \
-            TimeRemainingColumn
-
-        self.bar = Progress(TextColumn("synth"), BarColumn(), MofNCompleteColumn(),
-                            TextColumn("windows"), TimeRemainingColumn(), transient=True,
-                            console=Console(stderr=True))
-        self.bar.__enter__()
-        self.task = self.bar.add_task("synth", total=self.total)
-        return lambda done, total: self.bar.update(self.task, completed=done)
-
-    def __exit__(self, *exc) -> None:
-        self.bar.__exit__(*exc)
+@contextlib.contextmanager
+def _progress(total: int):
+    """A progress bar over windows; yields synthesize's progress callback."""
+    with progress_bar("synth", total, unit="windows") as bar:
+        yield lambda done, total: bar.set(done)
