@@ -50,6 +50,11 @@ def state_output_name(state: str) -> str:
     return state + STATE_OUT_SUFFIX
 
 
+def padded_size(size: int, multiple: int = DEFAULT_SIZE_MULTIPLE) -> int:
+    """`size` rounded up to a multiple: the zero-padded input a dynamic model is run at."""
+    return -(-size // multiple) * multiple
+
+
 def resolve_dim(dim: str, height: int, width: int) -> int:
     """'H/8' at height 240 -> 30; '64' -> 64. Raises ContractError if the size does not divide."""
     match = _DIM.match(dim.strip())
@@ -98,8 +103,7 @@ class Contract:
         """The model's input size for a sensor of height × width (padded up for dynamic models)."""
         if not self.dynamic:
             return self.height, self.width
-        m = self.size_multiple
-        return -(-height // m) * m, -(-width // m) * m
+        return padded_size(height, self.size_multiple), padded_size(width, self.size_multiple)
 
     def state_shape(self, name: str, height: int | None = None, width: int | None = None):
         """Concrete shape of state `name` at the given (or the fixed) input size."""

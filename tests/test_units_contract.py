@@ -3,7 +3,7 @@ import doctest
 import pytest
 
 import evaedge.units
-from evaedge.contract import Contract
+from evaedge.contract import DEFAULT_SIZE_MULTIPLE, Contract, padded_size
 from evaedge.errors import ContractError
 from evaedge.units import parse_duration
 
@@ -33,6 +33,12 @@ def test_contract_round_trip_and_resolve():
     assert back.state_shape("ref", 64, 96) == (1, 32, 8, 12)
     assert back.resolve_size(480, 346) == (480, 352)
     assert back.macs_at(480, 640) == 4000
+
+
+def test_padded_size_is_the_one_size_rule():
+    assert DEFAULT_SIZE_MULTIPLE == 32
+    assert [padded_size(s) for s in (1, 32, 33, 346, 480)] == [32, 32, 64, 352, 480]
+    assert padded_size(30, 8) == 32 and padded_size(0) == 0
 
 
 def test_contract_refuses_foreign_and_broken():

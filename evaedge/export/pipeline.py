@@ -13,7 +13,7 @@ from typing import Callable
 
 import onnx
 
-from ..contract import DEFAULT_SIZE_MULTIPLE, Contract
+from ..contract import DEFAULT_SIZE_MULTIPLE, Contract, padded_size
 from ..errors import EvaedgeError
 from ..fileio import atomic_output
 from ..onnxmacs import GraphMacs, count_graph_macs
@@ -66,7 +66,7 @@ def _export_size(model, height, width, log) -> tuple[int, int]:
         check_size(*size)
         return size
     m = DEFAULT_SIZE_MULTIPLE
-    padded = tuple(-(-s // m) * m for s in trained)
+    padded = tuple(padded_size(s, m) for s in trained)
     if padded != trained:
         log(f"training size {trained[0]}x{trained[1]} padded to {padded[0]}x{padded[1]} "
             f"(a multiple of {m})")

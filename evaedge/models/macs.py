@@ -9,6 +9,8 @@ from __future__ import annotations
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
+from ..contract import padded_size
+
 _CONV_OPS = ("convolution", "_convolution", "conv2d", "cudnn_convolution", "mkldnn_convolution")
 
 
@@ -19,9 +21,9 @@ def count_params(model: torch.nn.Module) -> int:
 def count_macs(model, height: int, width: int) -> int:
     """Conv MACs of one step (encoder for one bin + SMR levels + upsampling) at height × width.
 
-    A size that is not a multiple of 32 is counted at the padded size the runtime feeds the model.
+    A size that is not a size multiple is counted at the padded size the runtime feeds the model.
     """
-    height, width = -(-height // 32) * 32, -(-width // 32) * 32
+    height, width = padded_size(height), padded_size(width)
     bin_ = torch.zeros(1, 1, height, width)
     state = model.initial_state(1, height, width)
     reset = torch.zeros(1)
