@@ -1,5 +1,6 @@
 /* run_events: a complete program on the evaedge C API. Loads a model, streams an event dump through
- * it chunk by chunk, prints each bin's latency and writes the flows.
+ * it chunk by chunk (evaedge_stream_accept, then evaedge_stream_next until the chunk is used up),
+ * prints each bin's latency and writes the flows.
  *
  *   run_events MODEL.onnx EVENTS.bin [-o FLOWS.bin] [--chunk N] [--threads K] [--tau-us T]
  *              [--bins N] [--t0-us T] [--quiet]
@@ -197,16 +198,13 @@ static int on_frame(app *a, const evaedge_frame *f) {
 }
 
 static int push_chunk(app *a, size_t n) {
-  for (size_t off = 0; off < n;) {
-    evaedge_events ev = {a->x + off, a->y + off, a->t + off, a->p + off, n - off};
-    evaedge_frame f;
-    size_t used = 0;
-    evaedge_status st = evaedge_stream_push(a->stream, &ev, &used, &f, a->flow, a->flow_len);
-    if (st) return api_error("evaedge_stream_push", st);
-    off += used;
-    if (f.ready && on_frame(a, &f)) return 1;
-  }
-  return 0;
+  evaedge_events ev = {a->x, a->y, a->t, a->p, n};
+  evaedge_status st = evaedge_stream_accept(a->stream, &ev);
+  if (st) return api_error("evaedge_stream_accept", st);
+  evaedge_frame f;
+  while ((st = evaedge_stream_next(a->stream, &f, a->flow, a->flow_len)) == EVAEDGE_OK)
+    if (on_frame(a, &f)) return 1;
+  return st == EVAEDGE_NO_FRAME ? 0 : api_error("evaedge_stream_next", st);
 }
 
 static int stream_all(app *a) {
