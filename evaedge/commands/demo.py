@@ -9,12 +9,17 @@ import typer
 
 
 def demo(
-    out: Annotated[Path, typer.Option("--out", help="Folder for the recording, flows.h5 and PNGs.")] = Path("evaedge-demo"),
-    model: Annotated[Optional[Path], typer.Option("--model", "-m", help="Step model (.onnx); default: the embedded one.")] = None,
+    out: Annotated[Path, typer.Option(
+        "--out", help="Folder for the recording, flows.h5 and PNGs.")] = Path("evaedge-demo"),
+    model: Annotated[Optional[Path], typer.Option(
+        "--model", "-m", help="Step model (.onnx); default: the embedded one.")] = None,
     seconds: Annotated[float, typer.Option("--seconds", help="Length of the synthetic recording.")] = 0.4,
-    height: Annotated[int, typer.Option("--height", help="Sensor height of the synthetic recording (dynamic models).")] = 240,
-    width: Annotated[int, typer.Option("--width", help="Sensor width of the synthetic recording (dynamic models).")] = 320,
-    threads: Annotated[Optional[int], typer.Option("--threads", min=1, help="onnxruntime intra-op threads.")] = None,
+    height: Annotated[int, typer.Option(
+        "--height", help="Sensor height of the synthetic recording (dynamic models).")] = 240,
+    width: Annotated[int, typer.Option(
+        "--width", help="Sensor width of the synthetic recording (dynamic models).")] = 320,
+    threads: Annotated[Optional[int], typer.Option(
+        "--threads", min=1, help="onnxruntime intra-op threads.")] = None,
 ) -> None:
     """Make a short synthetic recording, run the model over it bin by bin, print EPE (final and
     intermediate bins), RFWL, latency and GMAC per step, and write flow PNGs and a side-by-side
