@@ -10,14 +10,32 @@ from __future__ import annotations
 import functools
 import importlib
 import sys
+from typing import Annotated
 
 import typer
 
 from .errors import EvaedgeError
 
 app = typer.Typer(no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
+                  context_settings={"help_option_names": ["-h", "--help"]},  # inherited by every command
                   help="EVA-Flow on the edge: synthesize, train, export, run and profile "
                        "event-camera optical flow, bin by bin.")
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        from . import __version__
+
+        typer.echo(f"evaedge {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _options(
+    version: Annotated[bool, typer.Option("--version", "-V", callback=_print_version, is_eager=True,
+                                          help="Print the version and exit.")] = False,
+) -> None:
+    pass  # the app's own options only; its help text is the Typer's
 
 # (command name, module under evaedge.commands, function)
 COMMANDS = [

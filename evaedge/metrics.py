@@ -169,8 +169,10 @@ def evaluate_files(flows_path, gt_path) -> dict:
         raise EvaedgeError(f"{flows_path}: flow is {pred.flow.shape[-1]}x{pred.flow.shape[-2]} but "
                            f"{gt_path} is {gt.flow.shape[-1]}x{gt.flow.shape[-2]}")
     pairs = _match_frames(pred, gt)
+    windows = {"flows": _window_layout(pred), "gt": _window_layout(gt)}
     if not pairs:
-        raise EvaedgeError(f"{flows_path}: no frame matches {gt_path} by (t_us, window_start_us)")
+        raise EvaedgeError(f"{flows_path}: no frame matches {gt_path} by (t_us, window_start_us)"
+                           + _layout_difference(windows))
     tau_us = int(gt.attrs["tau_us"])
     bin_index = gt.bin_index
     pooled, per_bin = None, {}
@@ -183,7 +185,7 @@ def evaluate_files(flows_path, gt_path) -> dict:
     return {
         "flows": str(flows_path), "gt": str(gt_path), "tau_us": tau_us, "frames": len(pairs),
         "unmatched_flows": _nonzero_frames(pred) - len(pairs),
-        "unmatched_gt": _nonzero_frames(gt) - len(pairs),
+        "unmatched_gt": _nonzero_frames(gt) - len(pairs), "windows": windows,
         "overall": metrics_from_sums(pooled),
         "per_bin": {b: {"frames": int(counts[b]), **metrics_from_sums(s)}
                     for b, s in sorted(per_bin.items())},
@@ -195,6 +197,19 @@ def _match_frames(pred, gt) -> list[tuple[int, int]]:
              if t != w}
     return [(i, index[(int(t), int(w))]) for i, (t, w) in enumerate(zip(pred.t_us, pred.window_start_us))
             if (int(t), int(w)) in index]
+
+
+def _window_layout(f) -> dict:
+    """τ and bins per window as the file's attributes state them (None where absent)."""
+    return {key: (int(f.attrs[key]) if key in f.attrs else None) for key in ("tau_us", "bins_per_window")}
+
+
+def _layout_difference(windows: dict) -> str:
+    flows, gt = windows["flows"], windows["gt"]
+    if flows == gt:
+        return ""
+    return (f" (flows: tau_us {flows['tau_us']}, {flows['bins_per_window']} bins per window; gt: tau_us "
+            f"{gt['tau_us']}, {gt['bins_per_window']} bins per window)")
 
 
 def _nonzero_frames(f) -> int:

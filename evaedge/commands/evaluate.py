@@ -20,6 +20,8 @@ def evaluate(
                                             "(flow_gt.h5 from `evaedge synth`).")],
     json_out: Annotated[Optional[Path], typer.Option("--json", metavar="OUT",
                                                      help="Also write the report as JSON.")] = None,
+    strict: Annotated[bool, typer.Option("--strict", help="Exit 1 when any frame of either file has no "
+                                                          "match (the warning alone otherwise).")] = False,
 ) -> None:
     """Score FLOWS against GT: frames are matched by (t_us, window_start_us); metrics pool the valid
     pixels of all matched frames, overall and per bin index (bin k = flow over k·τ). EPE in px,
@@ -29,10 +31,39 @@ def evaluate(
 
     report = evaluate_files(flows, gt)
     typer.echo(format_report(report))
+    warning = unmatched_warning(report)
+    if warning:
+        typer.echo(f"warning: {warning}", err=True)
     if json_out is not None:
         with atomic_output(json_out) as tmp:
             Path(tmp).write_text(json.dumps(_jsonable(report), indent=2) + "\n")
         typer.echo(f"wrote {json_out}")
+    if warning and strict:
+        raise typer.Exit(1)
+
+
+def unmatched_warning(report: dict) -> str:
+    """'' when every frame found its match; else how many did not, and the likely cause."""
+    lost_flows, lost_gt = report["unmatched_flows"], report["unmatched_gt"]
+    if not lost_flows and not lost_gt:
+        return ""
+    text = (f"{lost_flows} of {lost_flows + report['frames']} flow frames and {lost_gt} of "
+            f"{lost_gt + report['frames']} ground-truth frames have no match; the scores cover the "
+            f"{report['frames']} matched frames only")
+    layouts = report.get("windows", {})
+    if layouts and layouts["flows"] != layouts["gt"]:
+        text += f" ({windows_mismatch(layouts['flows'], layouts['gt'])})"
+    return text
+
+
+def windows_mismatch(flows: dict, gt: dict) -> str:
+    """The two files' window layouts and the option that makes them agree."""
+    def describe(w: dict) -> str:
+        bins = "?" if w.get("bins_per_window") is None else w["bins_per_window"]
+        tau = "?" if w.get("tau_us") is None else format_duration(w["tau_us"])
+        return f"τ = {tau}, {bins} bins per window"
+    return (f"flows: {describe(flows)}; gt: {describe(gt)}: use the same --tau and --bins in "
+            f"`evaedge synth` and `evaedge run`")
 
 
 def format_report(report: dict) -> str:

@@ -23,8 +23,8 @@ def synth(
     width: Annotated[int, typer.Option("--width", help="Sensor width (px).")] = 320,
     seed: Annotated[int, typer.Option("--seed", help="Random seed: the same seed and options give identical files.")] = 0,
     motion: Annotated[Optional[str], typer.Option("--motion", metavar="linear|curved|rotation|mixed|objects", help=MOTION_HELP + " Default: mixed.")] = None,
-    tau_us: Annotated[int, typer.Option("--tau", parser=duration_us, metavar="DURATION", help="Bin spacing τ, e.g. 5ms.")] = "5ms",
-    bins: Annotated[int, typer.Option("--bins", help="Bins per window N (window = (N−1)·τ).")] = 21,
+    tau_us: Annotated[Optional[int], typer.Option("--tau", parser=duration_us, metavar="DURATION", help="Bin spacing τ, e.g. 5ms (default: the embedded default model's, as `evaedge run` uses).")] = None,
+    bins: Annotated[Optional[int], typer.Option("--bins", help="Bins per window N (window = (N−1)·τ; default: the embedded default model's).")] = None,
     speed: Annotated[Optional[float], typer.Option("--speed", help="Typical peak image speed, px/s (default: half the width per second).")] = None,
     spin: Annotated[Optional[float], typer.Option("--spin", help="Scale of the objects' spin rates (0: no spin; default 1).")] = None,
     objects: Annotated[Optional[int], typer.Option("--objects", help="Moving objects in --motion mixed / objects (default: 2 to 5 / 1 to 3 at random).")] = None,
@@ -42,6 +42,7 @@ def synth(
     validity mask). Windows start at --t0-us and every (N−1)·τ after, as `evaedge run` lays them out."""
     from ..events.synth import SynthConfig, randomized_config, synthesize
 
+    tau_us, bins = _window_or_default_model(tau_us, bins)
     shape = dict(seconds=seconds, height=height, width=width, seed=seed, tau_us=tau_us, bins=bins,
                  t0_us=t0_us)
     given = {k: v for k, v in (("motion", motion), ("speed_px_s", speed), ("spin", spin))
@@ -63,6 +64,16 @@ def synth(
                f"{format_duration(tau_us)}, {bins} bins per window")
     typer.echo(f"{result.wall_s:.2f} s: {result.events_per_s / 1e6:.2f} M events/s, "
                f"{covered_s / result.wall_s:.2f} s of recording per second")
+
+
+def _window_or_default_model(tau_us: int | None, bins: int | None) -> tuple[int, int]:
+    """The given τ and bins, else the default model's, so `synth` → `run` → `eval` lines up."""
+    if tau_us is not None and bins is not None:
+        return tau_us, bins
+    from ..onnxmeta import default_window
+
+    model_tau_us, model_bins = default_window()
+    return (model_tau_us if tau_us is None else tau_us), (model_bins if bins is None else bins)
 
 
 class _progress:

@@ -7,6 +7,7 @@ import os
 from pathlib import Path
 
 from ..errors import EvaedgeError
+from ..onnxmeta import DEFAULT_MODEL_FILE
 from .session import Runtime, physical_cores
 from .stream import FlowFrame, FlowStream
 
@@ -16,7 +17,7 @@ __all__ = ["Runtime", "FlowStream", "FlowFrame", "default_model_path", "resolve_
 
 def default_model_path() -> Path:
     """The embedded default model, `evaedge/assets/default.onnx` (dynamic H/W)."""
-    return Path(__file__).resolve().parent.parent / "assets" / "default.onnx"
+    return DEFAULT_MODEL_FILE
 
 
 def resolve_model_path(model: str | os.PathLike | None) -> str:
