@@ -1,5 +1,10 @@
 #!/usr/bin/env bash
-# Builds the C runtime: runtime/build/libevaedge.so, runtime/build/run_events, runtime/build/bench_c.
+# Builds the C runtime: runtime/build/libevaedge.so, runtime/build/run_events, runtime/build/bench_c
+# (with CMake the outputs are in its build folder runtime/build/cmake/, linked from runtime/build/).
+#   scripts/build_c.sh [--prefix DIR]
+# --prefix DIR also installs the self-contained bundle there: include/evaedge.h, lib/libevaedge.so
+# (RUNPATH $ORIGIN), lib/libonnxruntime.so.1 (a copy), lib/pkgconfig/evaedge.pc and
+# lib/cmake/evaedge/evaedgeConfig.cmake; programs built against it need neither this tree nor Python.
 #
 # onnxruntime comes from the ordinary registries, nothing is vendored:
 #   - the library from the onnxruntime PyPI wheel of the active Python
@@ -130,6 +135,8 @@ build_cmake() {  # $1: onnxruntime root
   fi
   cmake --build "$BUILD/cmake" -j "$(nproc 2>/dev/null || echo 2)" >"$BUILD/cmake-build.log" 2>&1 \
     || { cat "$BUILD/cmake-build.log" >&2; die "compilation failed"; }
+  local out  # the outputs where the tests, cruntime.py and the benchmarks look for them
+  for out in libevaedge.so run_events bench_c; do link_if_changed "cmake/$out" "$BUILD/$out"; done
 }
 
 up_to_date() {  # $1 output, rest: inputs; true when the output is newer than every input
@@ -143,7 +150,10 @@ build_cc() {  # $1: onnxruntime root; the same flags as CMakeLists.txt, with pla
   [ -f "$inc/onnxruntime_c_api.h" ] || inc="$1/include/onnxruntime"
   local cflags=(-std=c11 -O3 -ffp-contract=off -Wall -Wextra -fPIC -fvisibility=hidden -Iruntime/include)
   local rpath="-Wl,-rpath,$root/lib"
-  local srcs=(runtime/src/*.c)
+  local srcs=(runtime/src/*.c) out
+  for out in libevaedge.so run_events bench_c; do  # links to a CMake build: build here instead
+    if [ -L "$BUILD/$out" ]; then rm -f "$BUILD/$out"; fi
+  done
   if ! up_to_date "$BUILD/libevaedge.so" "${srcs[@]}" runtime/src/*.h runtime/include runtime/evaedge.map; then
     "$cc" "${cflags[@]}" -I"$inc" -shared -o "$BUILD/libevaedge.so" "${srcs[@]}" \
       -Wl,--version-script=runtime/evaedge.map -Wl,-soname,libevaedge.so \
@@ -159,17 +169,60 @@ build_cc() {  # $1: onnxruntime root; the same flags as CMakeLists.txt, with pla
   fi
 }
 
+# --- the bundle (--prefix) --------------------------------------------------------------------
+project_version() {
+  sed -n 's/^project(evaedge VERSION \([0-9.]*\).*/\1/p' runtime/CMakeLists.txt
+}
+
+configure_template() {  # $1 template (CMake @VAR@ syntax), $2 output; as CMake's configure_file
+  local v
+  v=$(project_version)
+  sed -e "s/@PROJECT_VERSION@/$v/g" -e "s/@PROJECT_VERSION_MAJOR@/${v%%.*}/g" \
+      -e "s/@PROJECT_VERSION_MINOR@/$(echo "$v" | cut -d. -f2)/g" "$1" >"$2"
+}
+
+install_cc() {  # $1 onnxruntime root, $2 prefix: the files `cmake --install` writes, without CMake
+  local root=$1 prefix=$2 inc="$1/include" cc=${CC:-cc}
+  [ -f "$inc/onnxruntime_c_api.h" ] || inc="$1/include/onnxruntime"
+  mkdir -p "$prefix/include" "$prefix/lib/pkgconfig" "$prefix/lib/cmake/evaedge"
+  "$cc" -std=c11 -O3 -ffp-contract=off -fPIC -fvisibility=hidden -Iruntime/include -I"$inc" -shared \
+    -o "$prefix/lib/libevaedge.so" runtime/src/*.c -Wl,--version-script=runtime/evaedge.map \
+    -Wl,-soname,libevaedge.so -L"$root/lib" -lonnxruntime -lpthread -lm -Wl,-rpath,'$ORIGIN'
+  cp runtime/include/evaedge.h "$prefix/include/"
+  cp "$(readlink -f "$root/lib/libonnxruntime.so")" "$prefix/lib/libonnxruntime.so.1"
+  configure_template runtime/cmake/evaedge.pc.in "$prefix/lib/pkgconfig/evaedge.pc"
+  configure_template runtime/cmake/evaedgeConfig.cmake.in "$prefix/lib/cmake/evaedge/evaedgeConfig.cmake"
+  configure_template runtime/cmake/evaedgeConfigVersion.cmake.in \
+    "$prefix/lib/cmake/evaedge/evaedgeConfigVersion.cmake"
+}
+
 main() {
+  local prefix=""
+  while [ $# -gt 0 ]; do
+    case $1 in
+      --prefix) [ $# -ge 2 ] || die "--prefix needs a folder"; prefix=$2; shift 2 ;;
+      --prefix=*) prefix=${1#--prefix=}; shift ;;
+      -h|--help) sed -n '2,8p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+      *) die "unknown argument $1 (usage: scripts/build_c.sh [--prefix DIR])" ;;
+    esac
+  done
+  [ -z "$prefix" ] || prefix=$(mkdir -p "$prefix" && cd "$prefix" && pwd)  # before cd-relative steps
   mkdir -p "$BUILD"
   local root
   root=$(prepare_ort_root)
-  if command -v cmake >/dev/null 2>&1 && [ -z "${EVAEDGE_NO_CMAKE:-}" ]; then
-    build_cmake "$root"
-  else
-    build_cc "$root"
-  fi
+  local use_cmake=""
+  if command -v cmake >/dev/null 2>&1 && [ -z "${EVAEDGE_NO_CMAKE:-}" ]; then use_cmake=1; fi
+  if [ -n "$use_cmake" ]; then build_cmake "$root"; else build_cc "$root"; fi
   [ -f "$BUILD/libevaedge.so" ] || die "$BUILD/libevaedge.so was not built"
   say "ok: $BUILD/libevaedge.so, $BUILD/run_events, $BUILD/bench_c (onnxruntime from $root)"
+  [ -n "$prefix" ] || return 0
+  if [ -n "$use_cmake" ]; then
+    cmake --install "$BUILD/cmake" --prefix "$prefix" >"$BUILD/cmake-install.log" 2>&1 \
+      || { cat "$BUILD/cmake-install.log" >&2; die "cmake --install failed"; }
+  else
+    install_cc "$root" "$prefix"
+  fi
+  say "installed the bundle in $prefix (PKG_CONFIG_PATH=$prefix/lib/pkgconfig, CMAKE_PREFIX_PATH=$prefix)"
 }
 
 main "$@"
