@@ -1,8 +1,12 @@
 """`flows.h5` (from `run`) and `flow_gt.h5` (from `synth`): one layout, so `eval` compares them.
 
-flow float32 [K,2,H,W] (displacement from window_start_us to t_us), t_us int64 [K],
+flow float32 (or float16) [K,2,H,W] (displacement from window_start_us to t_us), t_us int64 [K],
 window_start_us int64 [K]; ground truth adds valid bool [K,H,W]. Attributes: tau_us,
-bins_per_window and, for model output, the model contract.
+bins_per_window, store ("all": every bin's frame, "final": only each window's last) and, for model
+output, the model contract. Layout and a plain-h5py reading example: docs/flows-h5.md.
+
+Written with HDF5's built-in gzip (level 1) + byte shuffle, so any HDF5 reader opens it (h5py
+without hdf5plugin, MATLAB, h5dump); older files written with Blosc still read here (hdf5plugin).
 """
 
 from __future__ import annotations
@@ -17,9 +21,11 @@ import numpy as np
 from .errors import EvaedgeError
 from .fileio import atomic_output
 
-# Blosc/LZ4 + byte shuffle: 2 ms per 480x640 frame against 18 ms for gzip-1 at a similar size
-# (measured here), so writing stays hidden beside a model step.
-_COMPRESSION = dict(hdf5plugin.Blosc(cname="lz4", clevel=5, shuffle=hdf5plugin.Blosc.SHUFFLE))
+# gzip-1 + shuffle: built into every HDF5 (lzf is h5py-only, Blosc needs a plugin); on model flows
+# it is 4 % smaller than Blosc/LZ4 and slower to write (benchmarks/flows_h5_filters.py, docs/flows-h5.md)
+_COMPRESSION = dict(compression="gzip", compression_opts=1, shuffle=True)
+FLOW_DTYPES = ("float32", "float16")
+STORE_MODES = ("all", "final")
 
 
 @dataclass
@@ -44,13 +50,15 @@ class FlowWriter:
     changes.
     """
 
-    def __init__(self, path, height: int, width: int, attrs: dict, with_valid: bool = False):
+    def __init__(self, path, height: int, width: int, attrs: dict, with_valid: bool = False,
+                 store: str = "all", dtype: str = "float32"):
         self.path = os.fspath(path)
+        self._final_bin = _final_bin(attrs, store, dtype, self.path)
         self._atomic = atomic_output(self.path)
         tmp = self._atomic.__enter__()
         self._file = h5py.File(tmp, "w")
         chunk = (1, 2, height, width)
-        self._flow = self._file.create_dataset("flow", (0, 2, height, width), np.float32,
+        self._flow = self._file.create_dataset("flow", (0, 2, height, width), np.dtype(dtype),
                                                maxshape=(None, 2, height, width), chunks=chunk,
                                                **_COMPRESSION)
         self._t = self._file.create_dataset("t_us", (0,), np.int64, maxshape=(None,), chunks=(1024,))
@@ -63,10 +71,13 @@ class FlowWriter:
                                                     chunks=(1, height, width), **_COMPRESSION)
         for key, value in attrs.items():
             self._file.attrs[key] = value
+        self._file.attrs["store"] = store
         self.count = 0
 
     def append(self, flow: np.ndarray, t_us: int, window_start_us: int,
                valid: np.ndarray | None = None) -> None:
+        if self._final_bin and (t_us - window_start_us) != self._final_bin:
+            return  # --store final: only each window's last bin
         k = self.count
         for dset in (self._flow, self._t, self._w) + ((self._valid,) if self._valid else ()):
             dset.resize(k + 1, axis=0)
@@ -92,6 +103,27 @@ class FlowWriter:
 
     def __exit__(self, exc_type, exc, tb) -> None:
         self.close(ok=exc_type is None)
+
+
+def _final_bin(attrs: dict, store: str, dtype: str, path: str) -> int:
+    """t − window start of a window's last frame when only those are kept (store="final"), else 0."""
+    if store not in STORE_MODES or dtype not in FLOW_DTYPES:
+        raise EvaedgeError(f"{path}: store must be one of {STORE_MODES} and dtype one of "
+                           f"{FLOW_DTYPES}, got {store!r}, {dtype!r}")
+    if store == "all":
+        return 0
+    return (int(attrs["bins_per_window"]) - 1) * int(attrs["tau_us"])
+
+
+def open_flow_writer(path, height: int, width: int, attrs: dict, store: str = "all",
+                     dtype: str = "float32"):
+    """The writer for `path`'s kind: a ROS 2 bag for `.mcap` (flowbag.FlowBagWriter, float32, every
+    frame unless store="final"), else a flows.h5 FlowWriter."""
+    if os.fspath(path).lower().endswith(".mcap"):
+        from .flowbag import FlowBagWriter
+        return FlowBagWriter(path, height, width, attrs, final_bin=_final_bin(attrs, store, "float32",
+                                                                             os.fspath(path)))
+    return FlowWriter(path, height, width, attrs, store=store, dtype=dtype)
 
 
 def write_flow_file(path, flow, t_us, window_start_us, attrs: dict, valid=None) -> None:

@@ -2,9 +2,15 @@
 
 from __future__ import annotations
 
+from typing import Annotated, Optional
+
 import typer
 
 from ..units import parse_duration
+
+# --topic of the commands that read recordings (run, convert, adapt): a ROS 2 bag's EventPacket topic
+TopicOption = Annotated[Optional[str], typer.Option(
+    "--topic", help="ROS 2 bag: the event_camera_msgs/EventPacket topic (default: the only one).")]
 
 
 def not_done(issue: int, what: str) -> None:

@@ -7,16 +7,17 @@ from typing import Annotated, Optional
 
 import typer
 
-from ._common import duration_us
+from ._common import TopicOption, duration_us
 
 
 def convert(
-    source: Annotated[Path, typer.Argument(help="Event recording in any supported format (RAW EVT 2/3, DAT, AEDAT 4, ECD events.txt, MVSEC, DSEC layout).")],
+    source: Annotated[Path, typer.Argument(help="Event recording in any supported format (RAW EVT 2/3, DAT, AEDAT 4, ECD events.txt, MVSEC, DSEC layout, ROS 2 bag).")],
     out: Annotated[Path, typer.Argument(help="Output file: DSEC-layout .h5, or a bindump with --to bin (the default for a .bin name).")],
     crop: Annotated[Optional[str], typer.Option("--crop", metavar="X,Y,W,H", help="Keep the W×H window at (X, Y) of the sensor, shifted to the origin.")] = None,
     downscale: Annotated[int, typer.Option("--downscale", min=1, help="Integer factor K: x // K, y // K on a ceil(W/K)×ceil(H/K) sensor (after --crop).")] = 1,
     to: Annotated[Optional[str], typer.Option("--to", help="Output format: h5 (DSEC layout) or bin (bindump for the C runtime); default from OUT's extension.")] = None,
     chunk_us: Annotated[int, typer.Option("--chunk", parser=duration_us, metavar="DURATION", help="Events are converted in slices of this length (memory bound), e.g. 1s.")] = 1_000_000,
+    topic: TopicOption = None,
 ) -> None:
     """Convert SOURCE to OUT chunk by chunk (memory stays bounded). The DSEC layout gets
     ms_to_idx and t_offset (kept from a DSEC source, else the first event's time) and the sensor
@@ -29,7 +30,7 @@ def convert(
         window = parse_crop(crop) if crop else None
     except ValueError as exc:
         raise typer.BadParameter(str(exc), param_hint="--crop") from None
-    with open_events(source) as src:
+    with open_events(source, topic=topic) as src:
         transform = SpatialTransform(src.width, src.height, window, downscale)
         width, height = transform.out_size
         t_offset = getattr(src, "t_offset_us", src.t_start_us)

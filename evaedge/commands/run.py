@@ -2,13 +2,24 @@
 
 from __future__ import annotations
 
+from enum import Enum
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
 
 from ..units import format_duration
-from ._common import duration_us
+from ._common import TopicOption, duration_us
+
+
+class Store(str, Enum):  # flowio.STORE_MODES
+    all = "all"
+    final = "final"
+
+
+class FlowDtype(str, Enum):  # flowio.FLOW_DTYPES
+    float32 = "float32"
+    float16 = "float16"
 
 
 def run(
@@ -24,6 +35,9 @@ def run(
     profile: Annotated[bool, typer.Option("--profile", help="Print per-stage latency, throughput and MAC rate.")] = False,
     rectify_map: Annotated[Optional[Path], typer.Option("--rectify-map", help="DSEC rectify_map.h5: bin at the distorted pixel, resample into the rectified frame (flows line up with DSEC's rectified ground truth).")] = None,
     threads: Annotated[Optional[int], typer.Option("--threads", min=1, help="onnxruntime intra-op threads (default: physical cores).")] = None,
+    topic: TopicOption = None,
+    store: Annotated[Store, typer.Option("--store", help="Frames kept in the output: all (every bin) or final (each window's last bin only).")] = Store.all,
+    dtype: Annotated[FlowDtype, typer.Option("--dtype", help="flows.h5 flow precision (float16 halves the file; ~1e-3 relative error).")] = FlowDtype.float32,
 ) -> None:
     """Stream EVENTS through the model every τ and write the flows (displacement from each window's
     start to each bin centre) to flows.h5."""
@@ -34,14 +48,15 @@ def run(
     from ..runtime.profile import StageTimer, make_report
 
     timer = StageTimer() if profile else None
-    with open_events(events) as source:  # the recording first: its errors name the user's file
+    with open_events(events, topic=topic) as source:  # the recording first: its errors name the user's file
         rectifier = None if rectify_map is None else Rectifier(rectify_map)
         runtime = Runtime(resolve_model_path(model), threads=threads)
         tau, n_bins = resolve_timing(runtime.contract, tau_us, bins, window_us)
         with _progress(source, start_us) as on_progress:
             result = run_recording(runtime, source, out_path=out, tau_us=tau, bins=n_bins,
                                    start_us=start_us, viz_dir=viz, viz_all=viz_all, timer=timer,
-                                   on_progress=on_progress, rectifier=rectifier)
+                                   on_progress=on_progress, rectifier=rectifier, store=store.value,
+                                   dtype=dtype.value)
     for line in summary_lines(runtime, result, events):
         typer.echo(line)
     if profile:
@@ -81,7 +96,8 @@ def summary_lines(runtime, result, events) -> list[str]:
     rtf = covered_s / result.wall_s if result.wall_s else 0.0
     lines.append(f"wrote {result.out_path}: {result.frames} frames, {result.windows} full windows, "
                  f"{covered_s:.2f} s of events in {result.wall_s:.2f} s (real-time factor {rtf:.2f}x)"
-                 + (f", {result.resets - 1} time-jump resets" if result.resets > 1 else ""))
+                 + (f", {result.resets - 1} time-jump resets" if result.resets > 1 else "")
+                 + (f"; {result.stored} stored (window-final)" if result.stored != result.frames else ""))
     if result.pngs:
         lines.append(f"wrote {len(result.pngs)} PNGs to {Path(result.pngs[0]).parent}")
     return lines

@@ -306,6 +306,25 @@ def _bases(wb, bi, vi, is_12, state, new):
     return base.astype(np.uint16), pols[n_base], n_base
 
 
+EXT_TRIGGER = 0xA
+
+
+def decode_evt3_triggers(words: np.ndarray, state: Evt3State) -> tuple[np.ndarray, np.ndarray]:
+    """(t_us, 12-bit value: edge = bit 0, id = bits 11-8) of the EXT_TRIGGER words, timed by
+    the same policy as the CD events. `state` is the state *before* these words (as passed to
+    decode_evt3); it is not changed. Triggers before the first TIME_HIGH are dropped."""
+    w = np.asarray(words, dtype="<u2")
+    typ = w >> 12
+    trig = np.flatnonzero(typ == EXT_TRIGGER)
+    if trig.size == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.uint16)
+    ti = np.flatnonzero((typ == TIME_LOW) | (typ == TIME_HIGH))
+    times = _times(w[ti], state, state.copy())
+    t_us = times[np.searchsorted(ti, trig)]  # the time after the TIME_* words before each
+    known = t_us >= 0
+    return t_us[known], (w[trig] & 0xFFF)[known]
+
+
 # popcount of every 12-bit mask (events per vector word)
 _POPCOUNT = ((np.arange(4096)[:, None] >> np.arange(12)) & 1).sum(1).astype(np.intp)
 

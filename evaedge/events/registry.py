@@ -12,6 +12,7 @@ used when the content matches nothing, to say what the file was expected to be.
 | `%` header otherwise, then type + size 8  | Prophesee DAT            | DatReader       |
 | `EVEDGEB1`                                | evaedge bindump          | BinDumpReader   |
 | text lines `t x y p`                      | ECD events.txt           | EcdReader       |
+| MCAP / SQLite, or a folder with metadata.yaml | ROS 2 bag (EventPacket) | RosbagReader  |
 """
 
 from __future__ import annotations
@@ -26,19 +27,21 @@ _HDF5 = b"\x89HDF\r\n\x1a\n"
 _HEAD_BYTES = 1 << 16
 _KNOWN_OTHER = {
     b"#!AER-DAT2.0": "AEDAT 2.0", b"#!AER-DAT3.1": "AEDAT 3.1", b"Event Stream": "Event Stream (.es)",
-    b"\x89MCAP0\r\n": "MCAP (ROS 2 bag)", b"SQLite format 3": "SQLite (ROS 2 bag)",
 }
 _EXTENSIONS = {".h5": "an HDF5 (DSEC) file", ".hdf5": "an HDF5 (DSEC / MVSEC) file",
                ".raw": "a Prophesee RAW file", ".dat": "a Prophesee DAT file",
                ".aedat4": "an AEDAT 4.0 file", ".txt": "an ECD events.txt file",
-               ".bin": "an evaedge bindump"}
+               ".bin": "an evaedge bindump", ".mcap": "an MCAP ROS 2 bag", ".db3": "an SQLite ROS 2 bag"}
 
 
 def detect_format(path: str | os.PathLike) -> str:
-    """One of "dsec", "mvsec", "aedat4", "raw", "dat", "bindump", "ecd"; EvaedgeError otherwise."""
+    """One of "dsec", "mvsec", "aedat4", "raw", "dat", "bindump", "ecd", "rosbag"; EvaedgeError
+    otherwise."""
     path = os.fspath(path)
     if not os.path.exists(path):
         raise EvaedgeError(f"{path}: no such file")
+    if os.path.isdir(path) and os.path.isfile(os.path.join(path, "metadata.yaml")):
+        return "rosbag"
     if os.path.isdir(path):
         raise EvaedgeError(f"{path}: is a directory, expected an event file")
     with open(path, "rb") as f:
@@ -58,6 +61,8 @@ def _by_content(path: str, head: bytes) -> str | None:
         return "aedat4"
     if head.startswith(b"EVEDGEB1"):
         return "bindump"
+    if head.startswith((b"\x89MCAP0\r\n", b"SQLite format 3\x00")):
+        return "rosbag"
     if head.startswith(b"%"):
         from .prophesee_header import read_header
         header = read_header(path, head)
@@ -102,10 +107,15 @@ def _unknown_message(path: str, head: bytes) -> str:
     return f"{path}: unknown event file format (starts with {shown!r})"
 
 
-def open_events(path: str | os.PathLike) -> EventSource:
-    """Open any supported recording for chunked reading by time."""
+def open_events(path: str | os.PathLike, topic: str | None = None) -> EventSource:
+    """Open any supported recording for chunked reading by time (`topic`: of a ROS 2 bag)."""
     path = os.fspath(path)
     kind = detect_format(path)
+    if topic is not None and kind != "rosbag":
+        raise EvaedgeError(f"{path}: --topic applies to ROS 2 bags, this is a {kind} file")
+    if kind == "rosbag":
+        from .rosbag import RosbagReader
+        return RosbagReader(path, topic=topic)
     if kind == "dsec":
         from .dsec import DsecReader
         return DsecReader(path)
@@ -128,7 +138,7 @@ def open_events(path: str | os.PathLike) -> EventSource:
     return EcdReader(path)
 
 
-def read_events(path: str | os.PathLike) -> EventArray:
+def read_events(path: str | os.PathLike, topic: str | None = None) -> EventArray:
     """Read a whole recording into memory (for small files; use open_events for large ones)."""
-    with open_events(path) as source:
+    with open_events(path, topic=topic) as source:
         return source.read_all()

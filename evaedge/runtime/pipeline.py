@@ -14,7 +14,7 @@ from time import perf_counter
 import numpy as np
 
 from ..errors import EvaedgeError
-from ..flowio import FlowWriter
+from ..flowio import open_flow_writer
 from .profile import StageTimer
 from .session import Runtime
 from .stream import FlowFrame, FlowStream
@@ -40,6 +40,7 @@ class RunResult:
     latencies_s: list[float] = field(default_factory=list)
     timer: StageTimer | None = None
     pngs: list[str] = field(default_factory=list)
+    stored: int = 0  # frames written (fewer than `frames` with store="final")
 
 
 def recording_start_us(source) -> int:
@@ -61,8 +62,10 @@ def run_recording(runtime: Runtime, source, *, out_path=None, tau_us: int | None
                   bins: int | None = None, start_us: int | None = None, end_us: int | None = None,
                   viz_dir=None, viz_all: bool = False, timer: StageTimer | None = None,
                   on_progress=None, chunk_us: int = READ_CHUNK_US,
-                  packet_us: int = PACKET_US, rectifier=None) -> RunResult:
-    """Stream `source` (an EventSource) through `runtime`; write flows to `out_path` if given.
+                  packet_us: int = PACKET_US, rectifier=None, store: str = "all",
+                  dtype: str = "float32") -> RunResult:
+    """Stream `source` (an EventSource) through `runtime`; write flows to `out_path` if given
+    (flows.h5, or a ROS 2 bag for `.mcap`; `store`/`dtype`: see flowio.FlowWriter).
     `rectifier` (events.rectify.Rectifier): flows in DSEC's rectified frame."""
     if source.num_events == 0:
         raise EvaedgeError(f"{source.path}: the recording has no events")
@@ -74,8 +77,8 @@ def run_recording(runtime: Runtime, source, *, out_path=None, tau_us: int | None
                        None if out_path is None else os.fspath(out_path),
                        (stream.height, stream.width), (stream.model_height, stream.model_width),
                        timer=timer)
-    writer = None if out_path is None else FlowWriter(out_path, stream.height, stream.width,
-                                                      run_attrs(runtime, stream, source))
+    writer = None if out_path is None else open_flow_writer(
+        out_path, stream.height, stream.width, run_attrs(runtime, stream, source), store, dtype)
     try:
         _stream_all(source, stream, writer, result, viz_dir, viz_all, on_progress, chunk_us,
                     packet_us)
@@ -85,6 +88,7 @@ def run_recording(runtime: Runtime, source, *, out_path=None, tau_us: int | None
         raise
     if writer is not None:
         writer.close(ok=True)
+        result.stored = writer.count
     return result
 
 
