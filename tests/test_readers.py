@@ -359,7 +359,7 @@ def test_aedat4_corrupt_packet(real_file, tmp_path):
 def test_aedat4_without_lz4_says_what_to_install(real_file, monkeypatch):
     monkeypatch.setitem(sys.modules, "lz4", None)
     monkeypatch.setitem(sys.modules, "lz4.frame", None)
-    with pytest.raises(EvaedgeError, match=r"evaedge\[formats\]"):
+    with pytest.raises(EvaedgeError, match=r"'lz4' package, a dependency of evaedge missing here: pip install lz4"):
         read_events(real_file("aedat4"))
 
 

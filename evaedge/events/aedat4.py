@@ -7,8 +7,8 @@ compressed as a whole (LZ4 frame or zstd) up to `file_data_position` (the FileDa
 decompressed EVTS payload is a size-prefixed flatbuffer `EventPacket { elements: [Event] }`,
 Event = struct {int64 t (absolute µs), int16 x, int16 y, bool on} (16 bytes).
 
-Decompression uses the optional extra `formats` (PyPI `lz4` for the LZ4 frame format, `zstandard`
-for zstd): no numpy decoder exists for them and both libraries are fast C bindings.
+Decompression uses PyPI `lz4` (LZ4 frame format) and `zstandard` (zstd), core dependencies (small
+wheels): no numpy decoder exists for them and both libraries are fast C bindings.
 The first EVTS stream is read. Sensor size from `sizeX`/`sizeY` (events outside: error).
 Time: packets are in time order in DV files; a backward step inside or between packets (never
 seen in DV files) is clamped to the running maximum; a step back of more than 1 s is an error.
@@ -212,5 +212,5 @@ def _decompressor(path: str, kind: str | None):
         return lambda data: zstandard.ZstdDecompressor().decompressobj().decompress(data)
     except ImportError:
         lib = "lz4" if kind == "lz4" else "zstandard"
-        raise EvaedgeError(f"{path}: AEDAT 4.0 {kind.upper()} packets need the '{lib}' package: "
-                           f"pip install 'evaedge[formats]'") from None
+        raise EvaedgeError(f"{path}: AEDAT 4.0 {kind.upper()} packets need the '{lib}' package, a "
+                           f"dependency of evaedge missing here: pip install {lib}") from None
