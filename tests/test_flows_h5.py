@@ -1,0 +1,81 @@
+"""flows.h5 as other tools see it: plain h5py opens it (built-in gzip, no hdf5plugin), and
+`run --store final --dtype float16` writes the window-final frames only, in half precision,
+which `eval` still scores."""
+
+import subprocess
+import sys
+
+import h5py
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from evaedge.cli import app
+from evaedge.errors import EvaedgeError
+from evaedge.flowio import FlowWriter, read_flow_file
+from evaedge.metrics import evaluate_files
+
+runner = CliRunner()
+
+_PLAIN_READ = """
+import sys, h5py
+with h5py.File(sys.argv[1], "r") as f:
+    flow, t_us, start_us = f["flow"][()], f["t_us"][()], f["window_start_us"][()]
+    print(f["flow"].compression, flow.dtype, flow.shape, len(t_us), dict(f.attrs)["tau_us"])
+assert "hdf5plugin" not in sys.modules
+"""
+
+
+def _attrs(bins=5, tau_us=1000):
+    return {"tau_us": tau_us, "bins_per_window": bins}
+
+
+def test_flows_file_opens_with_plain_h5py(tmp_path):
+    path = tmp_path / "flows.h5"
+    rng = np.random.default_rng(0)
+    with FlowWriter(path, 24, 32, _attrs()) as w:
+        for k in range(1, 5):
+            w.append(rng.normal(size=(2, 24, 32)).astype(np.float32), k * 1000, 0)
+    out = subprocess.run([sys.executable, "-c", _PLAIN_READ, str(path)], capture_output=True,
+                         text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["gzip", "float32", "(4,", "2,", "24,", "32)", "4", "1000"]
+
+
+def test_store_final_keeps_window_ends_and_bad_modes_fail(tmp_path):
+    path = tmp_path / "f.h5"
+    flow = np.ones((2, 8, 8), np.float32)
+    with FlowWriter(path, 8, 8, _attrs(bins=3), store="final", dtype="float16") as w:
+        for window in (0, 2000):
+            for k in (1, 2):
+                w.append(flow * k, window + k * 1000, window)
+    back = read_flow_file(path)
+    assert back.t_us.tolist() == [2000, 4000] and back.window_start_us.tolist() == [0, 2000]
+    assert back.flow.dtype == np.float16 and np.all(back.flow == 2)
+    assert back.attrs["store"] == "final"
+    with pytest.raises(EvaedgeError, match="store must be one of"):
+        FlowWriter(tmp_path / "g.h5", 8, 8, _attrs(), store="some")
+    assert not (tmp_path / "g.h5").exists()
+
+
+def test_run_store_final_float16_is_small_and_evaluates(tmp_path, toy_onnx_dynamic):
+    from evaedge.events.synth import synthesize
+
+    rec = synthesize(tmp_path / "rec", seconds=0.1, height=64, width=96, seed=3, motion="linear",
+                     tau_us=5000, bins=5)
+    full, small = tmp_path / "full.h5", tmp_path / "small.h5"
+    for out, extra in ((full, []), (small, ["--store", "final", "--dtype", "float16"])):
+        result = runner.invoke(app, ["run", str(rec.events_path), "-m", str(toy_onnx_dynamic),
+                                     "-o", str(out), "--threads", "1", *extra])
+        assert result.exit_code == 0, result.output
+    assert "5 stored (window-final)" in result.stdout
+    a, b = read_flow_file(full), read_flow_file(small)
+    final = a.bin_index == 4
+    assert b.flow.dtype == np.float16 and len(b.t_us) == int(final.sum()) == 5
+    np.testing.assert_array_equal(b.t_us, a.t_us[final])
+    np.testing.assert_allclose(b.flow.astype(np.float32), a.flow[final], rtol=1e-3, atol=1e-3)
+    with h5py.File(full) as f1, h5py.File(small) as f2:  # the flow datasets, headers aside
+        ratio = f2["flow"].id.get_storage_size() / f1["flow"].id.get_storage_size()
+    assert ratio < 0.2, ratio  # a quarter of the frames at half the bytes
+    report = evaluate_files(small, rec.flow_path)
+    assert report["frames"] == 5 and set(report["per_bin"]) == {4}
