@@ -27,6 +27,18 @@ def duration_us(text: str) -> int:
         raise typer.BadParameter(str(exc)) from None
 
 
+def pixels(text: str) -> float:
+    """typer parser for a length in pixels: "5px" or "5" -> 5.0 (positive)."""
+    value = text.strip().lower().removesuffix("px").strip()
+    try:
+        px = float(value)
+    except ValueError:
+        raise typer.BadParameter(f"{text!r} is not a length in pixels, e.g. 5px") from None
+    if not px > 0:
+        raise typer.BadParameter(f"{text!r}: the scale must be positive")
+    return px
+
+
 def require_extra(extra: str):
     """Import guard for torch-backed commands: one line that says what to install."""
     try:

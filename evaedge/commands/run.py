@@ -9,7 +9,7 @@ from typing import Annotated, Optional
 import typer
 
 from ..units import format_duration
-from ._common import TopicOption, duration_us
+from ._common import TopicOption, duration_us, pixels
 
 
 class Store(str, Enum):  # flowio.STORE_MODES
@@ -30,11 +30,13 @@ def run(
     window_us: Annotated[Optional[int], typer.Option("--window", parser=duration_us, metavar="DURATION", help="Window length (N−1)·τ instead of --bins, e.g. 100ms.")] = None,
     start_us: Annotated[Optional[int], typer.Option("--start-us", help="Start of the first window, absolute µs (default: the recording's start).")] = None,
     out: Annotated[Path, typer.Option("--out", "-o", help="Output flows file.")] = Path("flows.h5"),
-    viz: Annotated[Optional[Path], typer.Option("--viz", help="Write flow-colour PNGs of each window's final flow here.")] = None,
+    viz: Annotated[Optional[Path], typer.Option("--viz", help="A flow video (out.mp4 / out.gif: events | flow colour | colour key, needs evaedge[video]) or a folder for flow-colour PNGs, of each window's final flow.")] = None,
     viz_all: Annotated[bool, typer.Option("--viz-all", help="With --viz: a PNG for every frame, not only window ends.")] = False,
     profile: Annotated[bool, typer.Option("--profile", help="Print per-stage latency, throughput and MAC rate.")] = False,
     rectify_map: Annotated[Optional[Path], typer.Option("--rectify-map", help="DSEC rectify_map.h5: bin at the distorted pixel, resample into the rectified frame (flows line up with DSEC's rectified ground truth).")] = None,
     threads: Annotated[Optional[int], typer.Option("--threads", min=1, help="onnxruntime intra-op threads (default: physical cores).")] = None,
+    viz_scale: Annotated[Optional[float], typer.Option("--viz-scale", parser=pixels, metavar="PX", help="With --viz: the displacement at full colour, the same in every frame, e.g. 5px (default: from the first frame).")] = None,
+    viz_arrows: Annotated[int, typer.Option("--viz-arrows", min=0, metavar="PX", help="With a --viz video: a flow arrow every PX pixels (0: none).")] = 0,
     topic: TopicOption = None,
     store: Annotated[Store, typer.Option("--store", help="Frames kept in the output: all (every bin) or final (each window's last bin only).")] = Store.all,
     dtype: Annotated[FlowDtype, typer.Option("--dtype", help="flows.h5 flow precision (float16 halves the file; ~1e-3 relative error).")] = FlowDtype.float32,
@@ -56,7 +58,8 @@ def run(
             result = run_recording(runtime, source, out_path=out, tau_us=tau, bins=n_bins,
                                    start_us=start_us, viz_dir=viz, viz_all=viz_all, timer=timer,
                                    on_progress=on_progress, rectifier=rectifier, store=store.value,
-                                   dtype=dtype.value)
+                                   dtype=dtype.value, viz_scale_px=viz_scale,
+                                   viz_arrow_step=viz_arrows)
     for line in summary_lines(runtime, result, events):
         typer.echo(line)
     if profile:
@@ -100,6 +103,8 @@ def summary_lines(runtime, result, events) -> list[str]:
                  + (f"; {result.stored} stored (window-final)" if result.stored != result.frames else ""))
     if result.pngs:
         lines.append(f"wrote {len(result.pngs)} PNGs to {Path(result.pngs[0]).parent}")
+    if result.video:
+        lines.append(f"wrote {result.video}: {result.video_frames} video frames")
     return lines
 
 

@@ -97,6 +97,7 @@ def _mean_rfwl(events_path, flows_path, contract) -> float:
 
 
 def _pictures(out: Path, events_path, flows_path, gt_path, count: int, contract) -> list[str]:
+    from ..flowvideo import png_name
     from ..viz import events_image, flow_to_color, side_by_side, wheel_image, write_png
 
     pred, gt = read_flow_file(flows_path), read_flow_file(gt_path)
@@ -108,7 +109,7 @@ def _pictures(out: Path, events_path, flows_path, gt_path, count: int, contract)
             t0, t1 = int(pred.window_start_us[k]), int(pred.t_us[k])
             g = gt.flow[gt_index[(t1, t0)]]
             scale = float(np.nanmax(np.hypot(g[0], g[1]))) or 1.0  # one scale for both flows
-            path = os.fspath(out / f"flow_{n}_{t1}us.png")
+            path = os.fspath(out / png_name(n, t1))
             write_png(path, flow_to_color(pred.flow[k], max_flow=scale))
             paths.append(path)
             if n == 0:

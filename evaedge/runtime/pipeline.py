@@ -41,6 +41,8 @@ class RunResult:
     timer: StageTimer | None = None
     pngs: list[str] = field(default_factory=list)
     stored: int = 0  # frames written (fewer than `frames` with store="final")
+    video: str | None = None  # the --viz .mp4 / .gif written
+    video_frames: int = 0
 
 
 def recording_start_us(source) -> int:
@@ -63,10 +65,12 @@ def run_recording(runtime: Runtime, source, *, out_path=None, tau_us: int | None
                   viz_dir=None, viz_all: bool = False, timer: StageTimer | None = None,
                   on_progress=None, chunk_us: int = READ_CHUNK_US,
                   packet_us: int = PACKET_US, rectifier=None, store: str = "all",
-                  dtype: str = "float32") -> RunResult:
+                  dtype: str = "float32", viz_scale_px: float | None = None,
+                  viz_arrow_step: int = 0) -> RunResult:
     """Stream `source` (an EventSource) through `runtime`; write flows to `out_path` if given
     (flows.h5, or a ROS 2 bag for `.mcap`; `store`/`dtype`: see flowio.FlowWriter).
-    `rectifier` (events.rectify.Rectifier): flows in DSEC's rectified frame."""
+    `rectifier` (events.rectify.Rectifier): flows in DSEC's rectified frame. `viz_dir`: a PNG
+    folder, or a .mp4 / .gif video (flowvideo.py; `viz_scale_px`, `viz_arrow_step`)."""
     if source.num_events == 0:
         raise EvaedgeError(f"{source.path}: the recording has no events")
     t0 = recording_start_us(source) if start_us is None else int(start_us)
@@ -79,20 +83,45 @@ def run_recording(runtime: Runtime, source, *, out_path=None, tau_us: int | None
                        timer=timer)
     writer = None if out_path is None else open_flow_writer(
         out_path, stream.height, stream.width, run_attrs(runtime, stream, source), store, dtype)
+    viz = None
     try:
-        _stream_all(source, stream, writer, result, viz_dir, viz_all, on_progress, chunk_us,
+        viz = _viz_sink(viz_dir, viz_all, stream, result, viz_scale_px, viz_arrow_step)
+        _stream_all(source, stream, writer, result, viz, viz_all, on_progress, chunk_us,
                     packet_us)
     except BaseException:
-        if writer is not None:
-            writer.close(ok=False)
+        for sink in (writer, viz):
+            if sink is not None:
+                sink.close(ok=False)
         raise
     if writer is not None:
         writer.close(ok=True)
         result.stored = writer.count
+    if viz is not None:
+        viz.close(ok=True)
+        _viz_result(viz, result)
     return result
 
 
-def _stream_all(source, stream, writer, result, viz_dir, viz_all, on_progress, chunk_us,
+def _viz_sink(viz_dir, viz_all, stream, result, scale_px, arrow_step):
+    from ..flowvideo import FlowVideo, PngFrames, is_video
+
+    if viz_dir is None:
+        return None
+    if not is_video(viz_dir):
+        return PngFrames(viz_dir, scale_px)
+    frame_us = stream.tau_us if viz_all else (stream.bins - 1) * stream.tau_us
+    return FlowVideo(viz_dir, stream.height, stream.width, result.t0_us,
+                     fps=min(50.0, 1e6 / frame_us), scale_px=scale_px, arrow_step=arrow_step)
+
+
+def _viz_result(viz, result) -> None:
+    if viz.needs_events:
+        result.video, result.video_frames = viz.path, viz.count
+    else:
+        result.pngs = viz.paths
+
+
+def _stream_all(source, stream, writer, result, viz, viz_all, on_progress, chunk_us,
                 packet_us) -> None:
     t_begin = perf_counter()
     last_t = None
@@ -102,10 +131,10 @@ def _stream_all(source, stream, writer, result, viz_dir, viz_all, on_progress, c
         last_t = _check_order(source.path, chunk.t_us, last_t)
         for packet in _packets(chunk, packet_us):
             _emit(stream.push(packet.x, packet.y, packet.t_us, packet.p), writer, result,
-                  viz_dir, viz_all)
+                  viz, viz_all, source)
         if on_progress is not None:
             on_progress(chunk_end_us=chunk_end_us, result=result, wall_s=perf_counter() - t_begin)
-    _emit(stream.flush(), writer, result, viz_dir, viz_all)
+    _emit(stream.flush(), writer, result, viz, viz_all, source)
     result.wall_s = perf_counter() - t_begin
     result.bins, result.resets = stream.bins_stepped, stream.resets
     if result.frames == 0:
@@ -154,7 +183,7 @@ def _packets(chunk, packet_us: int):
             yield chunk[lo:hi]
 
 
-def _emit(frames: list[FlowFrame], writer, result: RunResult, viz_dir, viz_all) -> None:
+def _emit(frames: list[FlowFrame], writer, result: RunResult, viz, viz_all, source) -> None:
     for frame in frames:
         result.frames += 1
         result.latencies_s.append(frame.latency_s)
@@ -165,13 +194,8 @@ def _emit(frames: list[FlowFrame], writer, result: RunResult, viz_dir, viz_all) 
             writer.append(frame.flow, frame.t_us, frame.window_start_us)
             if result.timer is not None:
                 result.timer.add("write", perf_counter() - t)
-        if viz_dir is not None and (final or viz_all):
-            result.pngs.append(_write_png(viz_dir, frame))
-
-
-def _write_png(viz_dir, frame: FlowFrame) -> str:
-    from ..viz import flow_to_color, write_png
-
-    path = os.path.join(os.fspath(viz_dir), f"flow_{frame.t_us}.png")
-    write_png(path, flow_to_color(frame.flow))
-    return path
+        if viz is not None and (final or viz_all):
+            # the video's events panel: the window's events (a PNG folder ignores them)
+            events = source.read(frame.window_start_us, frame.t_us + 1) \
+                if viz.needs_events else None
+            viz.add(frame, events)
