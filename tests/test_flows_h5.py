@@ -79,3 +79,16 @@ def test_run_store_final_float16_is_small_and_evaluates(tmp_path, toy_onnx_dynam
     assert ratio < 0.2, ratio  # a quarter of the frames at half the bytes
     report = evaluate_files(small, rec.flow_path)
     assert report["frames"] == 5 and set(report["per_bin"]) == {4}
+
+
+def test_the_documented_reading_example_runs(tmp_path):
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "flows-h5.md").read_text()
+    snippet = doc.split("```python\n", 1)[1].split("```", 1)[0]
+    assert len(snippet.strip().splitlines()) == 5
+    with FlowWriter(tmp_path / "flows.h5", 6, 8, _attrs()) as w:
+        w.append(np.full((2, 6, 8), 0.5, np.float32), 1000, 0)
+    check = snippet + "\nassert dx.shape == (6, 8) and tau_us == 1000 and t_us.tolist() == [1000]\n"
+    out = subprocess.run([sys.executable, "-c", check], cwd=tmp_path, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
