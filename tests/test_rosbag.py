@@ -139,11 +139,19 @@ def test_evt3_split_anywhere_across_messages_equals_one_decode(tmp_path):
     words = encode_evt3(t, x, y, p)
     cuts = np.sort(rng.choice(np.arange(1, words.size), 40, replace=False))
     packets = [_packet("evt3", part.tobytes(), stamp_ns=i) for i, part in enumerate(np.split(words, cuts))]
-    ev = read_events(write_event_bag(tmp_path / "bag", packets, storage="mcap"))
+    bag = write_event_bag(tmp_path / "bag", packets, storage="mcap")
     ref, _ = decode_evt3(words, Evt3State())
-    np.testing.assert_array_equal(ev.t_us, ref.t_us)
-    np.testing.assert_array_equal(ev.x, ref.x)
-    assert (ev.width, ev.height) == (64, 48)
+    # blocks of ~1 message each: the decoder state crosses block boundaries too, and a block
+    # decoded again (from its handle) gives the same events
+    for block_bytes in (1 << 20, 100):
+        with RosbagReader(bag, block_bytes=block_bytes) as src:
+            ev = src.read_all()
+            again = np.concatenate([src._decode(b.handle).t_us for b in src._blocks])
+        np.testing.assert_array_equal(ev.t_us, ref.t_us)
+        np.testing.assert_array_equal(ev.x, ref.x)
+        np.testing.assert_array_equal(ev.y, ref.y)
+        np.testing.assert_array_equal(again, ref.t_us)
+    assert (ev.width, ev.height) == (64, 48) and len(src._blocks) > 20
 
 
 # -- topics and damaged bags ----------------------------------------------------------------------
@@ -228,12 +236,14 @@ def test_run_a_bag_to_h5_and_to_a_flows_bag(tmp_path, mcap_bag, toy_onnx_dynamic
     from evaedge.events.rosbag import typestore
 
     h5, bag = tmp_path / "flows.h5", tmp_path / "flows.mcap"
+    start = MCAP_FIRST_SENSOR_US + 850_000  # the bag's last 150 ms keep the test short
     for out in (h5, bag):
         result = runner.invoke(app, ["run", str(MCAP), "-m", str(toy_onnx_dynamic), "-o", str(out),
-                                     "--threads", "1"])
+                                     "--threads", "1", "--start-us", str(start)])
         assert result.exit_code == 0, result.output
     flows = read_flow_file(h5)
-    assert flows.flow.shape[1:] == (2, 260, 346) and flows.t_us[0] > MCAP_FIRST_SENSOR_US
+    assert flows.flow.shape[1:] == (2, 260, 346) and flows.window_start_us[0] == start
+    assert len(flows.t_us) >= 20 and np.abs(flows.flow).max() > 0
     store, reader = typestore(), McapReader(bag)
     reader.open()
     assert {c.topic for c in reader.connections} == {FLOW_TOPIC, WINDOW_START_TOPIC}

@@ -194,6 +194,13 @@ class RosbagReader(ScannedSource):
 
 
 def _decode_messages(msgs: list, state: CodecState) -> tuple[Decoded, TriggerEvents, CodecState]:
+    if msgs and msgs[0].encoding == "evt3":
+        # one decode for the block: EVT 3 carries no per-packet time base, and each message's
+        # whole words (an odd trailing byte is dropped, as per message) continue the stream
+        words = np.concatenate([m.events[:m.events.size - m.events.size % 2] for m in msgs])
+        dec, triggers, state = decode_packet("evt3", words, 0, int(msgs[0].width),
+                                             int(msgs[0].height), state)
+        return dec, triggers, state
     parts, trig = [], []
     for msg in msgs:
         dec, triggers, state = decode_packet(msg.encoding, msg.events, int(msg.time_base),
