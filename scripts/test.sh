@@ -8,7 +8,7 @@ python=${PYTHON:-python3}
 [ -x .venv/bin/python ] || "$python" -m venv .venv
 . .venv/bin/activate
 pip install -q --disable-pip-version-check --upgrade pip
-pip install -q --disable-pip-version-check -e ".[export,train,formats,test]"
+pip install -q --disable-pip-version-check -e ".[export,train,formats,video,test]"
 if [ -x scripts/build_c.sh ]; then ./scripts/build_c.sh; fi
 set +e
 python -m pytest -q "$@"

@@ -73,6 +73,10 @@ def test_single_storage_file_reads_like_its_folder(mcap_bag, tmp_path):
     single = read_events(MCAP / "test_events_2_0.mcap")
     np.testing.assert_array_equal(single.t_us, ev.t_us)
     np.testing.assert_array_equal(single.x, ev.x)
+    lost = tmp_path / "lost_metadata"  # a folder whose metadata.yaml is gone
+    lost.mkdir()
+    (lost / "test_events_2_0.mcap").symlink_to(MCAP / "test_events_2_0.mcap")
+    assert len(read_events(lost)) == len(ev)
     renamed = tmp_path / "no_suffix"  # storage from the content, not the name
     renamed.write_bytes((MCAP / "test_events_2_0.mcap").read_bytes())
     assert len(read_events(renamed)) == len(ev)

@@ -40,7 +40,7 @@ def detect_format(path: str | os.PathLike) -> str:
     path = os.fspath(path)
     if not os.path.exists(path):
         raise EvaedgeError(f"{path}: no such file")
-    if os.path.isdir(path) and os.path.isfile(os.path.join(path, "metadata.yaml")):
+    if os.path.isdir(path) and _is_bag_folder(path):
         return "rosbag"
     if os.path.isdir(path):
         raise EvaedgeError(f"{path}: is a directory, expected an event file")
@@ -52,6 +52,11 @@ def detect_format(path: str | os.PathLike) -> str:
     if kind is None:
         raise EvaedgeError(_unknown_message(path, head))
     return kind
+
+
+def _is_bag_folder(path: str) -> bool:
+    """A rosbag2 folder: metadata.yaml, or (metadata lost) .db3 / .mcap storage files."""
+    return any(n == "metadata.yaml" or n.endswith((".db3", ".mcap")) for n in os.listdir(path))
 
 
 def _by_content(path: str, head: bytes) -> str | None:

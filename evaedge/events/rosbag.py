@@ -2,7 +2,8 @@
 
 Storage and CDR come from the PyPI package `rosbags` (sqlite3 `.db3` and `.mcap`); the EventPacket
 definition is registered here, so bags without embedded definitions read too. Accepted paths: a
-bag folder (metadata.yaml + storage files) or one storage file. The storage of each file is told
+bag folder (metadata.yaml + storage files; without metadata.yaml, its .db3 / .mcap files by name)
+or one storage file. The storage of each file is told
 by its content (MCAP magic / SQLite header), so a metadata.yaml with `storage_identifier: ""`
 (as some recorders write it) still reads; a zstd-compressed bag goes through rosbags' own reader.
 
@@ -264,8 +265,14 @@ def _metadata(folder: Path) -> dict:
 
 
 def _bag_files(folder: Path) -> list[Path]:
+    """The storage files in bag order: metadata.yaml's list, else (metadata lost) the folder's
+    .db3 / .mcap files by name (rosbag2 numbers its splits _0, _1, ...)."""
     if not (folder / "metadata.yaml").is_file():
-        raise EvaedgeError(f"{folder}: is a folder without metadata.yaml, expected a ROS 2 bag")
+        files = sorted(p for p in folder.iterdir() if p.suffix in (".db3", ".mcap"))
+        if not files:
+            raise EvaedgeError(f"{folder}: is a folder without metadata.yaml or bag files, "
+                               f"expected a ROS 2 bag")
+        return sorted(files, key=lambda p: (len(p.name), p.name))
     names = _metadata(folder).get("relative_file_paths") or []
     files = [folder / Path(n).name for n in names]
     missing = [str(f) for f in files if not f.exists()]
@@ -277,6 +284,8 @@ def _bag_files(folder: Path) -> list[Path]:
 
 
 def _compressed(folder: Path) -> bool:
+    if not (folder / "metadata.yaml").is_file():
+        return False
     mode = str(_metadata(folder).get("compression_mode") or "").lower()
     return mode not in ("", "none")
 
