@@ -1,7 +1,8 @@
 """The `evaedge` command line: thin commands over library functions (one module per command).
 
 Every command turns an EvaedgeError (bad input) into one line on stderr and exit code 1; no
-traceback. Command modules keep torch imports inside their functions, so `evaedge --help` and the
+traceback. A bad option value is one `error:` line too (exit 2, as click does), a
+TruncatedFileWarning one `warning:` line, and SIGTERM cleans up like Ctrl-C (exit 143). Command modules keep torch imports inside their functions, so `evaedge --help` and the
 runtime commands never load torch.
 """
 
@@ -9,13 +10,72 @@ from __future__ import annotations
 
 import functools
 import importlib
+import signal
 import sys
+import threading
+import warnings
 
 import typer
+from typer.core import TyperGroup
 
 from .errors import EvaedgeError
 
-app = typer.Typer(no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
+try:  # typer >= 0.17 vendors click
+    from typer._click.exceptions import ClickException, NoArgsIsHelpError
+except ImportError:  # pragma: no cover
+    from click.exceptions import ClickException, NoArgsIsHelpError
+
+
+class _OneLineErrors(TyperGroup):
+    """Usage errors as `error: <problem> (see <command> --help)` instead of typer's box; our own
+    warnings as `warning: <message>`; SIGTERM as an exit that runs every clean-up."""
+
+    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
+        if not standalone_mode:
+            return super().main(args, prog_name, complete_var, False, **extra)
+        with warnings.catch_warnings(), _sigterm_exits():
+            warnings.showwarning = _show_warning
+            try:
+                code = super().main(args, prog_name, complete_var, False, **extra)
+            except NoArgsIsHelpError as exc:  # the help is already printed
+                sys.exit(exc.exit_code)
+            except ClickException as exc:
+                hint = f" (see {exc.ctx.command_path} --help)" if getattr(exc, "ctx", None) else ""
+                typer.echo(f"error: {exc.format_message()}{hint}", err=True)
+                sys.exit(exc.exit_code)
+            except typer.Abort:
+                typer.echo("aborted", err=True)
+                sys.exit(1)
+        sys.exit(code if isinstance(code, int) else 0)
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    if category.__module__.startswith("evaedge."):
+        typer.echo(f"warning: {message}", err=True)
+    else:
+        sys.stderr.write(warnings.formatwarning(message, category, filename, lineno, line))
+
+
+class _sigterm_exits:
+    """SIGTERM -> SystemExit(143) in the main thread, so `finally` blocks remove temporary files."""
+
+    def __enter__(self):
+        self.previous = None
+        if threading.current_thread() is threading.main_thread():
+            self.previous = signal.signal(signal.SIGTERM, _terminated)
+
+    def __exit__(self, *exc) -> None:
+        if self.previous is not None:
+            signal.signal(signal.SIGTERM, self.previous)
+
+
+def _terminated(signum, frame) -> None:
+    typer.echo("terminated", err=True)
+    raise SystemExit(143)
+
+
+app = typer.Typer(cls=_OneLineErrors, no_args_is_help=True, add_completion=False,
+                  pretty_exceptions_enable=False,
                   help="EVA-Flow on the edge: synthesize, train, export, run and profile "
                        "event-camera optical flow, bin by bin.")
 

@@ -6,8 +6,11 @@
 500
 >>> parse_duration("0.1s")
 100000
->>> parse_duration("250")
+>>> parse_duration(250)
 250
+>>> parse_duration("5")
+Traceback (most recent call last):
+ValueError: duration '5' has no unit: write e.g. 5ms (or 5us, 5s)
 >>> format_duration(5000)
 '5ms'
 """
@@ -18,16 +21,23 @@ import re
 
 _UNIT_TO_US = {"us": 1, "µs": 1, "ms": 1000, "s": 1_000_000}
 _PATTERN = re.compile(r"^\s*([0-9]*\.?[0-9]+)\s*(us|µs|ms|s)?\s*$")
+# the longest bin spacing a model or a run accepts: beyond it a "τ" is a typo or a corrupt file
+MAX_TAU_US = 10_000_000
 
 
 def parse_duration(text: str | int) -> int:
-    """Parse "5ms", "500us", "0.1s" or a bare number of µs into integer microseconds."""
+    """Parse "5ms", "500us" or "0.1s" into integer microseconds (an int passes through as µs).
+    Text needs its unit: a bare "5" is an error that suggests "5ms" (it is not silently 5 µs)."""
     if isinstance(text, int):
         return text
     match = _PATTERN.match(str(text))
     if not match:
         raise ValueError(f"cannot read duration {text!r}: use e.g. 5ms, 500us or 0.1s")
-    value = float(match.group(1)) * _UNIT_TO_US[match.group(2) or "us"]
+    if match.group(2) is None:
+        number = match.group(1)
+        raise ValueError(f"duration {text!r} has no unit: write e.g. {number}ms (or {number}us, "
+                         f"{number}s)")
+    value = float(match.group(1)) * _UNIT_TO_US[match.group(2)]
     if value != round(value):
         raise ValueError(f"duration {text!r} is not a whole number of microseconds")
     return int(round(value))

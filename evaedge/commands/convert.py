@@ -24,7 +24,10 @@ def convert(
     from ..events import open_events
     from ..events.transform import SpatialTransform, parse_crop
 
+    from ..fileio import check_output
+
     kind = _output_kind(out, to)
+    check_output(out, [source])
     try:
         window = parse_crop(crop) if crop else None
     except ValueError as exc:

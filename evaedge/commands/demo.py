@@ -21,9 +21,11 @@ def demo(
     picture (events | predicted flow | ground truth | colour key)."""
     from time import perf_counter
 
+    from ..fileio import check_output_dir
     from ..runtime import Runtime, resolve_model_path
     from ..runtime.demo import run_demo
 
+    check_output_dir(out, inputs=[model])
     started = perf_counter()
     runtime = Runtime(resolve_model_path(model), threads=threads)
     r = run_demo(runtime, out, seconds=seconds, height=height, width=width, log=typer.echo)

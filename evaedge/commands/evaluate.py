@@ -24,8 +24,11 @@ def evaluate(
     """Score FLOWS against GT: frames are matched by (t_us, window_start_us); metrics pool the valid
     pixels of all matched frames, overall and per bin index (bin k = flow over k·τ). EPE in px,
     AE in degrees (angle between (u, v, 1) vectors), nPE in percent of pixels with error > n px."""
-    from ..fileio import atomic_output
+    from ..fileio import atomic_output, check_output
     from ..metrics import evaluate_files
+
+    if json_out is not None:
+        check_output(json_out, [flows, gt])
 
     report = evaluate_files(flows, gt)
     typer.echo(format_report(report))

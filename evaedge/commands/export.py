@@ -8,6 +8,7 @@ from typing import Annotated, Optional
 
 import typer
 
+from ..fileio import check_output
 from ._common import require_extra
 
 
@@ -54,7 +55,8 @@ def export(
 
     from rich.console import Console
 
-    out = output or _default_output(checkpoint, precision.value)
+    out = check_output(output or _default_output(checkpoint, precision.value),
+                       [checkpoint, calibration])
     console = Console(stderr=True)
     with console.status("loading the checkpoint") as status:
         def log(message: str) -> None:  # one line per stage, and a spinner while it runs

@@ -7,7 +7,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from ..units import format_duration
+from ..fileio import check_output, check_output_dir
+from ..units import MAX_TAU_US, format_duration
 from ._common import duration_us
 
 
@@ -18,7 +19,8 @@ def run(
     bins: Annotated[Optional[int], typer.Option("--bins", min=2, help="Bins per window N (default: the model's).")] = None,
     window_us: Annotated[Optional[int], typer.Option("--window", parser=duration_us, metavar="DURATION", help="Window length (N−1)·τ instead of --bins, e.g. 100ms.")] = None,
     start_us: Annotated[Optional[int], typer.Option("--start-us", help="Start of the first window, absolute µs (default: the recording's start).")] = None,
-    out: Annotated[Path, typer.Option("--out", "-o", help="Output flows file.")] = Path("flows.h5"),
+    out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output flows file (default: NAME.flows.h5 in the current folder, NAME from EVENTS).")] = None,
+    force: Annotated[bool, typer.Option("--force", help="Replace an existing output file.")] = False,
     viz: Annotated[Optional[Path], typer.Option("--viz", help="Write flow-colour PNGs of each window's final flow here.")] = None,
     viz_all: Annotated[bool, typer.Option("--viz-all", help="With --viz: a PNG for every frame, not only window ends.")] = False,
     profile: Annotated[bool, typer.Option("--profile", help="Print per-stage latency, throughput and MAC rate.")] = False,
@@ -33,6 +35,9 @@ def run(
     from ..runtime.pipeline import run_recording
     from ..runtime.profile import StageTimer, make_report
 
+    out = check_output(out or default_flows_path(events), [events, model, rectify_map], force)
+    if viz is not None:
+        check_output_dir(viz, inputs=[events])
     timer = StageTimer() if profile else None
     with open_events(events) as source:  # the recording first: its errors name the user's file
         rectifier = None if rectify_map is None else Rectifier(rectify_map)
@@ -54,9 +59,10 @@ def run(
 
 def resolve_timing(contract, tau_us, bins, window_us) -> tuple[int, int]:
     """(τ, N) from the options and the model's defaults."""
-    tau = tau_us or contract.tau_us
-    if tau <= 0:
-        raise typer.BadParameter("--tau must be positive")
+    tau = contract.tau_us if tau_us is None else tau_us
+    if not 0 < tau <= MAX_TAU_US:
+        raise typer.BadParameter(f"--tau must be positive and at most {format_duration(MAX_TAU_US)}",
+                                 param_hint="--tau")
     if bins is not None and window_us is not None:
         raise typer.BadParameter("give --bins or --window, not both")
     if window_us is None:
@@ -65,6 +71,11 @@ def resolve_timing(contract, tau_us, bins, window_us) -> tuple[int, int]:
         raise typer.BadParameter(f"--window {format_duration(window_us)} is not a positive "
                                  f"multiple of τ = {format_duration(tau)}")
     return tau, window_us // tau + 1
+
+
+def default_flows_path(events: Path) -> Path:
+    """rec.raw -> rec.flows.h5 (in the current folder: the recording's may be read-only)."""
+    return Path(Path(events).stem + ".flows.h5")
 
 
 def summary_lines(runtime, result, events) -> list[str]:

@@ -41,6 +41,9 @@ def synth(
     (DSEC layout) and OUT_DIR/flow_gt.h5 (flow from each window start to every bin centre, with a
     validity mask). Windows start at --t0-us and every (N−1)·τ after, as `evaedge run` lays them out."""
     from ..events.synth import SynthConfig, randomized_config, synthesize
+    from ..fileio import check_output_dir
+
+    check_output_dir(out_dir, ["events.h5", "flow_gt.h5"])
 
     shape = dict(seconds=seconds, height=height, width=width, seed=seed, tau_us=tau_us, bins=bins,
                  t0_us=t0_us)

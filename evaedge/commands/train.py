@@ -7,6 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
+from ..fileio import check_output
 from ._common import duration_us, require_extra
 
 
@@ -48,6 +49,7 @@ def train(
 ) -> None:
     """Train EVA-Flow (L1 on the final flow, Adam, crop + flip); resumable; DDP under torchrun."""
     require_extra("train")
+    check_output(out, [*data, *(val or []), init])
     from ..models.commands_train import run_training
 
     run_training(data=[str(p) for p in data], preset=preset, steps=steps, out=str(out), batch=batch,

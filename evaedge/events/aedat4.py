@@ -24,12 +24,16 @@ import xml.etree.ElementTree as ET
 import numpy as np
 
 from ..errors import EvaedgeError
+from .limits import check_sensor_size, parse_int
 from .scan import Decoded, ScannedSource, read_exact
 
 MAGIC = b"#!AER-DAT4.0\r\n"
 _COMPRESSION = {0: None, 1: "lz4", 2: "lz4", 3: "zstd", 4: "zstd"}
 _EVENT = np.dtype([("t", "<i8"), ("x", "<i2"), ("y", "<i2"), ("on", "u1"), ("_pad", "V3")])
 _MAX_BACKSTEP_US = 1_000_000
+# a decompressed packet larger than this is corrupt (DV writes packets of a few hundred kB): the
+# bound keeps a forged LZ4 / zstd frame from claiming gigabytes
+MAX_PACKET_BYTES = 256 << 20
 
 
 class Aedat4Reader(ScannedSource):
@@ -47,6 +51,9 @@ class Aedat4Reader(ScannedSource):
             if len(head) < len(MAGIC) + 4 or not head.startswith(MAGIC):
                 raise EvaedgeError(f"{self.path}: not an AEDAT 4.0 file (bad magic)")
             (length,) = struct.unpack("<I", head[len(MAGIC):])
+            if length > os.path.getsize(self.path) - len(head):  # read nothing a header forged
+                raise EvaedgeError(f"{self.path}: truncated inside the AEDAT 4.0 header (it "
+                                   f"announces {length} bytes)")
             buf = f.read(length)
         if len(buf) < length:
             raise EvaedgeError(f"{self.path}: truncated inside the AEDAT 4.0 header")
@@ -55,7 +62,7 @@ class Aedat4Reader(ScannedSource):
             code = table.scalar(0, "<i", 0)
             self.file_data_position = table.scalar(1, "<q", -1)
             self.description = table.string(2) or ""
-        except struct.error:
+        except (struct.error, EvaedgeError):
             raise EvaedgeError(f"{self.path}: corrupt AEDAT 4.0 header flatbuffer") from None
         if code not in _COMPRESSION:
             raise EvaedgeError(f"{self.path}: unknown AEDAT 4.0 compression code {code}")
@@ -102,6 +109,9 @@ class Aedat4Reader(ScannedSource):
         except Exception as exc:  # lz4 / zstandard raise their own types on corrupt data
             raise EvaedgeError(f"{self.path}: cannot decompress the {self.compression} packet at "
                                f"byte {offset} ({exc})") from None
+        if len(payload) > MAX_PACKET_BYTES:
+            raise EvaedgeError(f"{self.path}: packet at byte {offset} decompresses to more than "
+                               f"{MAX_PACKET_BYTES >> 20} MiB (corrupt)")
         ev = _event_packet(payload, self.path, offset)
         t = ev["t"].astype(np.int64)
         if t.size:
@@ -113,7 +123,11 @@ class Aedat4Reader(ScannedSource):
         if x.size and (int(x.min()) < 0 or int(y.min()) < 0):
             raise EvaedgeError(f"{self.path}: negative event coordinate in the packet at byte "
                                f"{offset}")
-        return Decoded(x.astype(np.uint16), y.astype(np.uint16), t, ev["on"].astype(np.uint8))
+        on = ev["on"]
+        if on.size and int(on.max()) > 1:
+            raise EvaedgeError(f"{self.path}: polarity byte {int(on.max())} (not 0 or 1) in the "
+                               f"packet at byte {offset}")
+        return Decoded(x.astype(np.uint16), y.astype(np.uint16), t, on.astype(np.uint8))
 
     def _check_backstep(self, raw: np.ndarray, t: np.ndarray) -> None:
         """Clamping a few µs is a recovery; a jump back of more than 1 s is not one recording."""
@@ -171,14 +185,13 @@ def _event_packet(payload: bytes, path: str, offset: int) -> np.ndarray:
     if len(payload) < 12 or payload[8:12] != b"EVTS":
         raise EvaedgeError(f"{path}: packet at byte {offset} of the events stream is not an "
                            f"EventPacket (identifier {payload[8:12]!r})")
-    table = _root_table(payload, 4, path)
-    vec = table.indirect(0)
-    if not vec:
-        return np.zeros(0, _EVENT)
     try:
+        vec = _root_table(payload, 4, path).indirect(0)
+        if not vec:
+            return np.zeros(0, _EVENT)
         (n,) = struct.unpack_from("<I", payload, vec)
         return np.frombuffer(payload, _EVENT, count=n, offset=vec + 4)
-    except (struct.error, ValueError):
+    except (struct.error, ValueError, EvaedgeError):
         raise EvaedgeError(f"{path}: corrupt EventPacket at byte {offset}") from None
 
 
@@ -186,16 +199,19 @@ def _events_stream(description: str, path: str) -> tuple[int, tuple[int, int] | 
     """Stream id and (sizeX, sizeY) of the first EVTS stream in the XML description."""
     try:
         root = ET.fromstring(description.strip("\x00 \n"))
-    except ET.ParseError as exc:
+    except (ET.ParseError, ValueError) as exc:
         raise EvaedgeError(f"{path}: unreadable AEDAT 4.0 description ({exc})") from None
     streams = []
     for node in root.iter("node"):
         attrs = {a.get("key"): a.text for a in node.iter("attr")}
-        if attrs.get("typeIdentifier") == "EVTS" and node.get("name", "").isdigit():
+        name = node.get("name", "")
+        if attrs.get("typeIdentifier") == "EVTS" and name.isascii() and name.isdigit():
             size = None
             if attrs.get("sizeX") and attrs.get("sizeY"):
-                size = (int(attrs["sizeX"]), int(attrs["sizeY"]))
-            streams.append((int(node.get("name")), size))
+                size = check_sensor_size(path, parse_int(path, attrs["sizeX"], "sizeX"),
+                                         parse_int(path, attrs["sizeY"], "sizeY"),
+                                         "AEDAT 4.0 description (sizeX, sizeY)")
+            streams.append((int(name), size))
     if not streams:
         raise EvaedgeError(f"{path}: AEDAT 4.0 file without an events (EVTS) stream")
     return min(streams)
@@ -207,9 +223,11 @@ def _decompressor(path: str, kind: str | None):
     try:
         if kind == "lz4":
             import lz4.frame
-            return lz4.frame.decompress
+            return lambda data: lz4.frame.LZ4FrameDecompressor().decompress(
+                data, max_length=MAX_PACKET_BYTES + 1)
         import zstandard
-        return lambda data: zstandard.ZstdDecompressor().decompressobj().decompress(data)
+        return lambda data: zstandard.ZstdDecompressor().stream_reader(data).read(
+            MAX_PACKET_BYTES + 1)
     except ImportError:
         lib = "lz4" if kind == "lz4" else "zstandard"
         raise EvaedgeError(f"{path}: AEDAT 4.0 {kind.upper()} packets need the '{lib}' package: "

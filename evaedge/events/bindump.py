@@ -21,13 +21,14 @@ patches `count` on close; the file appears atomically.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import struct
 
 import numpy as np
 
 from ..errors import EvaedgeError
-from ..fileio import atomic_output
+from ..fileio import AtomicOutput
 from .array import EventArray
 from .scan import Decoded, ScannedSource
 
@@ -46,9 +47,13 @@ class BinDumpWriter:
         self.width, self.height = int(width), int(height)
         self.count = 0
         self._last_t = None
-        self._atomic = atomic_output(self.path)
-        self._file = open(self._atomic.__enter__(), "wb")
-        self._file.write(HEADER.pack(MAGIC, self.width, self.height, 0))
+        self._output = AtomicOutput(self.path)
+        with contextlib.ExitStack() as undo:  # a failure while setting up leaves nothing behind
+            undo.callback(self._output.discard)
+            self._file = open(self._output.tmp, "wb")
+            undo.callback(self._file.close)
+            self._file.write(HEADER.pack(MAGIC, self.width, self.height, 0))
+            undo.pop_all()
 
     def append(self, events: EventArray) -> None:
         n = len(events)
@@ -70,14 +75,16 @@ class BinDumpWriter:
             raise EvaedgeError(f"{self.path}: events are not in time order")
 
     def close(self, ok: bool = True) -> None:
+        """ok: write the count and rename the file into place; else remove the temporary file."""
         if self._file is None:
             return
-        if ok:
-            self._file.seek(0)
-            self._file.write(HEADER.pack(MAGIC, self.width, self.height, self.count))
-        self._file.close()
-        self._file = None
-        self._atomic.__exit__(*((None, None, None) if ok else (RuntimeError, RuntimeError(), None)))
+        try:
+            with self._output.committing(ok), self._file:
+                if ok:
+                    self._file.seek(0)
+                    self._file.write(HEADER.pack(MAGIC, self.width, self.height, self.count))
+        finally:
+            self._file = None
 
     def __enter__(self):
         return self

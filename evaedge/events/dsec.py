@@ -15,6 +15,7 @@ t >= r, look up a = ms_to_idx[r // 1000] and b = ms_to_idx[r // 1000 + 1]: the a
 
 from __future__ import annotations
 
+import contextlib
 import os
 
 import hdf5plugin  # noqa: F401  (registers the Blosc filter before h5py opens a file)
@@ -22,8 +23,9 @@ import h5py
 import numpy as np
 
 from ..errors import EvaedgeError
-from ..fileio import atomic_output
+from ..fileio import AtomicOutput
 from .array import EventArray
+from .limits import H5_ERRORS, MAX_SENSOR_SIDE, check_event_times, check_sensor_size, check_time_offset
 from .source import EventSource
 
 DSEC_WIDTH, DSEC_HEIGHT = 640, 480
@@ -53,14 +55,14 @@ class DsecReader(EventSource):
         self.path = os.fspath(path)
         try:
             self._file = h5py.File(self.path, "r")
-        except OSError as exc:
+        except H5_ERRORS as exc:
             raise EvaedgeError(f"{self.path}: cannot open as HDF5, truncated or corrupt ({exc})") from None
         try:
             self._open(validate)
         except EvaedgeError:
             self.close()
             raise
-        except (OSError, RuntimeError, KeyError, ValueError, TypeError) as exc:
+        except H5_ERRORS as exc:
             self.close()
             raise EvaedgeError(f"{self.path}: cannot read events, truncated or corrupt ({exc})") from None
 
@@ -71,19 +73,49 @@ class DsecReader(EventSource):
         missing = [f"events/{k}" for k in _FIELDS if f"events/{k}" not in f]
         if missing:
             raise EvaedgeError(f"{self.path}: not a DSEC event file (missing {', '.join(missing)})")
-        self._d = {k: f[f"events/{k}"] for k in _FIELDS}
+        self._d = {k: self._dataset(f"events/{k}") for k in _FIELDS}
         lengths = {k: d.shape[0] if d.ndim == 1 else None for k, d in self._d.items()}
         if None in lengths.values() or len(set(lengths.values())) != 1:
             shown = ", ".join(f"{k}={d.shape}" for k, d in self._d.items())
             raise EvaedgeError(f"{self.path}: events datasets have unequal lengths ({shown})")
         self.num_events = lengths["t"]
-        self.t_offset_us = int(f["t_offset"][()]) if "t_offset" in f else 0
         self._check_dtypes()
-        self._ms = f["ms_to_idx"][()].astype(np.int64) if "ms_to_idx" in f else None
-        self._check_ms_table()
-        max_x, max_y = self._scan() if validate else self._corner_maxima()
-        self._set_size(max_x, max_y)
+        self.t_offset_us = self._t_offset()
         self._set_time_range()
+        self._ms = self._ms_table()
+        self._check_ms_table()
+        # without the scan the sizes come from the attributes (coordinates are checked on read)
+        max_x, max_y = self._scan() if validate else (-1, -1)
+        self._set_size(max_x, max_y)
+
+    def _dataset(self, name: str) -> h5py.Dataset:
+        node = self._file[name]
+        if not isinstance(node, h5py.Dataset):
+            raise EvaedgeError(f"{self.path}: {name} is a {type(node).__name__}, expected a dataset")
+        return node
+
+    def _t_offset(self) -> int:
+        """The scalar integer `t_offset` (0 when absent), bounded so that times stay exact."""
+        if "t_offset" not in self._file:
+            return 0
+        d = self._dataset("t_offset")
+        if d.shape not in ((), (1,)) or d.dtype.kind not in "iu":
+            raise EvaedgeError(f"{self.path}: t_offset is {d.dtype} of shape {d.shape}, expected "
+                               f"one integer (µs)")
+        return check_time_offset(self.path, int(d[()].reshape(-1)[0] if d.shape else d[()]),
+                                 "t_offset")
+
+    def _ms_table(self) -> np.ndarray | None:
+        """ms_to_idx, if present; its length is bounded by the recording's span before loading."""
+        if "ms_to_idx" not in self._file:
+            return None
+        d = self._dataset("ms_to_idx")
+        span_ms = (self._t_last - self._t_first) // 1000 if self.num_events else 0
+        limit = max(self._t_last, 0) // 1000 + 2 + 1000 if self.num_events else 1002
+        if d.ndim != 1 or d.dtype.kind not in "iu" or d.shape[0] > limit:
+            raise EvaedgeError(f"{self.path}: ms_to_idx ({d.dtype}, shape {d.shape}) is not a 1-D "
+                               f"integer index of a recording spanning {span_ms} ms")
+        return d[()].astype(np.int64)
 
     def _check_dtypes(self) -> None:
         for name, dset in self._d.items():
@@ -94,11 +126,14 @@ class DsecReader(EventSource):
     def _set_size(self, max_x: int, max_y: int) -> None:
         attrs = self._file.attrs
         if "width" in attrs and "height" in attrs:
-            self.width, self.height = int(attrs["width"]), int(attrs["height"])
+            self.width, self.height = check_sensor_size(
+                self.path, _int_attr(self.path, attrs, "width"), _int_attr(self.path, attrs, "height"),
+                "width / height attributes")
         elif max_x < DSEC_WIDTH and max_y < DSEC_HEIGHT:
             self.width, self.height = DSEC_WIDTH, DSEC_HEIGHT
         else:
-            self.width, self.height = max_x + 1, max_y + 1
+            self.width, self.height = check_sensor_size(self.path, max_x + 1, max_y + 1,
+                                                        "event coordinates")
         if max_x >= self.width or max_y >= self.height:
             raise EvaedgeError(f"{self.path}: event coordinates beyond the {self.width}x{self.height} "
                                f"sensor (max x={max_x}, max y={max_y})")
@@ -110,12 +145,10 @@ class DsecReader(EventSource):
         t = self._d["t"]
         self._t_first = int(t[0])
         self._t_last = int(t[self.num_events - 1])
+        ends = np.array([self._t_first, self._t_last], np.int64)
+        check_event_times(self.path, ends.astype(object) + self.t_offset_us, "events/t + t_offset")
         self.t_start_us = self._t_first + self.t_offset_us
         self.t_end_us = self._t_last + self.t_offset_us + 1
-
-    def _corner_maxima(self) -> tuple[int, int]:
-        """Without a scan, trust the attributes (coordinates are checked again on read)."""
-        return -1, -1
 
     def _scan(self) -> tuple[int, int]:
         """One pass over the file in blocks: time order, polarity, ms_to_idx; returns max x, max y."""
@@ -211,13 +244,18 @@ class DsecReader(EventSource):
         block = t[lo:hi].astype(np.int64)
         return lo + int(np.searchsorted(block, r, side="left"))
 
+    def next_time_us(self, t_us: int) -> int | None:
+        """Time of the first event at or after t_us (absolute µs), None if there is none."""
+        i = self.index_of(int(t_us) - self.t_offset_us)
+        return None if i >= self.num_events else int(self._d["t"][i]) + self.t_offset_us
+
     def read(self, t0_us: int, t1_us: int) -> EventArray:
         """Events with t0 <= t < t1 (absolute µs)."""
         try:
             lo = self.index_of(int(t0_us) - self.t_offset_us)
             hi = max(lo, self.index_of(int(t1_us) - self.t_offset_us))
             return self.read_range(lo, hi)
-        except (OSError, RuntimeError, ValueError) as exc:
+        except H5_ERRORS as exc:
             raise EvaedgeError(f"{self.path}: cannot read events, truncated or corrupt ({exc})") from None
 
     def read_range(self, lo: int, hi: int) -> EventArray:
@@ -238,6 +276,15 @@ class DsecReader(EventSource):
             self._file = None
 
 
+def _int_attr(path: str, attrs, name: str) -> int:
+    value = attrs[name]
+    if isinstance(value, np.ndarray) and value.size == 1:
+        value = value.reshape(-1)[0]
+    if not isinstance(value, (int, np.integer)):
+        raise EvaedgeError(f"{path}: attribute {name} = {value!r} is not an integer")
+    return int(value)
+
+
 class DsecWriter:
     """Streams events into a DSEC-layout file under a temporary name; `close()` renames it.
 
@@ -251,8 +298,18 @@ class DsecWriter:
         self.path = os.fspath(path)
         self.width, self.height = int(width), int(height)
         self.t_offset_us = None if t_offset_us is None else int(t_offset_us)
-        self._atomic = atomic_output(self.path)
-        self._file = h5py.File(self._atomic.__enter__(), "w")
+        self._output = AtomicOutput(self.path)
+        with contextlib.ExitStack() as undo:  # a failure while setting up leaves nothing behind
+            undo.callback(self._output.discard)
+            self._file = h5py.File(self._output.tmp, "w")
+            undo.callback(self._file.close)
+            self._create_datasets()
+            undo.pop_all()
+        self.count = 0
+        self._last_rel = None  # relative time of the last event written
+        self._ms_next = 0  # next millisecond whose ms_to_idx entry is still unknown
+
+    def _create_datasets(self) -> None:
         self._file.attrs["width"] = self.width
         self._file.attrs["height"] = self.height
         group = self._file.create_group("events")
@@ -261,9 +318,6 @@ class DsecWriter:
                                            **_compression()) for k in _FIELDS}
         self._ms = self._file.create_dataset("ms_to_idx", (0,), np.uint64, maxshape=(None,),
                                              chunks=(_CHUNK,), **_compression())
-        self.count = 0
-        self._last_rel = None  # relative time of the last event written
-        self._ms_next = 0  # next millisecond whose ms_to_idx entry is still unknown
 
     def append(self, events: EventArray) -> None:
         if len(events) == 0:
@@ -312,13 +366,15 @@ class DsecWriter:
             raise EvaedgeError(f"{self.path}: polarity outside {{0, 1}}")
 
     def close(self, ok: bool = True) -> None:
+        """ok: finish the file and rename it into place; else remove the temporary file."""
         if self._file is None:
             return
-        if ok:
-            self._finish()
-        self._file.close()
-        self._file = None
-        self._atomic.__exit__(*((None, None, None) if ok else (RuntimeError, RuntimeError(), None)))
+        try:
+            with self._output.committing(ok), self._file:
+                if ok:
+                    self._finish()
+        finally:
+            self._file = None
 
     def _finish(self) -> None:
         """Terminal ms_to_idx entry (= number of events) and the scalar t_offset."""

@@ -20,6 +20,7 @@ import numpy as np
 from ..errors import EvaedgeError
 from ..fileio import atomic_output
 from .array import EventArray
+from .limits import MAX_SENSOR_SIDE
 from .scan import Decoded, ScannedSource, read_exact, seconds_to_monotonic_us
 
 BLOCK_BYTES = 8 << 20
@@ -79,10 +80,23 @@ class EcdReader(ScannedSource):
             data = read_exact(self.path, pos, nbytes)
         values = self._parse(data, line_no, scanning, last=pos + nbytes >= os.path.getsize(self.path))
         t_s, x, y, p = values.T
+        self._check_values(values, data, line_no)
         t = seconds_to_monotonic_us(t_s, t_before, scanning, self.path, f"lines {line_no}..")
-        if x.size and (x.min() < 0 or y.min() < 0):
-            raise EvaedgeError(f"{self.path}: negative pixel coordinate (lines {line_no}..)")
         return Decoded(x.astype(np.uint16), y.astype(np.uint16), t, (p > 0).astype(np.uint8))
+
+    def _check_values(self, values: np.ndarray, data: bytes, line_no: int) -> None:
+        """x, y whole pixels inside the bound, p in {-1, 0, 1}, t finite: else name the line
+        (numpy's parser reads 'nan', 'inf', '1e20' and '65536' as numbers)."""
+        t_s, x, y, p = values.T
+        bad_xy = ~((x >= 0) & (x < MAX_SENSOR_SIDE) & (y >= 0) & (y < MAX_SENSOR_SIDE)
+                   & (x == np.floor(x)) & (y == np.floor(y)))
+        bad = bad_xy | ~((p == 0) | (p == 1) | (p == -1)) | ~np.isfinite(t_s)
+        if bad.any():
+            row = int(np.flatnonzero(bad)[0])
+            what = (f"pixel ({x[row]:g}, {y[row]:g}) is not a whole pixel in 0..{MAX_SENSOR_SIDE - 1}"
+                    if bad_xy[row] else f"polarity {p[row]:g} is not 0, 1 or -1"
+                    if np.isfinite(t_s[row]) else f"time {t_s[row]:g} is not a finite number")
+            raise EvaedgeError(f"{self.path}: line {line_no + _line_of_row(data, row)}: {what}")
 
     def _parse(self, data: bytes, line_no: int, scanning: bool, last: bool) -> np.ndarray:
         try:  # numpy's C reader: fastest on the usual single-space lines
@@ -108,6 +122,17 @@ class EcdReader(ScannedSource):
             return flat[:whole].reshape(-1, 4)
         bad = _first_bad_line(data)
         raise EvaedgeError(f"{self.path}: line {line_no + bad} is not 't x y p'")
+
+
+def _line_of_row(data: bytes, row: int) -> int:
+    """Line index (from 0) in `data` of the row-th event line (blank and comment lines skipped)."""
+    seen = -1
+    for i, line in enumerate(data.split(b"\n")):
+        if line.strip() and not line.lstrip().startswith(b"#"):
+            seen += 1
+            if seen == row:
+                return i
+    return 0
 
 
 def _first_bad_line(data: bytes) -> int:

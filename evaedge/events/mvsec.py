@@ -16,6 +16,7 @@ import h5py
 import numpy as np
 
 from ..errors import EvaedgeError
+from .limits import H5_ERRORS, MAX_SENSOR_SIDE
 from .scan import Decoded, ScannedSource, seconds_to_monotonic_us
 
 BLOCK_ROWS = 1 << 20
@@ -35,28 +36,35 @@ class MvsecReader(ScannedSource):
     def __init__(self, path: str | os.PathLike, camera: str = "left", block_rows: int = BLOCK_ROWS):
         self.path = os.fspath(path)
         self.camera = camera
-        try:
-            self._file = h5py.File(self.path, "r")
-        except OSError as exc:
-            raise EvaedgeError(f"{self.path}: cannot open as HDF5 ({exc})") from None
-        name = mvsec_dataset(self._file, camera)
-        if name is None:
-            self.close()
-            raise EvaedgeError(f"{self.path}: no davis/{camera}/events dataset (not MVSEC)")
-        self._d = self._file[name]
-        if self._d.ndim != 2 or self._d.shape[1] < 4:
-            self.close()
-            raise EvaedgeError(f"{self.path}: {name} has shape {self._d.shape}, expected N×4")
         self._block_rows = block_rows
         try:
+            self._file = h5py.File(self.path, "r")
+        except H5_ERRORS as exc:
+            raise EvaedgeError(f"{self.path}: cannot open as HDF5 ({exc})") from None
+        try:
+            self._d = self._events_dataset()
             self._index()
-        except (OSError, RuntimeError, ValueError) as exc:
-            self.close()
-            raise EvaedgeError(f"{self.path}: cannot read {name}, truncated or corrupt "
-                               f"({exc})") from None
         except EvaedgeError:
             self.close()
             raise
+        except H5_ERRORS as exc:
+            self.close()
+            raise EvaedgeError(f"{self.path}: cannot read davis/{camera}/events, truncated or "
+                               f"corrupt ({exc})") from None
+
+    def _events_dataset(self) -> h5py.Dataset:
+        """davis/<camera>/events, checked to be a real-valued N×4 (or wider) dataset."""
+        name = mvsec_dataset(self._file, self.camera)
+        if name is None:
+            raise EvaedgeError(f"{self.path}: no davis/{self.camera}/events dataset (not MVSEC)")
+        d = self._file[name]
+        if not isinstance(d, h5py.Dataset):
+            raise EvaedgeError(f"{self.path}: {name} is a {type(d).__name__}, expected a dataset")
+        if d.ndim != 2 or d.shape[1] < 4:
+            raise EvaedgeError(f"{self.path}: {name} has shape {d.shape}, expected N×4")
+        if d.dtype.kind not in "fiu":
+            raise EvaedgeError(f"{self.path}: {name} has dtype {d.dtype}, expected numbers")
+        return d
 
     def _scan(self):
         t_max = -1
@@ -71,11 +79,22 @@ class MvsecReader(ScannedSource):
         rows = self._d[start:stop]
         x, y, t_s, p = rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 3]
         t = seconds_to_monotonic_us(t_s, t_before, scanning, self.path, f"rows {start}..{stop}")
-        if t.size:
-            if scanning and (x.min() < 0 or y.min() < 0 or not np.isfinite(rows).all()):
-                raise EvaedgeError(f"{self.path}: negative or non-finite values in rows "
-                                   f"{start}..{stop}")
+        if scanning:
+            self._check_rows(x, y, p, start)
         return Decoded(x.astype(np.uint16), y.astype(np.uint16), t, (p > 0).astype(np.uint8))
+
+    def _check_rows(self, x: np.ndarray, y: np.ndarray, p: np.ndarray, start: int) -> None:
+        """Whole pixels inside the bound and p in {-1, 0, 1}, else the first bad row is named
+        (a cast to uint16 would turn NaN, 1e20 or 70000 into some pixel)."""
+        bad_xy = ~((x >= 0) & (x < MAX_SENSOR_SIDE) & (y >= 0) & (y < MAX_SENSOR_SIDE)
+                   & (x == np.floor(x)) & (y == np.floor(y)))
+        bad = bad_xy | ~((p == 1) | (p == -1) | (p == 0))
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            what = f"pixel ({x[i]:g}, {y[i]:g})" if bad_xy[i] else f"polarity {p[i]:g}"
+            raise EvaedgeError(f"{self.path}: row {start + i} of davis/{self.camera}/events: "
+                               f"{what} out of range (x, y whole pixels < {MAX_SENSOR_SIDE}, "
+                               f"p ±1)")
 
     def close(self) -> None:
         f = getattr(self, "_file", None)

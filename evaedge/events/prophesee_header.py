@@ -15,6 +15,7 @@ import re
 from dataclasses import dataclass, field
 
 from ..errors import EvaedgeError
+from .limits import check_time_offset, parse_int
 
 _MAX_HEADER_BYTES = 1 << 20
 _MAX_LINE = 1024
@@ -37,17 +38,17 @@ class PropheseeHeader:
 
     @property
     def evt_version(self) -> str | None:
-        """"2.0", "2.1", "3.0" or None (no `% evt` / `% format` line)."""
+        """"2.0", "2.1", "3.0", "" (an empty `% evt` line) or None (no `% evt` / `% format`)."""
         if "evt" in self.keys:
-            return _normalise_version(self.keys["evt"].split()[0])
+            return _normalise_version((self.keys["evt"].split() or [""])[0])
         if "format" in self.keys:
             return _normalise_version(self.keys["format"].split(";")[0])
         return None
 
     @property
     def dat_version(self) -> int | None:
-        text = self.keys.get("Version")
-        return int(text) if text and text.strip().isdigit() else None
+        text = (self.keys.get("Version") or "").strip()
+        return int(text) if text.isascii() and text.isdigit() else None
 
     @property
     def geometry(self) -> tuple[int, int] | None:
@@ -73,18 +74,21 @@ class PropheseeHeader:
                 return size
         return None
 
-    @property
-    def t0_us(self) -> int:
-        """Time origin added to every event (faery writes `% t0`); 0 when absent."""
-        text = self.keys.get("t0", self.keys.get("T0", "0")).strip()
-        return int(text) if text.isdigit() else 0
+    def t0_us(self, path: str) -> int:
+        """Time origin added to every event (faery writes `% t0`); 0 when absent; an
+        EvaedgeError when it is not an integer within ±2^62 µs."""
+        text = self.keys.get("t0", self.keys.get("T0"))
+        if text is None:
+            return 0
+        return check_time_offset(path, parse_int(path, text, "'% t0'"), "'% t0'")
 
 
 def _ints(w: str, h: str) -> tuple[int, int] | None:
-    try:
+    """Two plain ASCII integers (int() would also take '١٢', '1_000' or ' +5')."""
+    w, h = w.strip(), h.strip()
+    if all(v.isascii() and v.isdigit() for v in (w, h)):
         return int(w), int(h)
-    except ValueError:
-        return None
+    return None
 
 
 def _normalise_version(text: str) -> str:

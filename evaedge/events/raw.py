@@ -35,13 +35,14 @@ class RawReader(ScannedSource):
         self.header = header or read_header(self.path)
         self.version = self.header.evt_version
         if self.version not in _CODECS:
-            found = f"'evt {self.version}'" if self.version else "no '% evt' / '% format' line"
+            found = f"'evt {self.version}'" if self.version else \
+                "an empty '% evt' line" if self.version == "" else "no '% evt' / '% format' line"
             raise EvaedgeError(f"{self.path}: Prophesee RAW header with {found}; "
                                f"supported: EVT 2.0, EVT 3.0")
         self._unit, self._dtype, self._decoder, state_type = _CODECS[self.version]
         self._state0 = state_type()
         self._set_declared_size()
-        self._t0 = self.header.t0_us
+        self._t0 = self.header.t0_us(self.path)
         self._block_bytes = block_bytes
         self.dropped_events = 0
         self._index()

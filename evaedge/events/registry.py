@@ -16,11 +16,26 @@ used when the content matches nothing, to say what the file was expected to be.
 
 from __future__ import annotations
 
+import importlib
 import os
 
 from ..errors import EvaedgeError
 from .array import EventArray
+from .limits import H5_ERRORS
 from .source import EventSource
+
+# kind (from detect_format) -> (module under evaedge.events, reader class); imported on demand so
+# that opening a RAW file never imports h5py. A new format adds one row here and one test in
+# _by_content.
+READERS = {
+    "dsec": ("dsec", "DsecReader"),
+    "mvsec": ("mvsec", "MvsecReader"),
+    "aedat4": ("aedat4", "Aedat4Reader"),
+    "raw": ("raw", "RawReader"),
+    "dat": ("dat", "DatReader"),
+    "bindump": ("bindump", "BinDumpReader"),
+    "ecd": ("ecd", "EcdReader"),
+}
 
 _HDF5 = b"\x89HDF\r\n\x1a\n"
 _HEAD_BYTES = 1 << 16
@@ -61,7 +76,7 @@ def _by_content(path: str, head: bytes) -> str | None:
     if head.startswith(b"%"):
         from .prophesee_header import read_header
         header = read_header(path, head)
-        if header.evt_version:
+        if header.evt_version is not None:
             return "raw"
         if "Version" in header.keys or "Data" in header.keys:
             return "dat"  # a DAT header; DatReader checks the event type and size after it
@@ -75,19 +90,24 @@ def _hdf5_kind(path: str) -> str:
     import h5py
     try:
         with h5py.File(path, "r") as f:
-            if "events" in f and "t" in f["events"]:
+            if _is_group(f, "events") and "t" in f["events"]:
                 return "dsec"
             if "davis" in f:
                 return "mvsec"
-            if "CD" in f and "events" in f["CD"]:
+            if _is_group(f, "CD") and "events" in f["CD"]:
                 raise EvaedgeError(f"{path}: Prophesee HDF5 (ECF-compressed CD/events) is not "
                                    f"supported; export it to RAW or DAT with Metavision")
             keys = ", ".join(sorted(f.keys())[:8]) or "none"
-    except OSError as exc:
+    except H5_ERRORS as exc:
         raise EvaedgeError(f"{path}: HDF5 file that cannot be opened, truncated or corrupt "
                            f"({exc})") from None
     raise EvaedgeError(f"{path}: HDF5 file without events/x,y,t,p (DSEC) or davis/left/events "
                        f"(MVSEC); top-level keys: {keys}")
+
+
+def _is_group(f, name: str) -> bool:
+    import h5py
+    return name in f and isinstance(f[name], h5py.Group)
 
 
 def _unknown_message(path: str, head: bytes) -> str:
@@ -105,27 +125,8 @@ def _unknown_message(path: str, head: bytes) -> str:
 def open_events(path: str | os.PathLike) -> EventSource:
     """Open any supported recording for chunked reading by time."""
     path = os.fspath(path)
-    kind = detect_format(path)
-    if kind == "dsec":
-        from .dsec import DsecReader
-        return DsecReader(path)
-    if kind == "mvsec":
-        from .mvsec import MvsecReader
-        return MvsecReader(path)
-    if kind == "aedat4":
-        from .aedat4 import Aedat4Reader
-        return Aedat4Reader(path)
-    if kind == "raw":
-        from .raw import RawReader
-        return RawReader(path)
-    if kind == "dat":
-        from .dat import DatReader
-        return DatReader(path)
-    if kind == "bindump":
-        from .bindump import BinDumpReader
-        return BinDumpReader(path)
-    from .ecd import EcdReader
-    return EcdReader(path)
+    module, reader = READERS[detect_format(path)]
+    return getattr(importlib.import_module(f"{__package__}.{module}"), reader)(path)
 
 
 def read_events(path: str | os.PathLike) -> EventArray:

@@ -22,6 +22,7 @@ import numpy as np
 
 from ..errors import EvaedgeError
 from .array import EventArray
+from .limits import MAX_ABS_TIME_US, check_event_times, check_sensor_size
 from .source import EventSource
 
 
@@ -33,8 +34,17 @@ MAX_BACKSTEP_US = 1_000_000
 def seconds_to_monotonic_us(t_s: np.ndarray, t_before: int, scanning: bool, path: str,
                             where: str) -> np.ndarray:
     """Float seconds -> int64 µs, made non-decreasing from `t_before` on; when scanning, a step
-    back of more than MAX_BACKSTEP_US raises an EvaedgeError naming the file and `where`."""
-    t_raw = np.rint(t_s * 1e6).astype(np.int64)
+    back of more than MAX_BACKSTEP_US raises an EvaedgeError naming the file and `where`.
+    A time that is not a finite number of seconds within ±2^62 µs is an EvaedgeError too."""
+    t_s = np.asarray(t_s)
+    if not np.issubdtype(t_s.dtype, np.number) or np.issubdtype(t_s.dtype, np.complexfloating):
+        raise EvaedgeError(f"{path}: event times of type {t_s.dtype}, expected numbers ({where})")
+    t_scaled = t_s * 1e6
+    bad = np.flatnonzero(~(np.abs(t_scaled) <= MAX_ABS_TIME_US))  # also catches NaN
+    if bad.size:
+        raise EvaedgeError(f"{path}: event time {t_s[bad[0]]!r} s is not a finite time "
+                           f"within ±2^62 µs ({where}, event {int(bad[0])})")
+    t_raw = np.rint(t_scaled).astype(np.int64)
     t = t_raw.copy()
     if t.size:
         t[0] = max(t[0], t_before)
@@ -89,6 +99,8 @@ class ScannedSource(EventSource):
         self._cache_bytes = 0
         max_x = max_y = -1
         last_t = None
+        if self.declared_size is not None:
+            check_sensor_size(self.path, *self.declared_size, self.size_origin)
         for handle, dec in self._scan():
             if len(dec) == 0:
                 continue
@@ -114,6 +126,7 @@ class ScannedSource(EventSource):
             at = int(back[0]) + 1 if back.size else 0
             raise EvaedgeError(f"{self.path}: event time decreases (event {at} of block "
                                f"{len(self._blocks)})")
+        check_event_times(self.path, dec.t_us, f"block {len(self._blocks)}")
 
     def _check_inside(self, max_x: int, max_y: int) -> None:
         if self.declared_size is None:
@@ -130,8 +143,9 @@ class ScannedSource(EventSource):
             self.width, self.height = self.known_size
             self.size_origin = "format"
         else:
-            self.width, self.height = max_x + 1, max_y + 1
             self.size_origin = "data"
+            self.width, self.height = check_sensor_size(self.path, max_x + 1, max_y + 1,
+                                                        "event coordinates")
 
     def _remember(self, i: int, dec: Decoded) -> None:
         self._cache[i] = dec
@@ -148,6 +162,16 @@ class ScannedSource(EventSource):
         dec = self._decode(self._blocks[i].handle)
         self._remember(i, dec)
         return dec
+
+    def next_time_us(self, t_us: int) -> int | None:
+        """Time of the first event at or after t_us (None: none left); decodes at most one block."""
+        i = int(np.searchsorted(self._lasts, t_us, side="left"))
+        if i == len(self._blocks):
+            return None
+        if self._blocks[i].t_first_us >= t_us:
+            return self._blocks[i].t_first_us
+        t = self._block(i).t_us
+        return int(t[np.searchsorted(t, t_us, side="left")])
 
     def read(self, t0_us: int, t1_us: int) -> EventArray:
         """Events with t0 <= t < t1: decodes only the blocks whose time range overlaps."""

@@ -22,16 +22,25 @@ class EventSource:
         """Events with t0 <= t < t1."""
         raise NotImplementedError
 
+    def next_time_us(self, t_us: int) -> int | None:
+        """Time of the first event at or after t_us, None if there is none. This default cannot
+        tell and answers t_us itself, so chunks() then skips nothing."""
+        return t_us
+
     def chunks(self, duration_us: int, start_us: int | None = None,
                end_us: int | None = None) -> Iterator[EventArray]:
-        """Consecutive [t, t + duration) slices from start_us (default: first event) to end_us."""
+        """Consecutive [t, t + duration) slices from start_us (default: first event) to end_us.
+        After an empty slice, the slices jump (on the same grid) to the next event, so one event
+        years after the others costs one read, not one per empty slice."""
         if duration_us <= 0:
             raise ValueError("chunk duration must be positive")
         t = self.t_start_us if start_us is None else start_us
         end = self.t_end_us if end_us is None else end_us
         while t < end:
-            yield self.read(t, min(t + duration_us, end))
-            t += duration_us
+            chunk = self.read(t, min(t + duration_us, end))
+            yield chunk
+            t = skip_empty(self, t + duration_us, duration_us, end) if len(chunk) == 0 \
+                else t + duration_us
 
     def read_all(self) -> EventArray:
         return self.read(self.t_start_us, self.t_end_us)
@@ -44,3 +53,14 @@ class EventSource:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def skip_empty(source: EventSource, t_us: int, step_us: int, end_us: int) -> int:
+    """The grid point t_us + k·step_us (k >= 0) of the slice holding the next event after an empty
+    slice; end_us when no event is left."""
+    nxt = source.next_time_us(t_us)
+    if nxt is None:
+        return max(t_us, end_us)
+    if nxt <= t_us:
+        return t_us
+    return t_us + (nxt - t_us) // step_us * step_us

@@ -14,6 +14,7 @@ from time import perf_counter
 import numpy as np
 
 from ..errors import EvaedgeError
+from ..events.source import skip_empty
 from ..flowio import FlowWriter
 from .profile import StageTimer
 from .session import Runtime
@@ -125,7 +126,8 @@ def _timed_chunks(source, chunk_us, start_us, end_us, timer):
         if timer is not None:
             timer.add("read", perf_counter() - t_read)
         yield chunk, t1
-        t = t1
+        # jump over empty time (one event years later costs one read; the stream resets there)
+        t = t1 if len(chunk) else skip_empty(source, t1, chunk_us, end_us)
 
 
 def _check_order(path, t_us: np.ndarray, last_t: int | None) -> int | None:
