@@ -19,6 +19,7 @@ import re
 from dataclasses import asdict, dataclass, field
 
 from .errors import ContractError
+from .units import MAX_TAU_US
 
 CONTRACT_VERSION = "1"
 CONTRACT_KEY = "evaedge.contract"
@@ -59,6 +60,8 @@ def resolve_dim(dim: str, height: int, width: int) -> int:
         return int(match.group(1))
     size = height if match.group(2) == "H" else width
     divisor = int(match.group(3) or 1)
+    if divisor < 1:
+        raise ContractError(f"bad state dimension {dim!r} in the model metadata (divides by 0)")
     if size % divisor:
         raise ContractError(f"size {size} is not divisible by {divisor} (state dim {dim})")
     return size // divisor
@@ -174,8 +177,28 @@ class Contract:
                                 f"{len(self.state_shapes)} state shapes")
         if self.normalization not in NORMALIZATIONS:
             raise ContractError(f"{source}: unknown normalization {self.normalization!r}")
-        if self.tau_us <= 0 or self.bins_per_window < 2:
-            raise ContractError(f"{source}: needs tau_us > 0 and bins_per_window >= 2")
-        probe = (self.height or 4 * self.size_multiple, self.width or 4 * self.size_multiple)
-        for name in self.state_names:
-            self.state_shape(name, *probe)
+        if not 0 < self.tau_us <= MAX_TAU_US or self.bins_per_window < 2:
+            raise ContractError(f"{source}: needs 0 < tau_us <= {MAX_TAU_US} and bins_per_window >= 2 "
+                                f"(got {self.tau_us}, {self.bins_per_window})")
+        if not 1 <= self.size_multiple <= 1024:
+            raise ContractError(f"{source}: size_multiple {self.size_multiple} is not in 1..1024")
+        if not self.dynamic and not (0 < self.height <= 8192 and 0 < self.width <= 8192):
+            raise ContractError(f"{source}: input size {self.height}x{self.width} is not in 1..8192")
+        for name, shape in zip(self.state_names, self.state_shapes):
+            self._validate_state(source, name, shape)
+
+    def _validate_state(self, source: str, name: str, shape: str) -> None:
+        """Every dim parses; a dynamic model's H/k needs k to divide size_multiple (so that every
+        padded size works); errors name the model file."""
+        for dim in shape.split(","):
+            match = _DIM.match(dim.strip())
+            divisor = int(match.group(3) or 1) if match and match.group(2) else 1
+            if not match or divisor < 1 or (match.group(1) and int(match.group(1)) < 1):
+                raise ContractError(f"{source}: bad dimension {dim!r} in the shape of state '{name}'")
+            if self.dynamic and self.size_multiple % divisor:
+                raise ContractError(f"{source}: state '{name}' dim {dim} does not divide the size "
+                                    f"multiple {self.size_multiple}")
+        try:
+            self.state_shape(name, self.height or self.size_multiple, self.width or self.size_multiple)
+        except ContractError as exc:
+            raise ContractError(f"{source}: {exc}") from None

@@ -105,17 +105,46 @@ def write_flow_file(path, flow, t_us, window_start_us, attrs: dict, valid=None) 
 
 def read_flow_file(path) -> FlowFile:
     """Read a flows/flow_gt file, with one clear error for a missing or malformed one."""
+    from .events.limits import H5_ERRORS
+
     path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise EvaedgeError(f"{path}: no such file")
     try:
         with h5py.File(path, "r") as f:
             missing = [k for k in ("flow", "t_us", "window_start_us") if k not in f]
             if missing:
                 raise EvaedgeError(f"{path}: not a flows file (missing {', '.join(missing)})")
+            _check_layout(path, f)
             valid = f["valid"][()] if "valid" in f else None
             result = FlowFile(f["flow"][()], f["t_us"][()].astype(np.int64),
                               f["window_start_us"][()].astype(np.int64), valid, dict(f.attrs))
-    except OSError as exc:
+    except H5_ERRORS as exc:
         raise EvaedgeError(f"{path}: cannot read as HDF5 ({exc})") from None
-    if "tau_us" not in result.attrs:
+    tau = result.attrs.get("tau_us")
+    if tau is None:
         raise EvaedgeError(f"{path}: flows file has no tau_us attribute")
+    if not isinstance(tau, (int, np.integer)) or tau <= 0:
+        raise EvaedgeError(f"{path}: tau_us attribute {tau!r} is not a positive integer")
     return result
+
+
+def _check_layout(path: str, f) -> None:
+    """flow float [K,2,H,W], t_us and window_start_us integer [K], valid [K,H,W] (if present)."""
+    names = ("flow", "t_us", "window_start_us") + (("valid",) if "valid" in f else ())
+    d = {}
+    for name in names:
+        d[name] = f[name]
+        if not isinstance(d[name], h5py.Dataset):
+            raise EvaedgeError(f"{path}: {name} is not a dataset")
+    flow = d["flow"]
+    if flow.ndim != 4 or flow.shape[1] != 2 or flow.dtype.kind != "f":
+        raise EvaedgeError(f"{path}: flow is {flow.dtype} {list(flow.shape)}, expected float [K,2,H,W]")
+    k = flow.shape[0]
+    for name in ("t_us", "window_start_us"):
+        if d[name].shape != (k,) or d[name].dtype.kind not in "iu":
+            raise EvaedgeError(f"{path}: {name} is {d[name].dtype} {list(d[name].shape)}, expected "
+                               f"integers [{k}] (one per flow frame)")
+    if "valid" in d and (d["valid"].shape != (k, *flow.shape[2:]) or d["valid"].dtype.kind not in "bui"):
+        raise EvaedgeError(f"{path}: valid is {d['valid'].dtype} {list(d['valid'].shape)}, expected "
+                           f"bool [{k},{flow.shape[2]},{flow.shape[3]}]")

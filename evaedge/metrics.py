@@ -175,10 +175,16 @@ def evaluate_files(flows_path, gt_path) -> dict:
     bin_index = gt.bin_index
     pooled, per_bin = None, {}
     for i, k in pairs:
+        if not np.isfinite(pred.flow[i]).all():
+            raise EvaedgeError(f"{flows_path}: frame {i} (t_us {int(pred.t_us[i])}) has NaN or "
+                               f"infinite flow")
         sums = error_sums(pred.flow[i], gt.flow[k], None if gt.valid is None else gt.valid[k])
         b = int(bin_index[k])
         per_bin[b] = sums if b not in per_bin else _add(per_bin[b], sums)
         pooled = sums if pooled is None else _add(pooled, sums)
+    if pooled["pixels"] == 0:
+        raise EvaedgeError(f"{gt_path}: no valid ground-truth pixel in the {len(pairs)} matched "
+                           f"frames: nothing to score")
     counts = np.bincount([int(bin_index[k]) for _, k in pairs])
     return {
         "flows": str(flows_path), "gt": str(gt_path), "tau_us": tau_us, "frames": len(pairs),

@@ -179,6 +179,7 @@ def _check_graph(session: ort.InferenceSession, contract: Contract, path: str) -
         if arg.type != "tensor(float)":
             raise ContractError(f"{path}: '{name}' is {arg.type}, the contract says float32")
     if contract.dynamic:
+        _check_dynamic_states(inputs, outputs, contract, path)
         return
     H, W = contract.height, contract.width
     expected = {INPUT_BIN: (1, 1, H, W), INPUT_RESET: (1,), OUTPUT_FLOW: (1, 2, H, W)}
@@ -189,3 +190,16 @@ def _check_graph(session: ort.InferenceSession, contract: Contract, path: str) -
         if len(dims) != len(shape) or any(isinstance(d, int) and d != e for d, e in zip(dims, shape)):
             raise ContractError(f"{path}: '{name}' has shape {list(dims)} in the graph but "
                                 f"{list(shape)} by its contract metadata")
+
+
+def _check_dynamic_states(inputs, outputs, contract: Contract, path: str) -> None:
+    """A dynamic model's states: the graph's rank and fixed dims must match the metadata's (the
+    first step would otherwise fail inside onnxruntime)."""
+    for s in contract.state_names:
+        meta = contract.state_shapes[contract.state_names.index(s)].split(",")
+        for name in (state_input_name(s), state_output_name(s)):
+            dims = tuple((inputs.get(name) or outputs[name]).shape)
+            fixed = [(d, m) for d, m in zip(dims, meta) if isinstance(d, int) and m.strip().isdigit()]
+            if len(dims) != len(meta) or any(d != int(m) for d, m in fixed):
+                raise ContractError(f"{path}: '{name}' has shape {list(dims)} in the graph but "
+                                    f"[{', '.join(meta)}] by its contract metadata")
