@@ -1,0 +1,55 @@
+"""Fuzz the event readers: seeded mutations of every format, each read in a forked child.
+
+    python benchmarks/fuzz.py --cases 10000 --seed 0 [--formats evt2,dsec] [--cli-every 30]
+                              [--timeout 20] [--mem-gib 4] [--keep bad-cases/] [--json report.json]
+
+Prints the table of outcomes per format (ok / error / unnamed / traceback / hang / crash /
+broken / cli) and up to five reproducible examples of each failure (case index, mutation). Exit
+status 1 if any case is not ok or a clean error. The harness is tests/fuzz/ (docs/reliability.md);
+the test suite runs a short seeded run of it (tests/test_fuzz.py).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+from fuzz.harness import fuzz  # noqa: E402
+from fuzz.seeds import FORMATS  # noqa: E402
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--cases", type=int, default=200, help="mutated files per format")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--formats", default=",".join(FORMATS))
+    ap.add_argument("--timeout", type=float, default=20.0, help="seconds per case")
+    ap.add_argument("--mem-gib", type=float, default=4.0, help="address-space limit per case")
+    ap.add_argument("--cli-every", type=int, default=0, help="also run `convert` on every k-th case")
+    ap.add_argument("--no-real", action="store_true", help="only synthetic seeds")
+    ap.add_argument("--keep", type=Path, help="copy failing cases here")
+    ap.add_argument("--json", type=Path, help="write counts and examples as JSON")
+    args = ap.parse_args()
+    started = time.monotonic()
+
+    def progress(fmt, i, outcome):
+        if (i + 1) % 500 == 0:
+            print(f"  {fmt}: {i + 1} cases, {time.monotonic() - started:.0f} s", file=sys.stderr, flush=True)
+
+    report = fuzz(args.formats.split(","), args.cases, args.seed, timeout_s=args.timeout,
+                  mem_bytes=int(args.mem_gib * (1 << 30)), cli_every=args.cli_every,
+                  real=not args.no_real, keep_dir=args.keep, progress=progress)
+    print(report.table())
+    print(f"{time.monotonic() - started:.0f} s")
+    if args.json:
+        args.json.write_text(json.dumps({"counts": report.counts, "examples": report.examples}, indent=1))
+    return 1 if report.bad() else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
