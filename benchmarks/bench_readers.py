@@ -35,7 +35,8 @@ import numpy as np  # noqa: E402
 from evaedge.events import read_events  # noqa: E402
 from evaedge.events.array import EventArray  # noqa: E402
 from evaedge.events.evt2 import Evt2State, decode_evt2, encode_evt2  # noqa: E402
-from evaedge.events.evt3 import Evt3State, decode_evt3, encode_evt3  # noqa: E402
+from evaedge.events.evt3 import Evt3State, decode_evt3  # noqa: E402
+from evaedge.events.evt3_encoder import encode_evt3  # noqa: E402
 
 REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
 

@@ -1,9 +1,9 @@
 """The `evaedge` command line: thin commands over library functions (one module per command).
 
 Every command turns an EvaedgeError (bad input) into one line on stderr and exit code 1; no
-traceback. A bad option value is one `error:` line too (exit 2, as click does), a
-TruncatedFileWarning one `warning:` line, and SIGTERM cleans up like Ctrl-C (exit 143). Command modules keep torch imports inside their functions, so `evaedge --help` and the
-runtime commands never load torch.
+traceback. Command modules keep torch imports inside their functions, so `evaedge --help` and the
+runtime commands never load torch. A bad option value is one `error:` line too (exit 2, as click
+does), a TruncatedFileWarning one `warning:` line, and SIGTERM cleans up like Ctrl-C (exit 143).
 """
 
 from __future__ import annotations

@@ -17,7 +17,8 @@ from evaedge.errors import EvaedgeError
 from evaedge.events import open_events, read_events
 from evaedge.events.array import EventArray
 from evaedge.events.evt2 import Evt2State, decode_evt2
-from evaedge.events.evt3 import Evt3State, decode_evt3, encode_evt3
+from evaedge.events.evt3 import Evt3State, decode_evt3
+from evaedge.events.evt3_encoder import encode_evt3
 from evaedge.events.registry import detect_format
 from evaedge.events.scan import TruncatedFileWarning
 from fixtures.real_data import REAL_FILES

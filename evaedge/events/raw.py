@@ -18,7 +18,8 @@ from ..errors import EvaedgeError
 from ..fileio import atomic_output
 from .array import EventArray
 from .evt2 import Evt2State, decode_evt2, encode_evt2
-from .evt3 import Evt3State, decode_evt3, encode_evt3
+from .evt3 import Evt3State, decode_evt3
+from .evt3_encoder import encode_evt3
 from .prophesee_header import PropheseeHeader, read_header
 from .scan import Decoded, ScannedSource, byte_blocks, read_exact
 

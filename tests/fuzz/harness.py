@@ -6,7 +6,7 @@ hang (past the timeout), crash (MemoryError, a signal, or the child died), broke
 an invariant fails: dtypes, non-decreasing time, p in {0, 1}, inside the sensor, sensor within
 the bound, count, time range, and chunks() equal to the whole read).
 With `cli=True` the child also runs `evaedge convert FILE OUT` over a pre-existing OUT: the CLI
-must exit 0, or 1 with one `error: <file>: ...` line and OUT unchanged (class `cli`).
+must exit 0, or 1 with one `error: <FILE or OUT>: ...` line and OUT unchanged (class `cli`).
 """
 
 from __future__ import annotations
@@ -86,7 +86,8 @@ def check_cli(path: str, work: Path) -> str | None:
         return None
     if result.exit_code != 1:
         return f"exit {result.exit_code}: {(result.stderr or repr(result.exception))[-300:]}"
-    if len(errors) != 1 or not errors[0].startswith(f"error: {path}"):
+    named = errors and (errors[0].startswith(f"error: {path}: ") or errors[0].startswith(f"error: {out}: "))
+    if len(errors) != 1 or not named:  # the input, or the output whose layout cannot hold it
         return f"stderr is not one 'error: {path}: ...' line: {result.stderr[-300:]!r}"
     if out.read_bytes() != _SENTINEL:
         return "the existing output was changed by a failed run"
