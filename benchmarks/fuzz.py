@@ -2,6 +2,7 @@
 
     python benchmarks/fuzz.py --cases 10000 --seed 0 [--formats evt2,dsec] [--cli-every 30]
                               [--timeout 20] [--mem-gib 4] [--keep bad-cases/] [--json report.json]
+                              [--shard K/N]
 
 Prints the table of outcomes per format (ok / error / unnamed / traceback / hang / crash /
 broken / cli) and up to five reproducible examples of each failure (case index, mutation). Exit
@@ -33,21 +34,30 @@ def main() -> int:
     ap.add_argument("--cli-every", type=int, default=0, help="also run `convert` on every k-th case")
     ap.add_argument("--no-real", action="store_true", help="only synthetic seeds")
     ap.add_argument("--keep", type=Path, help="copy failing cases here")
-    ap.add_argument("--json", type=Path, help="write counts and examples as JSON")
+    ap.add_argument("--json", type=Path, help="write counts and examples as JSON (also while running)")
+    ap.add_argument("--shard", default="0/1", metavar="K/N", help="this process takes cases i % N == K")
     args = ap.parse_args()
     started = time.monotonic()
 
-    def progress(fmt, i, outcome):
-        if (i + 1) % 500 == 0:
-            print(f"  {fmt}: {i + 1} cases, {time.monotonic() - started:.0f} s", file=sys.stderr, flush=True)
+    k, n = (int(v) for v in args.shard.split("/"))
+
+    def save(report) -> None:
+        if args.json:
+            args.json.write_text(json.dumps({"counts": report.counts, "examples": report.examples,
+                                             "seconds": round(time.monotonic() - started)}, indent=1))
+
+    def progress(i, report):
+        if (i // n + 1) % 50 == 0:
+            done = sum(sum(c.values()) for c in report.counts.values())
+            print(f"  {done} cases, {time.monotonic() - started:.0f} s", file=sys.stderr, flush=True)
+            save(report)
 
     report = fuzz(args.formats.split(","), args.cases, args.seed, timeout_s=args.timeout,
                   mem_bytes=int(args.mem_gib * (1 << 30)), cli_every=args.cli_every,
-                  real=not args.no_real, keep_dir=args.keep, progress=progress)
+                  real=not args.no_real, keep_dir=args.keep, progress=progress, shard=(k, n))
     print(report.table())
     print(f"{time.monotonic() - started:.0f} s")
-    if args.json:
-        args.json.write_text(json.dumps({"counts": report.counts, "examples": report.examples}, indent=1))
+    save(report)
     return 1 if report.bad() else 0
 
 

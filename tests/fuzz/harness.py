@@ -187,9 +187,12 @@ class Report:
 
 def fuzz(formats, cases: int, seed: int = 0, work: str | os.PathLike | None = None,
          timeout_s: float = 20.0, mem_bytes: int = 4 << 30, cli_every: int = 0,
-         real: bool = True, keep_dir: str | os.PathLike | None = None, progress=None) -> Report:
+         real: bool = True, keep_dir: str | os.PathLike | None = None, progress=None,
+         shard: tuple[int, int] = (0, 1)) -> Report:
     """`cases` mutated files per format, case i of format f from rng([seed, f, i]) (so any case
-    can be rebuilt alone); every cli_every-th case also goes through the CLI."""
+    can be rebuilt alone); every cli_every-th case also goes through the CLI. Cases run in
+    rounds over the formats (a run stopped early has tried each about equally); shard (k, n)
+    takes the cases i with i % n == k, so n processes can share a run."""
     from .mutate import mutate
     from .seeds import FORMATS, make_seeds
 
@@ -197,10 +200,9 @@ def fuzz(formats, cases: int, seed: int = 0, work: str | os.PathLike | None = No
     with tempfile.TemporaryDirectory(prefix="evaedge-fuzz-") as tmp:
         work = Path(work or tmp)
         seeds = make_seeds(work / "seeds", real=real)
-        for fmt in formats:
-            f_index = FORMATS.index(fmt)
-            for i in range(cases):
-                rng = np.random.default_rng([seed, f_index, i])
+        for i in range(shard[0], cases, shard[1]):
+            for fmt in formats:
+                rng = np.random.default_rng([seed, FORMATS.index(fmt), i])
                 seed_path = seeds[fmt][int(rng.integers(0, len(seeds[fmt])))]
                 case_path = work / f"case{seed_path.suffix}"
                 what = f"{seed_path.name}: " + mutate(fmt, seed_path, case_path, rng)
@@ -210,6 +212,6 @@ def fuzz(formats, cases: int, seed: int = 0, work: str | os.PathLike | None = No
                 if keep_dir is not None and outcome.kind in BAD:
                     Path(keep_dir).mkdir(parents=True, exist_ok=True)
                     os.replace(case_path, Path(keep_dir) / f"{fmt}-{i}{seed_path.suffix}")
-                if progress is not None:
-                    progress(fmt, i, outcome)
+            if progress is not None:
+                progress(i, report)
     return report
