@@ -8,6 +8,7 @@ from typing import Annotated, Optional
 import typer
 
 from ..contract import DEFAULT_SIZE_MULTIPLE
+from ..fileio import check_output
 from ._common import duration_us, require_extra
 
 
@@ -50,6 +51,7 @@ def train(
 ) -> None:
     """Train EVA-Flow (L1 on the final flow, Adam, crop + flip); resumable; DDP under torchrun."""
     require_extra("train")
+    check_output(out, [*data, *(val or []), init])
     from .training import run_training
 
     run_training(data=[str(p) for p in data], preset=preset, steps=steps, out=str(out), batch=batch,
