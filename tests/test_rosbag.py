@@ -11,7 +11,8 @@ from typer.testing import CliRunner
 from evaedge.cli import app
 from evaedge.errors import EvaedgeError
 from evaedge.events import open_events, read_events
-from evaedge.events.evt3 import Evt3State, decode_evt3, encode_evt3
+from evaedge.events.evt3 import Evt3State, decode_evt3
+from evaedge.events.evt3_encoder import encode_evt3
 from evaedge.events.rosbag import RosbagReader
 from evaedge.flowbag import FLOW_TOPIC, WINDOW_START_TOPIC, write_event_bag
 from evaedge.flowio import read_flow_file
