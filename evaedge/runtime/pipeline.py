@@ -8,6 +8,7 @@ recording never leaves a half-written flows.h5.
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from time import perf_counter
 
@@ -27,11 +28,6 @@ PACKET_US = 1_000  # pushed to the stream 1 ms at a time, like a camera's USB pa
 
 @dataclass
 class RunResult:
-    frames: int
-    bins: int
-    windows: int
-    resets: int
-    wall_s: float
     t0_us: int
     t_end_us: int
     tau_us: int
@@ -39,6 +35,11 @@ class RunResult:
     out_path: str | None
     sensor: tuple[int, int]
     model_input: tuple[int, int]
+    frames: int = 0
+    bins: int = 0
+    windows: int = 0
+    resets: int = 0
+    wall_s: float = 0.0
     latencies_s: list[float] = field(default_factory=list)
     timer: StageTimer | None = None  # a NullTimer when the run was not profiled
     pngs: list[str] = field(default_factory=list)
@@ -86,21 +87,21 @@ def run_recording(runtime: Runtime, source, *, out_path=None, tau_us: int | None
     stream = FlowStream(runtime, t0, source.height, source.width, tau_us, bins,
                         backwards="error", timer=timer, rectifier=rectifier, live=realtime,
                         clock=None if replay is None else replay.delivered_s)
-    result = RunResult(0, 0, 0, 0, 0.0, t0, end, stream.tau_us, stream.bins,
-                       None if out_path is None else os.fspath(out_path),
-                       (stream.height, stream.width), (stream.model_height, stream.model_width),
-                       timer=timer, realtime=realtime)
+    result = RunResult(t0_us=t0, t_end_us=end, tau_us=stream.tau_us, bins_per_window=stream.bins,
+                       out_path=None if out_path is None else os.fspath(out_path),
+                       sensor=(stream.height, stream.width),
+                       model_input=(stream.model_height, stream.model_width), timer=timer,
+                       realtime=realtime)
     writer = None if out_path is None else open_flow_writer(
         out_path, stream.height, stream.width, run_attrs(runtime, stream, source), store, dtype)
     viz = None
     try:
         viz = _viz_sink(viz_dir, viz_all, stream, result, viz_scale_px, viz_arrow_step)
+        run = _Run(source, stream, result, writer, viz, viz_all, on_progress)
         if replay is None:
-            _stream_all(source, stream, writer, result, viz, viz_all, on_progress, chunk_us,
-                        packet_us)
+            _stream_all(run, chunk_us, packet_us)
         else:
-            _stream_live(source, stream, writer, result, viz, viz_all, on_progress, chunk_us,
-                         replay)
+            _stream_live(run, chunk_us, replay)
     except BaseException:
         for sink in (writer, viz):
             if sink is not None:
@@ -134,8 +135,25 @@ def _viz_result(viz, result) -> None:
         result.pngs = viz.paths
 
 
-def _stream_all(source, stream, writer, result, viz, viz_all, on_progress, chunk_us,
-                packet_us) -> None:
+@dataclass(frozen=True)
+class _Run:
+    """What the streaming loops share: the recording, the stream, its result and where frames go."""
+
+    source: object  # an EventSource
+    stream: FlowStream
+    result: RunResult
+    writer: object | None  # flowio's writer, or None (no output file)
+    viz: object | None  # flowvideo's PngFrames / FlowVideo, or None
+    viz_all: bool  # every frame to viz, not only each window's final one
+    on_progress: Callable | None  # on_progress(chunk_end_us=, result=, wall_s=) after each chunk
+
+    def progress(self, t_us: int, t_begin: float) -> None:
+        if self.on_progress is not None:
+            self.on_progress(chunk_end_us=t_us, result=self.result, wall_s=perf_counter() - t_begin)
+
+
+def _stream_all(run: _Run, chunk_us: int, packet_us: int) -> None:
+    source, stream, result = run.source, run.stream, run.result
     t_begin = perf_counter()
     last_t = None
     # bin 0 (centred at t0) already sees events from t0 − τ
@@ -143,16 +161,14 @@ def _stream_all(source, stream, writer, result, viz, viz_all, on_progress, chunk
                                              result.t_end_us, result.timer):
         last_t = _check_order(source.path, chunk.t_us, last_t)
         for packet in _packets(chunk, packet_us):
-            _emit(stream.push(packet.x, packet.y, packet.t_us, packet.p), writer, result,
-                  viz, viz_all, source)
-        if on_progress is not None:
-            on_progress(chunk_end_us=chunk_end_us, result=result, wall_s=perf_counter() - t_begin)
-    _finish(source, stream, writer, result, viz, viz_all, t_begin)
+            _emit(run, stream.push(packet.x, packet.y, packet.t_us, packet.p))
+        run.progress(chunk_end_us, t_begin)
+    _finish(run, t_begin)
 
 
-def _stream_live(source, stream, writer, result, viz, viz_all, on_progress, chunk_us,
-                 replay: ReplayClock) -> None:
+def _stream_live(run: _Run, chunk_us: int, replay: ReplayClock) -> None:
     """As a camera delivers: at each return from the model, everything due by the wall clock."""
+    source, stream, result = run.source, run.stream, run.result
     chunks = _ordered_chunks(source, _timed_chunks(source, chunk_us, replay.base_us,
                                                    result.t_end_us, result.timer))
     feed = EventFeed(chunks, source.width, source.height)
@@ -163,10 +179,9 @@ def _stream_live(source, stream, writer, result, viz, viz_all, on_progress, chun
         delivered_us = min(replay.wait_for_next_packet(delivered_us), result.t_end_us)
         events = feed.take_until(delivered_us)
         frames = stream.push(events.x, events.y, events.t_us, events.p) if len(events) else []
-        _emit(frames + stream.advance_to(delivered_us), writer, result, viz, viz_all, source)
-        if on_progress is not None:
-            on_progress(chunk_end_us=delivered_us, result=result, wall_s=perf_counter() - t_begin)
-    _finish(source, stream, writer, result, viz, viz_all, t_begin)
+        _emit(run, frames + stream.advance_to(delivered_us))
+        run.progress(delivered_us, t_begin)
+    _finish(run, t_begin)
 
 
 def _ordered_chunks(source, chunks):
@@ -176,8 +191,9 @@ def _ordered_chunks(source, chunks):
         yield chunk, chunk_end_us
 
 
-def _finish(source, stream, writer, result, viz, viz_all, t_begin: float) -> None:
-    _emit(stream.flush(), writer, result, viz, viz_all, source)
+def _finish(run: _Run, t_begin: float) -> None:
+    source, stream, result = run.source, run.stream, run.result
+    _emit(run, stream.flush())
     result.wall_s = perf_counter() - t_begin
     result.bins, result.resets = stream.bins_stepped, stream.resets
     result.dropped_bins = stream.dropped_bins
@@ -227,7 +243,8 @@ def _packets(chunk, packet_us: int):
             yield chunk[lo:hi]
 
 
-def _emit(frames: list[FlowFrame], writer, result: RunResult, viz, viz_all, source) -> None:
+def _emit(run: _Run, frames: list[FlowFrame]) -> None:
+    result, writer, viz = run.result, run.writer, run.viz
     for frame in frames:
         result.frames += 1
         result.latencies_s.append(frame.latency_s)
@@ -238,8 +255,8 @@ def _emit(frames: list[FlowFrame], writer, result: RunResult, viz, viz_all, sour
             t = perf_counter()
             writer.append(frame.flow, frame.t_us, frame.window_start_us)
             result.timer.add("write", perf_counter() - t)
-        if viz is not None and (final or viz_all):
+        if viz is not None and (final or run.viz_all):
             # the video's events panel: the window's events (a PNG folder ignores them)
-            events = source.read(frame.window_start_us, frame.t_us + 1) \
+            events = run.source.read(frame.window_start_us, frame.t_us + 1) \
                 if viz.needs_events else None
             viz.add(frame, events)
