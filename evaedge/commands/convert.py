@@ -13,12 +13,24 @@ from ._progress import progress_bar
 
 
 def convert(
-    source: Annotated[Path, typer.Argument(help="Event recording in any supported format (RAW EVT 2/3, DAT, AEDAT 4, ECD events.txt, MVSEC, DSEC layout, ROS 2 bag).")],
-    out: Annotated[Path, typer.Argument(help="Output file: DSEC-layout .h5, or a bindump with --to bin (the default for a .bin name).")],
-    crop: Annotated[Optional[str], typer.Option("--crop", metavar="X,Y,W,H", help="Keep the W×H window at (X, Y) of the sensor, shifted to the origin.")] = None,
-    downscale: Annotated[int, typer.Option("--downscale", min=1, help="Integer factor K: x // K, y // K on a ceil(W/K)×ceil(H/K) sensor (after --crop).")] = 1,
-    to: Annotated[Optional[str], typer.Option("--to", help="Output format: h5 (DSEC layout) or bin (bindump for the C runtime); default from OUT's extension.")] = None,
-    chunk_us: Annotated[int, typer.Option("--chunk", parser=duration_us, metavar="DURATION", help="Events are converted in slices of this length (memory bound), e.g. 1s.")] = 1_000_000,
+    source: Annotated[Path, typer.Argument(
+        help="Event recording in any supported format (RAW EVT 2/3, DAT, AEDAT 4, ECD events.txt, MVSEC, DSEC "
+             "layout, ROS 2 bag).")],
+    out: Annotated[Path, typer.Argument(
+        help="Output file: DSEC-layout .h5, or a bindump with --to bin (the default for a .bin name).")],
+    crop: Annotated[Optional[str], typer.Option(
+        "--crop", metavar="X,Y,W,H",
+        help="Keep the W×H window at (X, Y) of the sensor, shifted to the origin.")] = None,
+    downscale: Annotated[int, typer.Option(
+        "--downscale", min=1,
+        help="Integer factor K: x // K, y // K on a ceil(W/K)×ceil(H/K) sensor (after --crop).")] = 1,
+    to: Annotated[Optional[str], typer.Option(
+        "--to",
+        help="Output format: h5 (DSEC layout) or bin (bindump for the C runtime); default from OUT's "
+             "extension.")] = None,
+    chunk_us: Annotated[int, typer.Option(
+        "--chunk", parser=duration_us, metavar="DURATION",
+        help="Events are converted in slices of this length (memory bound), e.g. 1s.")] = 1_000_000,
     topic: TopicOption = None,
 ) -> None:
     """Convert SOURCE to OUT chunk by chunk (memory stays bounded). The DSEC layout gets

@@ -27,25 +27,58 @@ class FlowDtype(str, Enum):  # flowio.FLOW_DTYPES
 
 def run(
     events: Annotated[Path, typer.Argument(help="Event recording (DSEC-layout .h5 or any supported format).")],
-    model: Annotated[Optional[Path], typer.Option("--model", "-m", help="Step model (.onnx); default: the embedded one.")] = None,
-    tau_us: Annotated[Optional[int], typer.Option("--tau", parser=duration_us, metavar="DURATION", help="Bin spacing τ, e.g. 5ms (default: the model's; another τ is allowed and reported).")] = None,
-    bins: Annotated[Optional[int], typer.Option("--bins", min=2, help="Bins per window N (default: the model's).")] = None,
-    window_us: Annotated[Optional[int], typer.Option("--window", parser=duration_us, metavar="DURATION", help="Window length (N−1)·τ instead of --bins, e.g. 100ms.")] = None,
-    start_us: Annotated[Optional[int], typer.Option("--start-us", help="Start of the first window, absolute µs (default: the recording's start).")] = None,
-    out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output flows file: .h5, or .mcap for a ROS 2 bag (default: NAME.flows.h5 in the current folder, NAME from EVENTS).")] = None,
+    model: Annotated[Optional[Path], typer.Option(
+        "--model", "-m", help="Step model (.onnx); default: the embedded one.")] = None,
+    tau_us: Annotated[Optional[int], typer.Option(
+        "--tau", parser=duration_us, metavar="DURATION",
+        help="Bin spacing τ, e.g. 5ms (default: the model's; another τ is allowed and reported).")] = None,
+    bins: Annotated[Optional[int], typer.Option(
+        "--bins", min=2, help="Bins per window N (default: the model's).")] = None,
+    window_us: Annotated[Optional[int], typer.Option(
+        "--window", parser=duration_us, metavar="DURATION",
+        help="Window length (N−1)·τ instead of --bins, e.g. 100ms.")] = None,
+    start_us: Annotated[Optional[int], typer.Option(
+        "--start-us", help="Start of the first window, absolute µs (default: the recording's start).")] = None,
+    out: Annotated[Optional[Path], typer.Option(
+        "--out", "-o",
+        help="Output flows file: .h5, or .mcap for a ROS 2 bag (default: NAME.flows.h5 in the current folder, "
+             "NAME from EVENTS).")] = None,
     force: Annotated[bool, typer.Option("--force", help="Replace an existing output file.")] = False,
-    viz: Annotated[Optional[Path], typer.Option("--viz", help="A flow video (out.mp4 / out.gif: events | flow colour | colour key, needs evaedge[video]) or a folder for flow-colour PNGs, of each window's final flow.")] = None,
-    viz_all: Annotated[bool, typer.Option("--viz-all", help="With --viz: a PNG for every frame, not only window ends.")] = False,
-    profile: Annotated[bool, typer.Option("--profile", help="Print per-stage latency, throughput and MAC rate.")] = False,
-    rectify_map: Annotated[Optional[Path], typer.Option("--rectify-map", help="DSEC rectify_map.h5: bin at the distorted pixel, resample into the rectified frame (flows line up with DSEC's rectified ground truth).")] = None,
-    threads: Annotated[Optional[int], typer.Option("--threads", min=1, help="onnxruntime intra-op threads (default: physical cores).")] = None,
-    realtime: Annotated[bool, typer.Option("--realtime", help="Replay the recording at its own speed, as a camera delivers events, and stay live: when a step is slower than τ, drop to the newest bin and start a new window there (see docs/live.md).")] = False,
-    stats: Annotated[Optional[Path], typer.Option("--stats", metavar="S.json", help="Write latency_ms {p50, p99, max, max_per_second}, step_ms {p50, p99}, bins_total, dropped_bins as JSON.")] = None,
-    viz_scale: Annotated[Optional[float], typer.Option("--viz-scale", parser=pixels, metavar="PX", help="With --viz: the displacement at full colour, the same in every frame, e.g. 5px (default: from the first frame).")] = None,
-    viz_arrows: Annotated[int, typer.Option("--viz-arrows", min=0, metavar="PX", help="With a --viz video: a flow arrow every PX pixels (0: none).")] = 0,
+    viz: Annotated[Optional[Path], typer.Option(
+        "--viz",
+        help="A flow video (out.mp4 / out.gif: events | flow colour | colour key, needs evaedge[video]) or a "
+             "folder for flow-colour PNGs, of each window's final flow.")] = None,
+    viz_all: Annotated[bool, typer.Option(
+        "--viz-all", help="With --viz: a PNG for every frame, not only window ends.")] = False,
+    profile: Annotated[bool, typer.Option(
+        "--profile", help="Print per-stage latency, throughput and MAC rate.")] = False,
+    rectify_map: Annotated[Optional[Path], typer.Option(
+        "--rectify-map",
+        help="DSEC rectify_map.h5: bin at the distorted pixel, resample into the rectified frame (flows line "
+             "up with DSEC's rectified ground truth).")] = None,
+    threads: Annotated[Optional[int], typer.Option(
+        "--threads", min=1, help="onnxruntime intra-op threads (default: physical cores).")] = None,
+    realtime: Annotated[bool, typer.Option(
+        "--realtime",
+        help="Replay the recording at its own speed, as a camera delivers events, and stay live: when a step "
+             "is slower than τ, drop to the newest bin and start a new window there (see docs/live.md).")] = False,
+    stats: Annotated[Optional[Path], typer.Option(
+        "--stats", metavar="S.json",
+        help="Write latency_ms {p50, p99, max, max_per_second}, step_ms {p50, p99}, bins_total, dropped_bins "
+             "as JSON.")] = None,
+    viz_scale: Annotated[Optional[float], typer.Option(
+        "--viz-scale", parser=pixels, metavar="PX",
+        help="With --viz: the displacement at full colour, the same in every frame, e.g. 5px (default: from "
+             "the first frame).")] = None,
+    viz_arrows: Annotated[int, typer.Option(
+        "--viz-arrows", min=0, metavar="PX", help="With a --viz video: a flow arrow every PX pixels (0: none).")] = 0,
     topic: TopicOption = None,
-    store: Annotated[Store, typer.Option("--store", help="Frames kept in the output: all (every bin) or final (each window's last bin only).")] = Store.all,
-    dtype: Annotated[FlowDtype, typer.Option("--dtype", help="flows.h5 flow precision (float16 halves the file; ~1e-3 relative error).")] = FlowDtype.float32,
+    store: Annotated[Store, typer.Option(
+        "--store",
+        help="Frames kept in the output: all (every bin) or final (each window's last bin only).")] = Store.all,
+    dtype: Annotated[FlowDtype, typer.Option(
+        "--dtype",
+        help="flows.h5 flow precision (float16 halves the file; ~1e-3 relative error).")] = FlowDtype.float32,
 ) -> None:
     """Stream EVENTS through the model every τ and write the flows (displacement from each window's
     start to each bin centre) to flows.h5."""

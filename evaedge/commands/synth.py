@@ -22,24 +22,46 @@ MOTION_HELP = ("linear: constant camera translation; curved: accelerating, turni
 
 def synth(
     out_dir: Annotated[Path, typer.Argument(help="Output folder: events.h5 and flow_gt.h5 are written here.")],
-    seconds: Annotated[float, typer.Option("--seconds", help="Length to cover with ground-truth windows, rounded down to whole windows (events run τ beyond, to complete the last bin).")] = 0.5,
+    seconds: Annotated[float, typer.Option(
+        "--seconds",
+        help="Length to cover with ground-truth windows, rounded down to whole windows (events run τ beyond, "
+             "to complete the last bin).")] = 0.5,
     height: Annotated[int, typer.Option("--height", help="Sensor height (px).")] = 240,
     width: Annotated[int, typer.Option("--width", help="Sensor width (px).")] = 320,
-    seed: Annotated[int, typer.Option("--seed", help="Random seed: the same seed and options give identical files.")] = 0,
-    motion: Annotated[Optional[str], typer.Option("--motion", metavar="linear|curved|rotation|mixed|objects|shake", help=MOTION_HELP + " Default: mixed.")] = None,
-    tau_us: Annotated[Optional[int], typer.Option("--tau", parser=duration_us, metavar="DURATION", help="Bin spacing τ, e.g. 5ms (default: the embedded default model's, as `evaedge run` uses).")] = None,
-    bins: Annotated[Optional[int], typer.Option("--bins", help="Bins per window N (window = (N−1)·τ; default: the embedded default model's).")] = None,
-    speed: Annotated[Optional[float], typer.Option("--speed", help="Typical peak image speed, px/s (default: half the width per second).")] = None,
-    spin: Annotated[Optional[float], typer.Option("--spin", help="Scale of the objects' spin rates (0: no spin; default 1).")] = None,
-    objects: Annotated[Optional[int], typer.Option("--objects", help="Moving objects in --motion mixed / objects (default: 2 to 5 / 1 to 3 at random).")] = None,
-    noise_rate: Annotated[float, typer.Option("--noise-rate", help="Background-activity noise, events per pixel per second.")] = 0.1,
-    hot_pixels: Annotated[float, typer.Option("--hot-pixels", help="Share of hot pixels (fire on their own, one polarity each), e.g. 1e-4.")] = 0.0,
-    hot_pixel_rate: Annotated[float, typer.Option("--hot-pixel-rate", help="Typical hot-pixel rate, events per second.")] = 100.0,
+    seed: Annotated[int, typer.Option(
+        "--seed", help="Random seed: the same seed and options give identical files.")] = 0,
+    motion: Annotated[Optional[str], typer.Option(
+        "--motion", metavar="linear|curved|rotation|mixed|objects|shake",
+        help=MOTION_HELP + " Default: mixed.")] = None,
+    tau_us: Annotated[Optional[int], typer.Option(
+        "--tau", parser=duration_us, metavar="DURATION",
+        help="Bin spacing τ, e.g. 5ms (default: the embedded default model's, as `evaedge run` uses).")] = None,
+    bins: Annotated[Optional[int], typer.Option(
+        "--bins", help="Bins per window N (window = (N−1)·τ; default: the embedded default model's).")] = None,
+    speed: Annotated[Optional[float], typer.Option(
+        "--speed", help="Typical peak image speed, px/s (default: half the width per second).")] = None,
+    spin: Annotated[Optional[float], typer.Option(
+        "--spin", help="Scale of the objects' spin rates (0: no spin; default 1).")] = None,
+    objects: Annotated[Optional[int], typer.Option(
+        "--objects", help="Moving objects in --motion mixed / objects (default: 2 to 5 / 1 to 3 at random).")] = None,
+    noise_rate: Annotated[float, typer.Option(
+        "--noise-rate", help="Background-activity noise, events per pixel per second.")] = 0.1,
+    hot_pixels: Annotated[float, typer.Option(
+        "--hot-pixels", help="Share of hot pixels (fire on their own, one polarity each), e.g. 1e-4.")] = 0.0,
+    hot_pixel_rate: Annotated[float, typer.Option(
+        "--hot-pixel-rate", help="Typical hot-pixel rate, events per second.")] = 100.0,
     contrast: Annotated[float, typer.Option("--contrast", help="Mean contrast threshold (log intensity).")] = 0.2,
-    contrast_std: Annotated[float, typer.Option("--contrast-std", help="Pixel-to-pixel threshold mismatch (std).")] = 0.03,
-    refractory_us: Annotated[int, typer.Option("--refractory", parser=duration_us, metavar="DURATION", help="Refractory period after an event, e.g. 100us.")] = "100us",
+    contrast_std: Annotated[float, typer.Option(
+        "--contrast-std", help="Pixel-to-pixel threshold mismatch (std).")] = 0.03,
+    refractory_us: Annotated[int, typer.Option(
+        "--refractory", parser=duration_us, metavar="DURATION",
+        help="Refractory period after an event, e.g. 100us.")] = "100us",
     t0_us: Annotated[int, typer.Option("--t0-us", help="Absolute start time in µs (the DSEC t_offset).")] = 0,
-    randomize: Annotated[bool, typer.Option("--randomize", help="Draw motion, sensor (thresholds, mismatch, noise, hot pixels, refractory), speed and texture from --seed (domain randomisation for training data); --motion, --speed and --spin, when given, override the draw; the other sensor options do not apply.")] = False,
+    randomize: Annotated[bool, typer.Option(
+        "--randomize",
+        help="Draw motion, sensor (thresholds, mismatch, noise, hot pixels, refractory), speed and texture "
+             "from --seed (domain randomisation for training data); --motion, --speed and --spin, when "
+             "given, override the draw; the other sensor options do not apply.")] = False,
 ) -> None:
     """Render a moving textured scene, simulate an event camera on it, and write OUT_DIR/events.h5
     (DSEC layout) and OUT_DIR/flow_gt.h5 (flow from each window start to every bin centre, with a
