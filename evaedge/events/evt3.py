@@ -334,7 +334,7 @@ def decode_evt3_triggers(words: np.ndarray, state: Evt3State) -> tuple[np.ndarra
     if trig.size == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.uint16)
     ti = np.flatnonzero((typ == TIME_LOW) | (typ == TIME_HIGH))
-    times = _times(w[ti], state, state.copy())
+    times, _ = _times(w[ti], state)
     t_us = times[np.searchsorted(ti, trig)]  # the time after the TIME_* words before each
     known = t_us >= 0
     return t_us[known], (w[trig] & 0xFFF)[known]
