@@ -24,6 +24,7 @@ COMMANDS = [
     ("demo", "demo", "demo"),
     ("synth", "synth", "synth"),
     ("train", "train", "train"),
+    ("adapt", "adapt", "adapt"),
     ("models", "models", "models"),
     ("export", "export", "export"),
     ("run", "run", "run"),

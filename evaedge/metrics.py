@@ -100,10 +100,19 @@ def _event_pixels(x, y, height: int, width: int) -> tuple[np.ndarray, np.ndarray
     return (np.clip(xi, 0, width - 1).astype(np.int64), np.clip(yi, 0, height - 1).astype(np.int64))
 
 
-def _splat(xw: np.ndarray, yw: np.ndarray, height: int, width: int) -> np.ndarray:
-    """Bilinear count image of points (float64); points outside [0, W-1]×[0, H-1] are dropped."""
+VOTES = ("bilinear", "nearest")
+
+
+def _splat(xw: np.ndarray, yw: np.ndarray, height: int, width: int, vote: str = "bilinear") -> np.ndarray:
+    """Count image of points (float64), bilinear or nearest-pixel votes; points outside
+    [0, W-1]×[0, H-1] are dropped."""
+    if vote not in VOTES:
+        raise ValueError(f"vote must be one of {VOTES}, not {vote!r}")
     inside = (xw >= 0) & (xw <= width - 1) & (yw >= 0) & (yw <= height - 1)
     xw, yw = xw[inside], yw[inside]
+    if vote == "nearest":
+        xi, yi = np.rint(xw).astype(np.int64), np.rint(yw).astype(np.int64)
+        return np.bincount(yi * width + xi, minlength=height * width).astype(np.float64).reshape(height, width)
     x0, y0 = np.floor(xw).astype(np.int64), np.floor(yw).astype(np.int64)
     fx, fy = xw - x0, yw - y0
     img = np.zeros(height * width, np.float64)
@@ -114,10 +123,12 @@ def _splat(xw: np.ndarray, yw: np.ndarray, height: int, width: int) -> np.ndarra
     return img.reshape(height, width)
 
 
-def iwe(x, y, t_us, p, flow, *, t0_us: int, t1_us: int, height: int, width: int) -> np.ndarray:
+def iwe(x, y, t_us, p, flow, *, t0_us: int, t1_us: int, height: int, width: int,
+        vote: str = "bilinear") -> np.ndarray:
     """Image of warped events at t0, float64 [H, W] (flow: displacement t0 -> t1, [2, H, W]).
 
-    p is accepted for a uniform signature; polarity is ignored."""
+    p is accepted for a uniform signature; polarity is ignored. vote="nearest": each warped event
+    counts 1 at its nearest pixel (a sub-pixel warp is not blurred; see docs/rfwl.md)."""
     if t1_us <= t0_us:
         raise ValueError(f"t1_us ({t1_us}) must be after t0_us ({t0_us})")
     t = np.asarray(t_us, np.int64)
@@ -128,7 +139,7 @@ def iwe(x, y, t_us, p, flow, *, t0_us: int, t1_us: int, height: int, width: int)
     flow = np.asarray(flow, np.float64)
     xw = xs.astype(np.float64) - alpha * flow[0, yi, xi]
     yw = ys.astype(np.float64) - alpha * flow[1, yi, xi]
-    return _splat(xw, yw, height, width)
+    return _splat(xw, yw, height, width, vote)
 
 
 def _variance_ratio(x, y, t_us, p, flow, rectified: bool, **kw) -> float:
@@ -148,10 +159,12 @@ def fwl(x, y, t_us, p, flow, *, t0_us: int, t1_us: int, height: int, width: int)
                            width=width)
 
 
-def rfwl(x, y, t_us, p, flow, *, t0_us: int, t1_us: int, height: int, width: int) -> float:
-    """Rectified FWL (EVA-Flow): var(I/ΣI) with flow over the same without; 1 for zero flow."""
+def rfwl(x, y, t_us, p, flow, *, t0_us: int, t1_us: int, height: int, width: int,
+         vote: str = "bilinear") -> float:
+    """Rectified FWL (EVA-Flow): var(I/ΣI) with flow over the same without; 1 for zero flow.
+    vote: "bilinear" (the paper's splat) or "nearest" (does not punish sub-pixel warps)."""
     return _variance_ratio(x, y, t_us, p, flow, True, t0_us=t0_us, t1_us=t1_us, height=height,
-                           width=width)
+                           width=width, vote=vote)
 
 
 # -- files ---------------------------------------------------------------------------------------

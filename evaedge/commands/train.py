@@ -45,6 +45,14 @@ def train(
     time_limit: Annotated[Optional[str], typer.Option(help="stop after this much training time "
                                                       "(e.g. 2700s); the learning-rate "
                                                       "schedule then follows the clock")] = None,
+    self_supervised: Annotated[Optional[list[Path]], typer.Option(
+        "--self-supervised", help="unlabelled recordings (any format `evaedge inspect` reads; repeat the "
+        "option) trained with the self-supervised contrast loss beside the synth L1 (docs/adapt.md)")] = None,
+    ssl_weight: Annotated[float, typer.Option(help="weight of the self-supervised loss")] = 1.0,
+    ssl_start: Annotated[Optional[str], typer.Option(help="use the --self-supervised recordings from this "
+                                                     "time on (duration from the first event, e.g. 0.2s)")] = None,
+    ssl_end: Annotated[Optional[str], typer.Option(help="... up to this time; the rest is held out and "
+                                                   "scored by RFWL at each checkpoint")] = None,
 ) -> None:
     """Train EVA-Flow (L1 on the final flow, Adam, crop + flip); resumable; DDP under torchrun."""
     require_extra("train")
@@ -56,4 +64,18 @@ def train(
                  val=[str(p) for p in val or []], ckpt_every=ckpt_every, resume=resume,
                  all_bins_loss=all_bins_loss, seed=seed, threads=threads,
                  init=str(init) if init else None,
-                 time_limit_s=duration_us(time_limit) / 1e6 if time_limit else 0.0)
+                 time_limit_s=duration_us(time_limit) / 1e6 if time_limit else 0.0,
+                 ssl=_selfsup(self_supervised, ssl_weight, ssl_start, ssl_end))
+
+
+def _selfsup(recordings, weight, start, end):
+    """The self-supervised side of the run (None without recordings); shared with `adapt`."""
+    if not recordings:
+        return None
+    from ..models.selfsup_train import SelfSupData
+
+    start_us = duration_us(start) if start else None
+    end_us = duration_us(end) if end else None
+    paths = tuple(str(p) for p in recordings)
+    return SelfSupData(paths, start_us, end_us, heldout=paths if end_us is not None else (),
+                       heldout_start_us=end_us, weight=weight)

@@ -15,25 +15,31 @@ from .train import Trainer, TrainOptions, init_distributed
 
 def run_training(*, data, preset, steps, out, batch, lr, crop, bins, tau_us, val, ckpt_every,
                  resume, all_bins_loss, seed, threads, time_limit_s=0.0,
-                 init=None) -> None:
+                 init=None, ssl=None, config=None) -> None:
+    """ssl: a selfsup_train.SelfSupData (self-supervised recordings and their options) or None;
+    config: the model config to train (adapt: the --init checkpoint's), else the preset's."""
     if threads:
         torch.set_num_threads(threads)
     rank, world = init_distributed()
     console = Console(stderr=True, quiet=rank != 0)
-    config = get_preset(preset)
-    config = config.replace(bins=bins or config.bins, tau_us=tau_us or config.tau_us)
+    if config is None:
+        config = get_preset(preset)
+        config = config.replace(bins=bins or config.bins, tau_us=tau_us or config.tau_us)
     t0 = time.perf_counter()
-    train_set = _load(console, data, config, all_bins_loss, "train data")
+    train_set = _load(console, data, config, all_bins_loss, "train data") if data else None
     val_set = _load(console, val, config, False, "val data") if val else None
-    console.print(f"{len(train_set)} training windows {train_set.size[0]}x{train_set.size[1]}, "
-                  f"{config.bins} bins, τ = {config.tau_us} µs"
-                  + (f"; {len(val_set)} validation windows" if val_set else "")
-                  + f"; precomputed in {time.perf_counter() - t0:.1f} s; {world} process(es)")
+    if train_set is not None:
+        console.print(f"{len(train_set)} training windows {train_set.size[0]}x{train_set.size[1]}, "
+                      f"{config.bins} bins, τ = {config.tau_us} µs"
+                      + (f"; {len(val_set)} validation windows" if val_set else "")
+                      + f"; precomputed in {time.perf_counter() - t0:.1f} s; {world} process(es)")
+    real_set, real_val = ssl.load(console, config, crop) if ssl is not None else (None, None)
     opts = TrainOptions(steps=steps, out=out, batch=batch, lr=lr, crop=crop,
                         all_bins_loss=all_bins_loss, ckpt_every=ckpt_every, resume=resume,
                         seed=seed, data=tuple(data), warmup=min(100, max(steps // 10, 1)),
-                        time_limit_s=time_limit_s, init=init)
-    trainer = Trainer(config, train_set, opts, val_set, log=console.print)
+                        time_limit_s=time_limit_s, init=init, **(ssl.options() if ssl else {}))
+    trainer = Trainer(config, train_set, opts, val_set, log=console.print, real=real_set,
+                      real_val=real_val)
     if trainer.step:
         console.print(f"resumed {out} at step {trainer.step}")
     elif init:

@@ -131,9 +131,11 @@ def smoothness_loss(flows: torch.Tensor, eps: float = 1e-3) -> torch.Tensor:
     return (torch.sqrt(dx * dx + eps * eps).mean() + torch.sqrt(dy * dy + eps * eps).mean()) / 2
 
 
-def selfsup_loss(flows: torch.Tensor, events: EventBatch, smooth_weight: float = 0.1) -> torch.Tensor:
+def selfsup_loss(flows: torch.Tensor, events: EventBatch, smooth_weight: float = 0.1,
+                 scored_bins: int = 0) -> torch.Tensor:
     """The training objective: contrast_loss + smooth_weight · smoothness_loss."""
-    return contrast_loss(flows, events) + smooth_weight * smoothness_loss(flows[:, 1:])
+    return (contrast_loss(flows, events, scored_bins=scored_bins)
+            + smooth_weight * smoothness_loss(flows[:, 1:]))
 
 
 def _inside(x: torch.Tensor, y: torch.Tensor, h: int, w: int) -> torch.Tensor:

@@ -38,6 +38,12 @@ class TrainOptions:
     data: tuple[str, ...] = ()
     time_limit_s: float = 0.0  # > 0: stop after this much training time; the schedule follows it
     init: str | None = None  # fine-tune: start from this checkpoint's weights (fresh optimizer)
+    ssl_data: tuple[str, ...] = ()  # self-supervised recordings (selfsup_train.py)
+    ssl_weight: float = 1.0
+    ssl_batch: int = 0  # real windows per step; 0: batch
+    ssl_events: int = 30_000  # events per real window at most
+    ssl_smooth: float = 0.1
+    ssl_scored_bins: int = 0  # bins scored per step (0: all)
 
 
 # --- batches ----------------------------------------------------------------------------------
@@ -120,9 +126,10 @@ def lr_at(step: int, opts: TrainOptions, elapsed_s: float = 0.0) -> float:
 class Trainer:
     """Holds model, optimizer and data; `run()` trains to opts.steps from the current step."""
 
-    def __init__(self, config: ModelConfig, train: WindowSet, opts: TrainOptions,
-                 val: WindowSet | None = None, log=print):
+    def __init__(self, config: ModelConfig, train: WindowSet | None, opts: TrainOptions,
+                 val: WindowSet | None = None, log=print, real=None, real_val=None):
         self.opts, self.train, self.val, self.log = opts, train, val, log
+        self.real, self.real_val = real, real_val  # RealWindowSet: self-supervised windows
         self.rank, self.world = _dist_info()
         torch.manual_seed(opts.seed)
         self.model = EvaFlow(config)
@@ -164,9 +171,13 @@ class Trainer:
         self.net.train()
         for group in self.optimizer.param_groups:
             group["lr"] = lr_at(self.step, self.opts, self.elapsed_s)
-        bins, gt, valid = sample_batch(self.train, self.opts.batch, self.opts.crop, self.rng)
-        pred = self.net(bins)
-        loss = flow_loss(pred, gt, valid, self.train.gt_bins, self.opts.all_bins_loss)
+        if self.real is not None:
+            from .selfsup_train import joint_loss
+            loss = joint_loss(self.net, self.opts, self.train, self.real, self.rng)
+        else:
+            bins, gt, valid = sample_batch(self.train, self.opts.batch, self.opts.crop, self.rng)
+            pred = self.net(bins)
+            loss = flow_loss(pred, gt, valid, self.train.gt_bins, self.opts.all_bins_loss)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.model.parameters(), 1.0)
@@ -179,13 +190,18 @@ class Trainer:
         record = {"step": self.step, "loss": loss, "elapsed_s": round(self.elapsed_s, 1)}
         if self.val is not None and self.rank == 0:
             record["val_epe"] = final_epe(self.model, self.val)
+        if self.real_val is not None and self.rank == 0:
+            from .selfsup_train import heldout_rfwl
+            record["val_rfwl"] = heldout_rfwl(self.model, self.real_val)
         self.history.append(record)
         if self.rank == 0:
             meta = {"data": list(self.opts.data), "step": self.step,
                     "train_seconds": round(self.elapsed_s, 1), "all_bins_loss": self.opts.all_bins_loss,
                     "crop": list(self.opts.crop), "batch": self.opts.batch * self.world,
                     "lr": self.opts.lr, "history": self.history,
-                    **({"init": self.opts.init} if self.opts.init else {})}
+                    **({"init": self.opts.init} if self.opts.init else {}),
+                    **({"self_supervised": list(self.opts.ssl_data), "ssl_weight": self.opts.ssl_weight}
+                       if self.opts.ssl_data else {})}
             train_state = {"optimizer": self.optimizer.state_dict(), "step": self.step,
                            "elapsed_s": self.elapsed_s, "history": self.history}
             save_checkpoint(self.opts.out, self.model, meta, train_state)
@@ -222,7 +238,8 @@ class Trainer:
 
 def _format_record(r: dict) -> str:
     parts = [f"step {r['step']}", f"loss {r['loss']:.4f}" if r["loss"] is not None else "",
-             f"val EPE {r['val_epe']:.3f}" if "val_epe" in r else "", f"{r['elapsed_s']:.0f} s"]
+             f"val EPE {r['val_epe']:.3f}" if "val_epe" in r else "",
+             f"held-out RFWL {r['val_rfwl']:.3f}" if "val_rfwl" in r else "", f"{r['elapsed_s']:.0f} s"]
     return "  ".join(p for p in parts if p)
 
 

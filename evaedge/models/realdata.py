@@ -1,0 +1,129 @@
+"""Unlabelled training data: windows of real (or any) recordings for the self-supervised loss.
+
+Each window keeps its normalised UVG bins (the model input, precomputed as for synth data) AND its
+own events (x, y, t from the window start, p) in [t0, t0 + (N−1)·τ], which the contrast loss warps.
+Windows start at the first event (+ `start_us`) and every (N−1)·τ after, up to `end_us` (both
+durations from the recording's first event), so a time split is two calls with different spans.
+Recordings of any format `evaedge.events.open_events` reads, of any sensor size: a batch crops each
+window to one HxW (multiples of 32) inside its own sensor.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import EvaedgeError
+
+STORED_EVENTS = 150_000  # per window at most (a random subset); batches subsample further
+
+
+@dataclass
+class RealWindow:
+    bins: np.ndarray  # [N,H,W] float16
+    x: np.ndarray  # uint16
+    y: np.ndarray
+    t_us: np.ndarray  # int32, from the window start
+    p: np.ndarray  # uint8
+    source: str
+
+
+@dataclass
+class RealWindowSet:
+    windows: list[RealWindow] = field(default_factory=list)
+    tau_us: int = 5000
+
+    def __len__(self) -> int:
+        return len(self.windows)
+
+    @property
+    def min_size(self) -> tuple[int, int]:
+        return (min(w.bins.shape[1] for w in self.windows), min(w.bins.shape[2] for w in self.windows))
+
+
+def load_real_windows(paths, *, bins: int, tau_us: int, normalize: str = "bin",
+                      start_us: int | None = None, end_us: int | None = None,
+                      min_events: int = 500, reader_kwargs: dict | None = None,
+                      progress=None) -> RealWindowSet:
+    """The windows of every recording in `paths` within [first + start, first + end). Windows with
+    fewer than `min_events` events are skipped (a still scene teaches nothing); a recording with no
+    usable window is an error naming it."""
+    out = RealWindowSet(tau_us=tau_us)
+    for path in paths:
+        found = _recording_windows(os.fspath(path), bins, tau_us, normalize, start_us, end_us,
+                                   min_events, reader_kwargs or {}, progress)
+        if not found:
+            span = f" between {(start_us or 0) / 1e6:g} s and " + (
+                f"{end_us / 1e6:g} s" if end_us is not None else "the end")
+            raise EvaedgeError(f"{path}: no window of {(bins - 1) * tau_us / 1e3:g} ms with at least "
+                               f"{min_events} events{span}")
+        out.windows.extend(found)
+    return out
+
+
+def _recording_windows(path, n, tau_us, normalize, start_us, end_us, min_events, reader_kwargs,
+                       progress) -> list[RealWindow]:
+    from ..events import open_events
+    from ..uvg import unified_voxel_grid
+
+    window_us = (n - 1) * tau_us
+    with (open_events(path, **reader_kwargs) if reader_kwargs else open_events(path)) as src:
+        if start_us is not None and end_us is not None and end_us <= start_us:
+            raise EvaedgeError(f"{path}: --end ({end_us / 1e6:g} s) is not after --start "
+                               f"({start_us / 1e6:g} s)")
+        first = src.t_start_us
+        lo = first + (start_us or 0)
+        hi = src.t_end_us if end_us is None else min(src.t_end_us, first + end_us)
+        starts = list(range(lo, hi - window_us + 1, window_us))
+        rng = np.random.default_rng(len(starts))
+        windows = []
+        for k, t0 in enumerate(starts):
+            ev = src.read(max(t0 - tau_us, lo), min(t0 + n * tau_us, hi))
+            inside = (ev.t_us >= t0) & (ev.t_us <= t0 + window_us)
+            if np.count_nonzero(inside) >= min_events:
+                grid = unified_voxel_grid(ev.x, ev.y, ev.t_us, ev.p, t0_us=t0, tau_us=tau_us, bins=n,
+                                          height=src.height, width=src.width, normalize=normalize)
+                idx = np.flatnonzero(inside)
+                if len(idx) > STORED_EVENTS:
+                    idx = np.sort(rng.choice(idx, STORED_EVENTS, replace=False))
+                windows.append(RealWindow(grid.astype(np.float16), ev.x[idx].astype(np.uint16),
+                                          ev.y[idx].astype(np.uint16),
+                                          (ev.t_us[idx] - t0).astype(np.int32),
+                                          ev.p[idx].astype(np.uint8), f"{path}@{t0}"))
+            if progress is not None:
+                progress(os.path.basename(path.rstrip("/")), k + 1, len(starts))
+    return windows
+
+
+def check_crop(data: RealWindowSet, crop: tuple[int, int], label: str = "self-supervised data") -> None:
+    """EvaedgeError if the crop does not fit every recording's sensor."""
+    for w in data.windows:
+        h, wd = w.bins.shape[1:]
+        if crop[0] > h or crop[1] > wd:
+            raise EvaedgeError(f"{w.source.rsplit('@', 1)[0]}: crop {crop[0]}x{crop[1]} is larger than "
+                               f"the sensor ({h}x{wd}); pick --crop HxW (multiples of 32) inside it")
+
+
+def sample_real_batch(data: RealWindowSet, batch: int, crop: tuple[int, int], rng: np.random.Generator,
+                      max_events: int = 30_000):
+    """Random windows, random crop (events move with it), horizontal flip (x mirrored), events
+    subsampled to max_events: (bins [B,N,h,w] float32 numpy, [(x, y, t_us, p)] per window)."""
+    ch, cw = crop
+    bins, events = [], []
+    for k in rng.integers(0, len(data), batch):
+        win = data.windows[k]
+        h, w = win.bins.shape[1:]
+        y0, x0 = int(rng.integers(0, h - ch + 1)), int(rng.integers(0, w - cw + 1))
+        b = win.bins[:, y0:y0 + ch, x0:x0 + cw].astype(np.float32)
+        x, y = win.x.astype(np.int64) - x0, win.y.astype(np.int64) - y0
+        keep = np.flatnonzero((x >= 0) & (x < cw) & (y >= 0) & (y < ch))
+        if len(keep) > max_events:
+            keep = rng.choice(keep, max_events, replace=False)
+        x, y, t, p = x[keep], y[keep], win.t_us[keep], win.p[keep]
+        if rng.random() < 0.5:
+            b, x = b[..., ::-1], cw - 1 - x
+        bins.append(b)
+        events.append((x, y, t, p))
+    return np.ascontiguousarray(np.stack(bins)), events

@@ -1,0 +1,104 @@
+"""One training step's loss when self-supervised (real) windows join the batch — the code path
+shared by `evaedge train ... --self-supervised REC` and `evaedge adapt`.
+
+Supervised synth windows (L1 on the final or every bin) and unlabelled windows (the contrast loss
+of selfsup.py) go through ONE forward pass (concatenated on the batch axis: same crop), so DDP sees
+each parameter used once per step: loss = L1(synth) + ssl_weight · selfsup(real).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from .realdata import RealWindowSet, check_crop, load_real_windows, sample_real_batch
+from .selfsup import EventBatch, selfsup_loss
+
+
+def joint_loss(net, opts, synth, real: RealWindowSet, rng: np.random.Generator) -> torch.Tensor:
+    """L1 on a synth batch (if `synth` has windows) + ssl_weight · the self-supervised loss."""
+    from .train import flow_loss, sample_batch
+
+    parts, sup = [], None
+    if synth is not None and len(synth):
+        sup = sample_batch(synth, opts.batch, opts.crop, rng)
+        parts.append(sup[0])
+    real_bins, real_events = sample_real_batch(real, opts.ssl_batch or opts.batch, opts.crop, rng,
+                                              opts.ssl_events)
+    parts.append(torch.from_numpy(real_bins))
+    flows = net(torch.cat(parts))
+    n_sup = 0 if sup is None else len(sup[0])
+    events = EventBatch.from_lists(real_events, real.tau_us)
+    loss = opts.ssl_weight * selfsup_loss(flows[n_sup:], events, opts.ssl_smooth,
+                                          scored_bins=opts.ssl_scored_bins)
+    if sup is not None:
+        loss = loss + flow_loss(flows[:n_sup], sup[1], sup[2], synth.gt_bins, opts.all_bins_loss)
+    return loss
+
+
+@torch.no_grad()
+def heldout_rfwl(model, data: RealWindowSet, max_windows: int = 16) -> float:
+    """Mean final-bin RFWL (nearest-pixel vote) of the model over up to max_windows held-out windows
+    (evenly spread), full sensor, zero-padded to multiples of 32."""
+    from ..metrics import rfwl
+
+    model.eval()
+    picks = np.unique(np.linspace(0, len(data) - 1, min(max_windows, len(data))).astype(int))
+    scores = []
+    for k in picks:
+        win = data.windows[int(k)]
+        n, h, w = win.bins.shape
+        bins = torch.from_numpy(win.bins.astype(np.float32))[None]
+        flow = model(torch.nn.functional.pad(bins, (0, -w % 32, 0, -h % 32)))[0, -1, :, :h, :w].numpy()
+        window_us = (n - 1) * data.tau_us
+        score = rfwl(win.x, win.y, win.t_us.astype(np.int64), win.p, flow, t0_us=0, t1_us=window_us,
+                     height=h, width=w, vote="nearest")
+        if np.isfinite(score):
+            scores.append(score)
+    model.train()
+    return float(np.mean(scores)) if scores else float("nan")
+
+
+@dataclass(frozen=True)
+class SelfSupData:
+    """The self-supervised side of a training run: recordings, time span, held-out span, options."""
+
+    recordings: tuple[str, ...]
+    start_us: int | None = None  # durations from each recording's first event
+    end_us: int | None = None
+    heldout: tuple[str, ...] = ()  # recordings scored by held-out RFWL at each checkpoint
+    heldout_start_us: int | None = None
+    heldout_end_us: int | None = None
+    weight: float = 1.0
+    batch: int = 0
+    events: int = 30_000
+    smooth: float = 0.1
+    scored_bins: int = 0
+    reader_kwargs: dict | None = None  # passed to open_events (e.g. a ROS topic)
+
+    def options(self) -> dict:
+        return dict(ssl_data=self.recordings, ssl_weight=self.weight, ssl_batch=self.batch,
+                    ssl_events=self.events, ssl_smooth=self.smooth, ssl_scored_bins=self.scored_bins)
+
+    def load(self, console, config, crop) -> tuple[RealWindowSet, RealWindowSet | None]:
+        """(training windows, held-out windows or None), crop checked against every sensor."""
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+        def read(paths, start, end, label):
+            with Progress(TextColumn(f"[bold]{label}" + " {task.fields[name]}"), BarColumn(),
+                          MofNCompleteColumn(), console=console) as bar:
+                task = bar.add_task(label, total=None, name="")
+                return load_real_windows(
+                    paths, bins=config.bins, tau_us=config.tau_us, normalize=config.normalization,
+                    start_us=start, end_us=end, reader_kwargs=self.reader_kwargs,
+                    progress=lambda name, done, total: bar.update(task, completed=done, total=total,
+                                                                  name=name))
+        real = read(self.recordings, self.start_us, self.end_us, "self-supervised data")
+        check_crop(real, crop)
+        heldout = (read(self.heldout, self.heldout_start_us, self.heldout_end_us, "held-out data")
+                   if self.heldout else None)
+        console.print(f"{len(real)} self-supervised windows from {len(self.recordings)} recording(s)"
+                      + (f"; {len(heldout)} held-out windows" if heldout else ""))
+        return real, heldout
