@@ -17,6 +17,8 @@ def convert(
     downscale: Annotated[int, typer.Option("--downscale", min=1, help="Integer factor K: x // K, y // K on a ceil(W/K)×ceil(H/K) sensor (after --crop).")] = 1,
     to: Annotated[Optional[str], typer.Option("--to", help="Output format: h5 (DSEC layout) or bin (bindump for the C runtime); default from OUT's extension.")] = None,
     chunk_us: Annotated[int, typer.Option("--chunk", parser=duration_us, metavar="DURATION", help="Events are converted in slices of this length (memory bound), e.g. 1s.")] = 1_000_000,
+    start_us: Annotated[Optional[int], typer.Option("--start", parser=duration_us, metavar="DURATION", help="Keep events from this time on, counted from the first event (e.g. 1s).")] = None,
+    end_us: Annotated[Optional[int], typer.Option("--end", parser=duration_us, metavar="DURATION", help="Keep events before this time, counted from the first event (e.g. 2.5s).")] = None,
 ) -> None:
     """Convert SOURCE to OUT chunk by chunk (memory stays bounded). The DSEC layout gets
     ms_to_idx and t_offset (kept from a DSEC source, else the first event's time) and the sensor
@@ -33,7 +35,8 @@ def convert(
         transform = SpatialTransform(src.width, src.height, window, downscale)
         width, height = transform.out_size
         t_offset = getattr(src, "t_offset_us", src.t_start_us)
-        written = _write(src, out, kind, transform, width, height, t_offset, chunk_us)
+        span = time_span(src, start_us, end_us)
+        written = _write(src, out, kind, transform, width, height, t_offset, chunk_us, span)
     span_ms = (src.t_end_us - src.t_start_us) / 1e3
     typer.echo(f"wrote {out}: {written} of {src.num_events} events, {width}x{height} "
                f"(from {src.width}x{src.height}), {span_ms:.1f} ms from {src.t_start_us} µs"
@@ -47,14 +50,27 @@ def _output_kind(out: Path, to: str | None) -> str:
     return kind
 
 
-def _write(src, out, kind, transform, width, height, t_offset, chunk_us) -> int:
+def time_span(src, start_us: int | None, end_us: int | None) -> tuple[int, int]:
+    """Absolute [t0, t1) for --start/--end (durations from the first event); EvaedgeError if empty."""
+    from ..errors import EvaedgeError
+
+    t0 = src.t_start_us + (start_us or 0)
+    t1 = src.t_end_us if end_us is None else min(src.t_end_us, src.t_start_us + end_us)
+    if t1 <= t0:
+        raise EvaedgeError(f"{src.path}: --start/--end select no time (the recording spans "
+                           f"{(src.t_end_us - src.t_start_us) / 1e6:g} s)")
+    return t0, t1
+
+
+def _write(src, out, kind, transform, width, height, t_offset, chunk_us, span=None) -> int:
     from ..events.bindump import BinDumpWriter
     from ..events.dsec import DsecWriter
 
     writer = DsecWriter(out, width, height, t_offset) if kind == "h5" \
         else BinDumpWriter(out, width, height)
-    with writer, _progress(src.t_end_us - src.t_start_us) as advance:
-        for chunk in src.chunks(chunk_us):
+    t0, t1 = span or (src.t_start_us, src.t_end_us)
+    with writer, _progress(t1 - t0) as advance:
+        for chunk in src.chunks(chunk_us, t0, t1):
             writer.append(transform(chunk))
             advance(chunk_us)
     return writer.count

@@ -16,10 +16,16 @@ _COLUMNS = ("EPE", "AE", "1PE", "3PE", "5PE")
 
 def evaluate(
     flows: Annotated[Path, typer.Argument(help="flows.h5 written by `evaedge run`.")],
-    gt: Annotated[Path, typer.Argument(help="Ground truth in the same layout with a valid mask "
-                                            "(flow_gt.h5 from `evaedge synth`).")],
+    gt: Annotated[Optional[Path], typer.Argument(help="Ground truth in the same layout with a valid mask "
+                                                      "(flow_gt.h5 from `evaedge synth`).")] = None,
     json_out: Annotated[Optional[Path], typer.Option("--json", metavar="OUT",
                                                      help="Also write the report as JSON.")] = None,
+    events: Annotated[Optional[Path], typer.Option("--events", metavar="REC", help="Without ground truth: "
+                                                   "score FLOWS on the events of REC by RFWL, per bin, beside "
+                                                   "zero flow and the best global integer shift.")] = None,
+    vote: Annotated[str, typer.Option("--vote", metavar="nearest|bilinear", help="With --events: how a "
+                                      "warped event votes (nearest does not blur sub-pixel warps; docs/rfwl.md).")]
+    = "nearest",
 ) -> None:
     """Score FLOWS against GT: frames are matched by (t_us, window_start_us); metrics pool the valid
     pixels of all matched frames, overall and per bin index (bin k = flow over k·τ). EPE in px,
@@ -27,8 +33,15 @@ def evaluate(
     from ..fileio import atomic_output
     from ..metrics import evaluate_files
 
-    report = evaluate_files(flows, gt)
-    typer.echo(format_report(report))
+    if events is not None:
+        from ..rfwl_report import events_report, format_events_report
+        report = events_report(flows, events, vote=vote)
+        typer.echo(format_events_report(report))
+    elif gt is None:
+        raise typer.BadParameter("give GT (a ground-truth file) or --events REC", param_hint="GT")
+    else:
+        report = evaluate_files(flows, gt)
+        typer.echo(format_report(report))
     if json_out is not None:
         with atomic_output(json_out) as tmp:
             Path(tmp).write_text(json.dumps(_jsonable(report), indent=2) + "\n")
