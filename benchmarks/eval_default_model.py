@@ -32,7 +32,10 @@ EVAL_SETS = [("mixed_1000", "mixed", 1000, 2.0, {}), ("curved_1001", "curved", 1
              ("linear_1002", "linear", 1002, 1.0, {}), ("rotation_1003", "rotation", 1003, 1.0, {}),
              ("objects_1004", "objects", 1004, 2.0, {}),
              ("objects_slow_1005", "objects", 1005, 2.0,
-              dict(speed_px_s=25.0, spin=0.25, noise_rate_hz=1.0, hot_pixel_fraction=2e-4))]
+              dict(speed_px_s=25.0, spin=0.25, noise_rate_hz=1.0, hot_pixel_fraction=2e-4)),
+             # camera shake (issue 12): motion that turns inside a window, where intermediate flows
+             # must beat interpolating the final flow
+             ("shake_1006", "shake", 1006, 2.0, {})]
 
 
 def make_recording(work, name, motion, seed, seconds, meta, options):
@@ -128,13 +131,15 @@ def main() -> None:
     print(f"{args.checkpoint}: preset {meta.get('preset')}, {meta['bins']} bins, τ {meta['tau_us']} µs, "
           f"{meta['height']}x{meta['width']}")
     print("| recording | windows | final EPE | zero-flow EPE | ratio | 1PE % | 3PE % | "
-          "intermediate EPE | interp. of pred. final | interp. of true final | RFWL pred | RFWL GT |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "intermediate EPE | interp. of pred. final | interp. of true final | inter. / interp. pred. | "
+          "RFWL pred | RFWL GT |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for name, r in results.items():
         print(f"| {name} | {r['windows']} | {r['final_epe']:.3f} | {r['zero_epe']:.3f} | "
               f"{r['final_ratio']:.2f} | {r['final_1pe']:.1f} | {r['final_3pe']:.1f} | "
               f"{r['inter_epe']:.3f} | {r['inter_interp_pred_epe']:.3f} | "
-              f"{r['inter_interp_gt_epe']:.3f} | {r['rfwl_pred']:.3f} | {r['rfwl_gt']:.3f} |")
+              f"{r['inter_interp_gt_epe']:.3f} | {r['inter_epe'] / max(r['inter_interp_pred_epe'], 1e-9):.2f} | "
+              f"{r['rfwl_pred']:.3f} | {r['rfwl_gt']:.3f} |")
     for name, r in results.items():
         print(f"{name} per-bin EPE (bins 1..N-1): {r['per_bin_epe']}")
 
