@@ -7,7 +7,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from ._common import duration_us, require_extra
+from ..fileio import check_output
+from ._common import TopicOption, duration_us, require_extra
 from .train import _parse_crop, _selfsup
 
 
@@ -35,16 +36,18 @@ def adapt(
     resume: Annotated[bool, typer.Option(help="continue from --out if it exists")] = False,
     seed: Annotated[int, typer.Option(help="random seed (batches)")] = 0,
     threads: Annotated[Optional[int], typer.Option(min=1, help="torch intra-op threads")] = None,
+    topic: TopicOption = None,
 ) -> None:
     """Fine-tune a checkpoint on your own camera's unlabelled events with the self-supervised,
     time-dense contrast-maximisation loss (docs/adapt.md). Resumable; DDP under torchrun."""
     require_extra("train")
+    check_output(out, [*recordings, *(mix_synth or []), init])
     from ..models.checkpoint import read_checkpoint
-    from ..models.commands_train import run_training
     from ..models.config import ModelConfig
+    from .training import run_training
 
     config = ModelConfig.from_dict(read_checkpoint(init)["config"], source=str(init))
-    ssl = _selfsup(recordings, ssl_weight, start, end)
+    ssl = _selfsup(recordings, ssl_weight, start, end, {"topic": topic} if topic else None)
     run_training(data=[str(p) for p in mix_synth or []], preset=config.name, steps=steps, out=str(out),
                  batch=batch, lr=lr, crop=_parse_crop(crop), bins=None, tau_us=None, val=[],
                  ckpt_every=ckpt_every, resume=resume, all_bins_loss=bool(mix_synth), seed=seed,

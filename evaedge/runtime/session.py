@@ -116,13 +116,21 @@ class Runtime:
 
         Pure: `bin` and `state` are never modified; the returned state arrays are onnxruntime's
         outputs, meant to be passed straight back in (no copies)."""
+        return self.step_feeds(self.feeds(bin, state, reset))
+
+    def step_feeds(self, feeds: dict[str, np.ndarray]):
+        """`step` on inputs already checked by `feeds` -> (flow float32 [2,H,W], new state)."""
+        outs = self.session.run(self._outputs, feeds)
+        return outs[0][0], dict(zip(self.state_names, outs[1:]))
+
+    def feeds(self, bin: np.ndarray, state: State, reset: bool | float = False) -> dict[str, np.ndarray]:
+        """The checked onnxruntime inputs of one `step` (int8 calibration records them)."""
         b = self._check_bin(bin)
         shapes = self.state_shapes(b.shape[2], b.shape[3])
         feeds = {INPUT_BIN: b, INPUT_RESET: np.full(1, 1.0 if reset else 0.0, np.float32)}
         for name, shape in shapes.items():
             feeds[state_input_name(name)] = self._check_state(state, name, shape)
-        outs = self.session.run(self._outputs, feeds)
-        return outs[0][0], dict(zip(self.state_names, outs[1:]))
+        return feeds
 
     def stream(self, t0_us: int | None = None, height: int | None = None, width: int | None = None,
                **options):
@@ -179,6 +187,7 @@ def _check_graph(session: ort.InferenceSession, contract: Contract, path: str) -
         if arg.type != "tensor(float)":
             raise ContractError(f"{path}: '{name}' is {arg.type}, the contract says float32")
     if contract.dynamic:
+        _check_dynamic_states(inputs, outputs, contract, path)
         return
     H, W = contract.height, contract.width
     expected = {INPUT_BIN: (1, 1, H, W), INPUT_RESET: (1,), OUTPUT_FLOW: (1, 2, H, W)}
@@ -189,3 +198,16 @@ def _check_graph(session: ort.InferenceSession, contract: Contract, path: str) -
         if len(dims) != len(shape) or any(isinstance(d, int) and d != e for d, e in zip(dims, shape)):
             raise ContractError(f"{path}: '{name}' has shape {list(dims)} in the graph but "
                                 f"{list(shape)} by its contract metadata")
+
+
+def _check_dynamic_states(inputs, outputs, contract: Contract, path: str) -> None:
+    """A dynamic model's states: the graph's rank and fixed dims must match the metadata's (the
+    first step would otherwise fail inside onnxruntime)."""
+    for s in contract.state_names:
+        meta = contract.state_shapes[contract.state_names.index(s)].split(",")
+        for name in (state_input_name(s), state_output_name(s)):
+            dims = tuple((inputs.get(name) or outputs[name]).shape)
+            fixed = [(d, m) for d, m in zip(dims, meta) if isinstance(d, int) and m.strip().isdigit()]
+            if len(dims) != len(meta) or any(d != int(m) for d, m in fixed):
+                raise ContractError(f"{path}: '{name}' has shape {list(dims)} in the graph but "
+                                    f"[{', '.join(meta)}] by its contract metadata")
