@@ -75,7 +75,7 @@ class SelfSupData:
     batch: int = 0
     events: int = 30_000
     smooth: float = 0.1
-    scored_bins: int = 0
+    scored_bins: int = 4  # the last bin + 3 random ones per step: ~3x faster than all 10 (bench)
     reader_kwargs: dict | None = None  # passed to open_events (e.g. a ROS topic)
 
     def options(self) -> dict:
