@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from ..errors import EvaedgeError
 from .realdata import RealWindowSet, check_crop, load_real_windows, sample_real_batch
 from .selfsup import EventBatch, selfsup_loss
 
@@ -97,8 +98,14 @@ class SelfSupData:
                                                                   name=name))
         real = read(self.recordings, self.start_us, self.end_us, "self-supervised data")
         check_crop(real, crop)
-        heldout = (read(self.heldout, self.heldout_start_us, self.heldout_end_us, "held-out data")
-                   if self.heldout else None)
+        heldout = RealWindowSet(tau_us=config.tau_us)
+        for path in self.heldout:  # a recording too short to leave a held-out part is only trained on
+            try:
+                heldout.windows += read([path], self.heldout_start_us, self.heldout_end_us,
+                                        "held-out data").windows
+            except EvaedgeError as exc:
+                console.print(f"no held-out windows: {exc}")
+        heldout = heldout if len(heldout) else None
         console.print(f"{len(real)} self-supervised windows from {len(self.recordings)} recording(s)"
                       + (f"; {len(heldout)} held-out windows" if heldout else ""))
         return real, heldout
