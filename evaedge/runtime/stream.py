@@ -13,10 +13,11 @@ A time jump (an event earlier than the one before it, or a gap longer than one w
 current segment — its pending bins are flushed — and starts a fresh one at the event after the jump.
 
 Live mode (`live=True`), for a model slower than the camera: the stream stays live instead of
-queueing. When one push completes several bins and stepping the oldest would bring its flow later
-than `latency_budget_s` after the bin completed (default τ + 2 × the median recent step), the older
-bins are dropped (counted in `dropped_bins`) and a new window starts at the newest (reset=1, as at a
-stream's first bin). No bin inside a window is ever skipped, so every frame is exactly the flow from
+queueing. When stepping the oldest ready bin would bring its flow later than `latency_budget_s`
+after the bin completed (default τ + 2 × the median recent step; one step more for the first frame
+of a window, which waits for the step that began the window), the older ready bins are dropped
+(counted in `dropped_bins`) and a new window starts at the newest (reset=1, as at a stream's first
+bin; a late bin alone starts one too, so no late frame comes out). No bin inside a window is ever skipped, so every frame is exactly the flow from
 its window_start_us to its t_us. The caller must hand over everything that has arrived in one push
 (drain the camera queue): the stream can only drop to the newest bin it has been given. `clock`
 (t_us -> perf_counter seconds when the sensor delivered that instant) dates each bin's completion;
@@ -176,8 +177,8 @@ class FlowStream:
         frames = []
         pending = deque(ready)
         while pending:
-            if self.live and len(pending) > 1 and self._behind(pending[0][0], arrival):
-                self._drop_to_newest(pending)
+            if self.live and self._behind(pending[0][0], arrival):
+                self._drop_to_newest(pending)  # alone, a late bin still starts a new window
             t_j, b = pending.popleft()
             frame = self._step(int(t_j), self._rectified(b))
             if frame is not None:
@@ -196,6 +197,9 @@ class FlowStream:
         budget_s = self.latency_budget_s
         if budget_s is None:
             budget_s = self.tau_us / 1e6 + 2 * step_s
+        if self._window_start_us is not None and self._next_index == 1:
+            budget_s += step_s  # a window's first frame may wait for the step that began it: else a
+            # model slower than the budget would restart windows forever and never emit a frame
         return perf_counter() - self._completed_s(int(t_j), arrival) + step_s > budget_s
 
     def _drop_stale(self, t_last_us: int, arrival: float) -> None:
