@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -9,6 +10,7 @@ import typer
 
 from ..units import format_duration
 from ._common import duration_us
+from ._progress import progress_bar
 
 MOTION_HELP = ("linear: constant camera translation; curved: accelerating, turning translation; "
                "rotation: camera rotation and zoom about a point; mixed: independent objects "
@@ -25,8 +27,8 @@ def synth(
     width: Annotated[int, typer.Option("--width", help="Sensor width (px).")] = 320,
     seed: Annotated[int, typer.Option("--seed", help="Random seed: the same seed and options give identical files.")] = 0,
     motion: Annotated[Optional[str], typer.Option("--motion", metavar="linear|curved|rotation|mixed|objects|shake", help=MOTION_HELP + " Default: mixed.")] = None,
-    tau_us: Annotated[int, typer.Option("--tau", parser=duration_us, metavar="DURATION", help="Bin spacing τ, e.g. 5ms.")] = "5ms",
-    bins: Annotated[int, typer.Option("--bins", help="Bins per window N (window = (N−1)·τ).")] = 21,
+    tau_us: Annotated[Optional[int], typer.Option("--tau", parser=duration_us, metavar="DURATION", help="Bin spacing τ, e.g. 5ms (default: the embedded default model's, as `evaedge run` uses).")] = None,
+    bins: Annotated[Optional[int], typer.Option("--bins", help="Bins per window N (window = (N−1)·τ; default: the embedded default model's).")] = None,
     speed: Annotated[Optional[float], typer.Option("--speed", help="Typical peak image speed, px/s (default: half the width per second).")] = None,
     spin: Annotated[Optional[float], typer.Option("--spin", help="Scale of the objects' spin rates (0: no spin; default 1).")] = None,
     objects: Annotated[Optional[int], typer.Option("--objects", help="Moving objects in --motion mixed / objects (default: 2 to 5 / 1 to 3 at random).")] = None,
@@ -43,7 +45,11 @@ def synth(
     (DSEC layout) and OUT_DIR/flow_gt.h5 (flow from each window start to every bin centre, with a
     validity mask). Windows start at --t0-us and every (N−1)·τ after, as `evaedge run` lays them out."""
     from ..events.synth import SynthConfig, randomized_config, synthesize
+    from ..fileio import check_output_dir
 
+    check_output_dir(out_dir, ["events.h5", "flow_gt.h5"])
+
+    tau_us, bins = _window_or_default_model(tau_us, bins)
     shape = dict(seconds=seconds, height=height, width=width, seed=seed, tau_us=tau_us, bins=bins,
                  t0_us=t0_us)
     given = {k: v for k, v in (("motion", motion), ("speed_px_s", speed), ("spin", spin))
@@ -67,23 +73,18 @@ def synth(
                f"{covered_s / result.wall_s:.2f} s of recording per second")
 
 
-class _progress:
-    """A rich progress bar over windows, on stderr."""
+def _window_or_default_model(tau_us: int | None, bins: int | None) -> tuple[int, int]:
+    """The given τ and bins, else the default model's, so `synth` → `run` → `eval` lines up."""
+    if tau_us is not None and bins is not None:
+        return tau_us, bins
+    from ..onnxmeta import default_window
 
-    def __init__(self, total: int):
-        self.total, self.bar = total, None
+    model_tau_us, model_bins = default_window()
+    return (model_tau_us if tau_us is None else tau_us), (model_bins if bins is None else bins)
 
-    def __enter__(self):
-        from rich.console import Console
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, \
-            TimeRemainingColumn
 
-        self.bar = Progress(TextColumn("synth"), BarColumn(), MofNCompleteColumn(),
-                            TextColumn("windows"), TimeRemainingColumn(), transient=True,
-                            console=Console(stderr=True))
-        self.bar.__enter__()
-        self.task = self.bar.add_task("synth", total=self.total)
-        return lambda done, total: self.bar.update(self.task, completed=done)
-
-    def __exit__(self, *exc) -> None:
-        self.bar.__exit__(*exc)
+@contextlib.contextmanager
+def _progress(total: int):
+    """A progress bar over windows; yields synthesize's progress callback."""
+    with progress_bar("synth", total, unit="windows") as bar:
+        yield lambda done, total: bar.set(done)
