@@ -25,7 +25,8 @@ becomes float32((v − mean)/std), or float32(v − mean) if std == 0; zeros sta
 the row-major flat array in 64 interleaved lanes: lane l (l = 0..63) adds the terms of the flat
 indices i ≡ l (mod 64) in increasing i, zeros adding nothing, and the lanes are then added in order
 l = 0, 1, ..., 63 (C, runtime/src/uvg.c `lane_sum`: `double lane[64] = {0}`, `lane[i & 63] += v[i]`
-over the bin copied unpadded and zero-filled to a multiple of 64, then `s += lane[l]` for l = 0..63). `window` applies the same formula over the whole N×H×W window, flat index over all
+over the bin copied unpadded and zero-filled to a multiple of 64, then `s += lane[l]` for
+l = 0..63). `window` applies the same formula over the whole N×H×W window, flat index over all
 three axes (batch only, offline comparison: it needs every bin before the first is usable).
 
 Streaming: a bin j is emitted as soon as an event with t >= t_j + τ has arrived (`push`), or time
@@ -380,7 +381,8 @@ class UVGStream:
             return None
         if not touched:
             return np.zeros(0, np.int64)
-        pix = np.sort(np.concatenate(touched) if len(touched) > 1 else touched[0])  # np.unique is many times slower here (numpy 2.4)
+        # np.sort then a neighbour test: np.unique is many times slower here (numpy 2.4)
+        pix = np.sort(np.concatenate(touched) if len(touched) > 1 else touched[0])
         return pix[np.concatenate(([True], pix[1:] != pix[:-1]))]
 
     def _clear(self, row: int) -> None:

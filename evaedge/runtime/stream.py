@@ -17,8 +17,8 @@ queueing. When stepping the oldest ready bin would bring its flow later than `la
 after the bin completed (default τ + 2 × the median recent step; one step more for the first frame
 of a window, which waits for the step that began the window), the older ready bins are dropped
 (counted in `dropped_bins`) and a new window starts at the newest (reset=1, as at a stream's first
-bin; a late bin alone starts one too, so no late frame comes out). No bin inside a window is ever skipped, so every frame is exactly the flow from
-its window_start_us to its t_us. The caller must hand over everything that has arrived in one push
+bin; a late bin alone starts one too, so no late frame comes out). No bin inside a window is ever
+skipped, so every frame is exactly the flow from its window_start_us to its t_us. The caller must hand over everything that has arrived in one push
 (drain the camera queue): the stream can only drop to the newest bin it has been given. `clock`
 (t_us -> perf_counter seconds when the sensor delivered that instant) dates each bin's completion;
 without it a bin completes at the push() that completed it.
