@@ -188,6 +188,7 @@ def _finish(source, stream, writer, result, viz, viz_all, t_begin: float) -> Non
 
 
 def _timed_chunks(source, chunk_us, start_us, end_us, timer):
+    timer = timer_or_null(timer)
     t = start_us
     while t < end_us:
         t_read = perf_counter()
