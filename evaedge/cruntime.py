@@ -60,10 +60,14 @@ class _UvgConfig(C.Structure):
                 ("width", C.c_int32), ("normalize", C.c_int32)]
 
 
+_CLOCK = C.CFUNCTYPE(C.c_int64, C.c_int64, C.c_void_p)  # live mode: t_us -> CLOCK_MONOTONIC ns
+
+
 class _StreamConfig(C.Structure):
     _fields_ = [("has_t0", C.c_int32), ("t0_us", C.c_int64), ("height", C.c_int32),
                 ("width", C.c_int32), ("tau_us", C.c_int64), ("bins_per_window", C.c_int32),
-                ("backwards_error", C.c_int32)]
+                ("backwards_error", C.c_int32), ("live", C.c_int32), ("latency_budget_us", C.c_int64),
+                ("clock_ns", _CLOCK), ("clock_user", C.c_void_p)]
 
 
 _P = C.c_void_p
@@ -91,6 +95,7 @@ _SIGNATURES = {
     "evaedge_stream_advance_to": (C.c_int, [_P, C.c_int64, C.POINTER(_Frame), _P, C.c_size_t]),
     "evaedge_stream_flush": (C.c_int, [_P, C.POINTER(_Frame), _P, C.c_size_t]),
     "evaedge_stream_reset": (C.c_int, [_P, C.POINTER(C.c_int64)]),
+    "evaedge_stream_dropped_bins": (C.c_int64, [_P]),
     "evaedge_stream_step": (C.c_int, [_P, _P, C.c_size_t, C.c_int, C.POINTER(_Frame), _P,
                                       C.c_size_t]),
 }
@@ -232,10 +237,16 @@ class CFlowStream(_Producer):
     _destroy = "evaedge_stream_destroy"
 
     def __init__(self, runtime: CRuntime, t0_us: int | None = None, height: int = 0, width: int = 0,
-                 tau_us: int | None = None, bins: int | None = None, backwards: str = "reset"):
+                 tau_us: int | None = None, bins: int | None = None, backwards: str = "reset", *,
+                 live: bool = False, latency_budget_s: float | None = None, clock=None):
+        """live/latency_budget_s/clock: FlowStream's live mode; clock(t_us) -> perf_counter seconds
+        (CLOCK_MONOTONIC on Linux, the C runtime's clock)."""
         self._lib, self.runtime = runtime._lib, runtime
+        # the C callback must outlive the stream: kept on self
+        self._clock = _CLOCK(lambda t_us, _user: int(clock(t_us) * 1e9)) if clock else _CLOCK()
         cfg = _StreamConfig(int(t0_us is not None), int(t0_us or 0), int(height or 0), int(width or 0),
-                            int(tau_us or 0), int(bins or 0), int(backwards == "error"))
+                            int(tau_us or 0), int(bins or 0), int(backwards == "error"), int(live),
+                            int(round((latency_budget_s or 0) * 1e6)), self._clock, None)
         self._h = _P()
         _check(self._lib.evaedge_stream_create(runtime._h, C.byref(cfg), C.byref(self._h)))
         shape = (C.c_size_t * 3)()
@@ -244,6 +255,10 @@ class CFlowStream(_Producer):
         self._flow = np.zeros(self.flow_shape, np.float32)
         self._frame = _Frame()
         self._accepted: _EventArrays | None = None
+
+    @property
+    def dropped_bins(self) -> int:
+        return int(self._lib.evaedge_stream_dropped_bins(self._h))
 
     def _out(self):
         return C.byref(self._frame), self._flow.ctypes.data, self._flow.size

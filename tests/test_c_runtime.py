@@ -515,3 +515,32 @@ def test_example_reports_a_bad_model(cr, tmp_path, c_toy_models):
     done = _run_example(c_toy_models["no_metadata"], dump, "-o", tmp_path / "f.bin")
     assert done.returncode == 1 and "not an evaedge step graph" in done.stderr
     assert os.listdir(tmp_path) == ["e.bin"]
+
+
+def test_live_mode_drops_the_same_bins_as_python(cr, toy_onnx):
+    """The C stream's live policy is FlowStream's: a late chunk drops to its newest bin, which
+    starts a new window; on-time chunks step every bin; the same frames come out."""
+    import time
+
+    from fixtures.events import make_random_events
+
+    h, w = 32, 64
+    ev = make_random_events(6000, (w, h), seed=2, t0_us=0, duration_us=120_000)
+    lag_s = [0.0]
+
+    def clock(t_us):  # when the sensor delivered t_us: lag_s ago
+        return time.perf_counter() - lag_s[0]
+
+    py = FlowStream(Runtime(toy_onnx, threads=1), 0, h, w, live=True, clock=clock)
+    with cr.CRuntime(toy_onnx, threads=1) as rt:
+        c = cr.CFlowStream(rt, 0, h, w, live=True, clock=clock)
+        py_frames, c_frames = [], []
+        for t0, t1, lag in [(-5000, 30_000, 0.0), (30_000, 62_000, 1.0), (62_000, 120_000, 0.0)]:
+            lag_s[0] = lag
+            part = ev.time_slice(t0, t1)
+            py_frames += py.push(part.x, part.y, part.t_us, part.p)
+            c_frames += c.push(part.x, part.y, part.t_us, part.p)
+        assert py.dropped_bins == c.dropped_bins == 6
+        c.close()
+    assert [f.window_start_us for f in c_frames][4:6] == [55_000, 55_000]  # the window from bin 11
+    _compare_frames(py_frames, c_frames)

@@ -202,6 +202,17 @@ typedef struct evaedge_stream_config {
   int32_t bins_per_window; /**< 0: the model's bins_per_window (N >= 2) */
   int32_t backwards_error; /**< 0: an event earlier than its predecessor starts a new segment;
                                 1: it is an EVAEDGE_ERR_EVENTS error */
+  /** 1: live mode, as evaedge.runtime.FlowStream(live=True): when a completed bin would get its flow
+   *  later than the latency budget after it completed, the bins completed by the rest of the chunk
+   *  (up to a time jump) are dropped but the newest, where a new window starts; a window never
+   *  skips a bin. Hand over everything that has arrived in one chunk. */
+  int32_t live;
+  int64_t latency_budget_us; /**< live: 0 = tau + 2 x the median of the last 16 steps (+1 step for
+                                  a window's first frame) */
+  /** live: CLOCK_MONOTONIC ns at which the sensor delivered stream time t_us (a bin completes when
+   *  t_j + tau is delivered); NULL: a bin completes at the push call that completes it. */
+  int64_t (*clock_ns)(int64_t t_us, void *user);
+  void *clock_user;
 } evaedge_stream_config;
 
 /**
@@ -237,6 +248,8 @@ EVAEDGE_API evaedge_status evaedge_stream_advance_to(evaedge_stream *stream, int
  *  call until frame->ready == 0. Then the stream is reset: the next event starts a new window. */
 EVAEDGE_API evaedge_status evaedge_stream_flush(evaedge_stream *stream, evaedge_frame *frame,
                                                 float *flow, size_t flow_len);
+/** Live mode: bins dropped so far to stay live (0 without live mode). */
+EVAEDGE_API int64_t evaedge_stream_dropped_bins(const evaedge_stream *stream);
 /** Start over without flushing: zero state, empty bins, accepted events forgotten; the next window
  *  starts at *t0_us, or at the next event when t0_us is NULL. */
 EVAEDGE_API evaedge_status evaedge_stream_reset(evaedge_stream *stream, const int64_t *t0_us);

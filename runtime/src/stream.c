@@ -9,6 +9,8 @@
 
 #include "internal.h"
 
+#define LIVE_HISTORY 16 /* live mode: steps in the median that predicts the next one */
+
 struct evaedge_stream {
   const evaedge_runtime *rt;
   int32_t h, w;   /* sensor */
@@ -32,6 +34,15 @@ struct evaedge_stream {
   const OrtValue **inputs[2]; /* inputs[c]: bin, reset, state side c */
   OrtValue **outputs[2];      /* outputs[c]: flow, state side 1 - c */
   int cur;                    /* the side holding the current state */
+  int live;                   /* live mode (FlowStream live=True) */
+  int64_t budget_ns;          /* live: 0 = tau + 2 x median step */
+  int64_t (*clock_ns)(int64_t t_us, void *user);
+  void *clock_user;
+  int64_t arrival_ns;         /* live, no clock: when the current push call came */
+  int64_t step_ns[LIVE_HISTORY];
+  int n_steps;
+  int64_t drop_until_us;      /* live: bins centred before this are dropped */
+  int64_t dropped_bins;
   size_t state_floats;
   evaedge_events accepted;    /* evaedge_stream_accept: the caller's events not yet pushed */
 };
@@ -71,6 +82,13 @@ static evaedge_status apply_config(evaedge_stream *s, const evaedge_stream_confi
   s->backwards_error = cfg->backwards_error != 0;
   s->has_t0 = cfg->has_t0 != 0;
   s->t0_us = cfg->t0_us;
+  if (cfg->latency_budget_us < 0 || cfg->latency_budget_us > INT64_MAX / 1000)
+    return ee_fail(EVAEDGE_ERR_ARGUMENT, "evaedge_stream_create: bad latency_budget_us %lld",
+                   (long long)cfg->latency_budget_us);
+  s->live = cfg->live != 0;
+  s->budget_ns = cfg->latency_budget_us * 1000;
+  s->clock_ns = cfg->clock_ns, s->clock_user = cfg->clock_user;
+  s->drop_until_us = INT64_MIN;
   return model_size(s, c);
 }
 
@@ -208,6 +226,7 @@ static evaedge_status run_model(evaedge_stream *s, int reset, float *flow, evaed
                                rt->output_names, rt->n_outputs, s->outputs[s->cur]);
   frame->ort_ns = ee_now_ns() - t;
   if (st) return ee_ort_fail(rt->ort, st, EVAEDGE_ERR_ORT, "model step");
+  s->step_ns[s->n_steps++ % LIVE_HISTORY] = frame->ort_ns;
   s->cur ^= 1; /* the outputs just written are the state now */
   size_t row = (size_t)s->w * sizeof(float);
   for (int c = 0; c < 2; c++)
@@ -244,8 +263,61 @@ static evaedge_status step_bin(evaedge_stream *s, evaedge_frame *frame, float *f
   return EVAEDGE_OK;
 }
 
+/* --- live mode (FlowStream._behind / _drop_stale / _drop_to_newest) ------------------------------ */
+static int64_t median_step_ns(const evaedge_stream *s) {
+  int n = s->n_steps < LIVE_HISTORY ? s->n_steps : LIVE_HISTORY;
+  int64_t v[LIVE_HISTORY];
+  for (int i = 0; i < n; i++) { /* insertion sort of at most 16 values */
+    int k = i;
+    for (; k > 0 && v[k - 1] > s->step_ns[i]; k--) v[k] = v[k - 1];
+    v[k] = s->step_ns[i];
+  }
+  if (n == 0) return 0;
+  return n % 2 ? v[n / 2] : (v[n / 2 - 1] + v[n / 2]) / 2;
+}
+
+/* Would stepping the next bin now give its flow later than the budget after the bin completed? */
+static int live_behind(const evaedge_stream *s) {
+  const int64_t step = median_step_ns(s);
+  int64_t budget = s->budget_ns ? s->budget_ns : s->tau_us * 1000 + 2 * step;
+  if (s->in_window && s->next_index == 1) budget += step; /* a window's first frame may wait one step */
+  const int64_t done = s->clock_ns ? s->clock_ns(s->uvg.t_next_us + s->tau_us, s->clock_user) : s->arrival_ns;
+  return ee_now_ns() - done + step > budget;
+}
+
+/* The newest bin that events up to t_last_us complete (at least the next one): drop the older ones. */
+static void live_drop_until(evaedge_stream *s, int64_t t_last_us) {
+  const int64_t more = (t_last_us - s->uvg.t_next_us) / s->tau_us - 1;
+  s->drop_until_us = s->uvg.t_next_us + (more > 0 ? more : 0) * s->tau_us;
+  s->in_window = 0; /* the newest bin starts a new window */
+}
+
+/* The last event time of ev[i..] before a time jump (where the segment ends). */
+static int64_t last_before_jump(const evaedge_stream *s, const evaedge_events *ev, size_t i) {
+  size_t k = i;
+  while (k + 1 < ev->count && ev->t_us[k + 1] >= ev->t_us[k] && ev->t_us[k + 1] - ev->t_us[k] <= s->window_us) k++;
+  return ev->t_us[k];
+}
+
+/* The next bin is complete: drop it (live mode, behind) or step it. The bins that may be dropped are
+ * those the rest of ev (from event i) completes, or, without ev, those time t_us completes. */
+static evaedge_status take_bin(evaedge_stream *s, const evaedge_events *ev, size_t i, int64_t t_us,
+                               evaedge_frame *frame, float *flow) {
+  if (s->live && s->uvg.t_next_us >= s->drop_until_us && live_behind(s))
+    live_drop_until(s, ev ? last_before_jump(s, ev, i) : t_us);
+  if (s->live && s->uvg.t_next_us < s->drop_until_us) {
+    ee_uvg_emit(&s->uvg, s->bin, (size_t)s->mw); /* cleared, never stepped */
+    s->dropped_bins++;
+    return EVAEDGE_OK;
+  }
+  return step_bin(s, frame, flow);
+}
+
+EVAEDGE_API int64_t evaedge_stream_dropped_bins(const evaedge_stream *s) { return s ? s->dropped_bins : 0; }
+
 /* --- segments -------------------------------------------------------------------------------- */
 static void end_segment(evaedge_stream *s) {
+  s->drop_until_us = INT64_MIN;
   s->active = 0;
   s->has_t0 = 0;
   s->ending = 0;
@@ -306,6 +378,7 @@ EVAEDGE_API evaedge_status evaedge_stream_push(evaedge_stream *s, const evaedge_
   if (!st) st = ee_check_events(ev, "evaedge_stream_push");
   if (!st && !consumed) st = ee_fail(EVAEDGE_ERR_ARGUMENT, "evaedge_stream_push: consumed is NULL");
   if (st) return st;
+  s->arrival_ns = ee_now_ns();
   size_t i = 0;
   while (!st && !frame->ready) {
     if (s->ending) {
@@ -319,7 +392,7 @@ EVAEDGE_API evaedge_status evaedge_stream_push(evaedge_stream *s, const evaedge_
     i = ee_uvg_add(&s->uvg, ev, i, &complete, &s->gap, &jump, &st);
     if (st) break;
     if (jump) st = jump_seen(s, ev->t_us[i]);
-    else if (complete) st = step_bin(s, frame, flow);
+    else if (complete) st = take_bin(s, ev, i, 0, frame, flow);
   }
   *consumed = i;
   return st;
@@ -330,7 +403,9 @@ EVAEDGE_API evaedge_status evaedge_stream_advance_to(evaedge_stream *s, int64_t 
   evaedge_status st = check_call(s, frame, flow, flow_len, "evaedge_stream_advance_to");
   if (st) return st;
   if (s->ending) return finish_ending(s, frame, flow, 0, 0);
-  while (!st && !frame->ready && s->active && s->uvg.t_next_us + s->tau_us <= t_us) st = step_bin(s, frame, flow);
+  s->arrival_ns = ee_now_ns();
+  while (!st && !frame->ready && s->active && s->uvg.t_next_us + s->tau_us <= t_us)
+    st = take_bin(s, NULL, 0, t_us, frame, flow);
   return st;
 }
 
