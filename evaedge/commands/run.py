@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -9,6 +10,7 @@ import typer
 
 from ..units import format_duration
 from ._common import duration_us
+from ._progress import progress_bar
 
 
 def run(
@@ -24,6 +26,8 @@ def run(
     profile: Annotated[bool, typer.Option("--profile", help="Print per-stage latency, throughput and MAC rate.")] = False,
     rectify_map: Annotated[Optional[Path], typer.Option("--rectify-map", help="DSEC rectify_map.h5: bin at the distorted pixel, resample into the rectified frame (flows line up with DSEC's rectified ground truth).")] = None,
     threads: Annotated[Optional[int], typer.Option("--threads", min=1, help="onnxruntime intra-op threads (default: physical cores).")] = None,
+    realtime: Annotated[bool, typer.Option("--realtime", help="Replay the recording at its own speed, as a camera delivers events, and stay live: when a step is slower than τ, drop to the newest bin and start a new window there (see docs/live.md).")] = False,
+    stats: Annotated[Optional[Path], typer.Option("--stats", metavar="S.json", help="Write latency_ms {p50, p99, max, max_per_second}, step_ms {p50, p99}, bins_total, dropped_bins as JSON.")] = None,
 ) -> None:
     """Stream EVENTS through the model every τ and write the flows (displacement from each window's
     start to each bin centre) to flows.h5."""
@@ -31,9 +35,10 @@ def run(
     from ..events.rectify import Rectifier
     from ..runtime import Runtime, resolve_model_path
     from ..runtime.pipeline import run_recording
+    from ..runtime.live import live_stats, stats_lines, write_stats
     from ..runtime.profile import StageTimer, make_report
 
-    timer = StageTimer() if profile else None
+    timer = StageTimer() if profile or stats is not None else None
     with open_events(events) as source:  # the recording first: its errors name the user's file
         rectifier = None if rectify_map is None else Rectifier(rectify_map)
         runtime = Runtime(resolve_model_path(model), threads=threads)
@@ -41,14 +46,18 @@ def run(
         with _progress(source, start_us) as on_progress:
             result = run_recording(runtime, source, out_path=out, tau_us=tau, bins=n_bins,
                                    start_us=start_us, viz_dir=viz, viz_all=viz_all, timer=timer,
-                                   on_progress=on_progress, rectifier=rectifier)
+                                   on_progress=on_progress, rectifier=rectifier, realtime=realtime)
     for line in summary_lines(runtime, result, events):
         typer.echo(line)
+    live = None if timer is None else live_stats(result, timer.samples.get("inference", []), result.dropped_bins)
+    if stats is not None:
+        write_stats(stats, live)
+        typer.echo(f"wrote {stats}")
     if profile:
         h, w = result.model_input
         report = make_report(runtime, timer, height=h, width=w, tau_us=tau,
                              latencies_s=result.latencies_s, wall_s=result.wall_s, bins=result.bins)
-        for line in report.lines():
+        for line in report.lines() + stats_lines(live):
             typer.echo(line)
 
 
@@ -87,35 +96,17 @@ def summary_lines(runtime, result, events) -> list[str]:
     return lines
 
 
-class _progress:
-    """A rich progress bar over the recording's time span, showing the real-time factor."""
+@contextlib.contextmanager
+def _progress(source, start_us):
+    """A progress bar over the recording's time span, showing the real-time factor; yields
+    run_recording's on_progress."""
+    from ..runtime.pipeline import recording_start_us
 
-    def __init__(self, source, start_us):
-        from ..runtime.pipeline import recording_start_us
+    t0 = recording_start_us(source) if start_us is None else int(start_us)
+    with progress_bar("run", max((source.t_end_us - t0) / 1e3, 1e-3), note=True) as bar:
+        def on_progress(chunk_end_us, result, wall_s):
+            done_ms = (chunk_end_us - t0) / 1e3
+            bar.set(done_ms, f"{done_ms / 1e3 / wall_s:.2f}x real time" if wall_s > 0 else "")
 
-        self.t0 = recording_start_us(source) if start_us is None else int(start_us)
-        self.total_ms = max((source.t_end_us - self.t0) / 1e3, 1e-3)
-        self.bar = None
-
-    def __enter__(self):
-        from rich.console import Console
-        from rich.progress import (BarColumn, Progress, TaskProgressColumn, TextColumn,
-                                   TimeRemainingColumn)
-
-        console = Console(stderr=True)
-        self.bar = Progress(TextColumn("run"), BarColumn(), TaskProgressColumn(),
-                            TextColumn("{task.fields[rtf]}"), TimeRemainingColumn(),
-                            console=console, transient=True, disable=not console.is_terminal)
-        self.bar.__enter__()
-        self.task = self.bar.add_task("run", total=self.total_ms, rtf="")
-        return self.update
-
-    def update(self, chunk_end_us, result, wall_s):
-        done_ms = (chunk_end_us - self.t0) / 1e3
-        rtf = f"{done_ms / 1e3 / wall_s:.2f}x real time" if wall_s > 0 else ""
-        self.bar.update(self.task, completed=min(done_ms, self.total_ms), rtf=rtf)
-
-    def __exit__(self, *exc):
-        self.bar.__exit__(*exc)
-        return False
+        yield on_progress
 
