@@ -17,7 +17,8 @@ from evaedge.errors import EvaedgeError
 from evaedge.events import open_events, read_events
 from evaedge.events.array import EventArray
 from evaedge.events.evt2 import Evt2State, decode_evt2
-from evaedge.events.evt3 import Evt3State, decode_evt3, encode_evt3
+from evaedge.events.evt3 import Evt3State, decode_evt3
+from evaedge.events.evt3_encoder import encode_evt3
 from evaedge.events.registry import detect_format
 from evaedge.events.scan import TruncatedFileWarning
 from fixtures.real_data import REAL_FILES
@@ -359,7 +360,7 @@ def test_aedat4_corrupt_packet(real_file, tmp_path):
 def test_aedat4_without_lz4_says_what_to_install(real_file, monkeypatch):
     monkeypatch.setitem(sys.modules, "lz4", None)
     monkeypatch.setitem(sys.modules, "lz4.frame", None)
-    with pytest.raises(EvaedgeError, match=r"evaedge\[formats\]"):
+    with pytest.raises(EvaedgeError, match=r"'lz4' package, a dependency of evaedge missing here: pip install lz4"):
         read_events(real_file("aedat4"))
 
 
