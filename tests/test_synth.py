@@ -335,7 +335,7 @@ def test_cli_out_dir_is_a_file(tmp_path):
     target.write_text("not a folder")
     result = CliRunner().invoke(app, ["synth", str(target), "--seconds", "0.1", "--height", "16",
                                       "--width", "16", "--bins", "11"])
-    assert result.exit_code == 1 and "not a folder" in result.output
+    assert result.exit_code == 1 and "expected a folder" in result.output
 
 
 def test_randomized_config_draws_and_honours_overrides():
