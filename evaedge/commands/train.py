@@ -23,7 +23,7 @@ def _parse_crop(text: str) -> tuple[int, int]:
 def train(
     data: Annotated[list[Path], typer.Argument(help="synth recording dirs (events.h5 + flow_gt.h5) "
                                                "or DSEC-layout sequence dirs (events.h5 + flow PNGs)")],
-    preset: Annotated[str, typer.Option(help="model preset: dsec, small or tiny (see `evaedge models`)")],
+    preset: Annotated[str, typer.Option(help="model preset: dsec, small, edge or tiny (see `evaedge models`)")],
     steps: Annotated[int, typer.Option(min=1, help="optimizer steps to train to (total, also on --resume)")],
     out: Annotated[Path, typer.Option(help="checkpoint path (written atomically every --ckpt-every steps)")],
     batch: Annotated[int, typer.Option(min=1, help="windows per step (per process under torchrun)")] = 4,

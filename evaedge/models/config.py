@@ -1,4 +1,4 @@
-"""Model configurations: frozen dataclasses and the named presets (dsec, small, tiny)."""
+"""Model configurations: frozen dataclasses and the named presets (dsec, small, edge, tiny)."""
 
 from __future__ import annotations
 
@@ -23,6 +23,10 @@ class ModelConfig:
     warp: "gather" (fast in onnxruntime) or "grid_sample" (same numbers).
     corr_radius: 0 is the paper's GRU input; r > 0 adds (2r+1)² local-correlation channels
     (ref · warped features), an explicit motion cue that makes short CPU training converge.
+    separable: the SMR levels' ConvGRU and FlowHead 3×3 convs become depthwise 3×3 + pointwise 1×1.
+    resample: how bilinear upsampling (between levels, and upsample="bilinear") is computed:
+    "resize" (F.interpolate: an ONNX Resize) or "shuffle" (same numbers as a fixed 3×3 conv +
+    DepthToSpace, faster in onnxruntime on CPU).
     """
 
     name: str = "custom"
@@ -35,6 +39,8 @@ class ModelConfig:
     mask_channels: int = 64
     corr_radius: int = 0  # > 0: add a local correlation of warped and reference features (r)
     warp: str = "gather"
+    separable: bool = False
+    resample: str = "resize"
     bins: int = 11
     tau_us: int = 5000
     normalization: str = "bin"
@@ -44,6 +50,8 @@ class ModelConfig:
     def __post_init__(self):
         if self.upsample not in ("convex", "bilinear"):
             raise EvaedgeError(f"config: upsample must be convex or bilinear, not {self.upsample!r}")
+        if self.resample not in ("resize", "shuffle"):
+            raise EvaedgeError(f"config: resample must be resize or shuffle, not {self.resample!r}")
         if self.warp not in ("gather", "grid_sample"):
             raise EvaedgeError(f"config: warp must be gather or grid_sample, not {self.warp!r}")
         ok = (len(self.levels) >= 2 and all(s in STRIDES for s in self.levels)
@@ -83,6 +91,13 @@ PRESETS: dict[str, ModelConfig] = {
                          levels=(32, 16, 8, 4), hidden=(48, 40, 40, 24), head=(32, 32, 32, 24),
                          mask_channels=32, corr_radius=1,
                          bins=11, tau_us=5000, height=240, width=320),
+    # For a two-core CPU at τ = 5 ms (benchmarks/edge_design.py, docs/edge.md): three levels (no 1/4),
+    # ConvGRU/FlowHead 3×3 convs depthwise-separable with GRU inputs padded to a multiple of 16
+    # (onnxruntime's blocked depthwise kernel), bilinear ×8 and ×2 as conv + DepthToSpace (no Resize).
+    "edge": ModelConfig(name="edge", enc_channels=(16, 16, 24, 32, 32), enc_blocks=(0, 0, 1, 0, 0),
+                        levels=(32, 16, 8), hidden=(32, 32, 32), head=(32, 32, 32), upsample="bilinear",
+                        mask_channels=32, corr_radius=0, separable=True, resample="shuffle",
+                        bins=11, tau_us=5000, height=240, width=320),
     # For tests: tiny and fast at 64×96.
     "tiny": ModelConfig(name="tiny", enc_channels=(4, 8, 8, 8, 8), enc_blocks=(0, 0, 0, 0, 0),
                         hidden=(8, 8, 8), head=(8, 8, 8), mask_channels=8,

@@ -19,6 +19,7 @@ from ..errors import EvaedgeError
 from .config import LEVELS, STRIDES, ModelConfig
 from .layers import (BilinearUpsampler, ConvexUpsampler, ConvGRU, Encoder, FlowHead,
                      local_correlation, upsample2)
+from .resample import ShuffleBilinear
 from .warp import Warp
 
 
@@ -35,13 +36,13 @@ class SMRLevel(nn.Module):
     """One level: warp bin features by the prior flow, ConvGRU, FlowHead residual (eq. 3)."""
 
     def __init__(self, feat: int, hidden: int, head: int, coarser_hidden: int, warp: str,
-                 corr_radius: int = 0):
+                 corr_radius: int = 0, separable: bool = False):
         super().__init__()
         self.warp = Warp(warp)
         self.corr_radius = corr_radius
         corr = (2 * corr_radius + 1) ** 2 if corr_radius else 0
-        self.gru = ConvGRU(hidden, 2 * feat + 2 + coarser_hidden + corr)
-        self.head = FlowHead(hidden, head)
+        self.gru = ConvGRU(hidden, 2 * feat + 2 + coarser_hidden + corr, separable)
+        self.head = FlowHead(hidden, head, separable)
 
     def forward(self, feat, ref, flow, h, h_coarser=None):
         """feat, ref [B,C,h,w]; prior flow [B,2,h,w] in this level's pixels -> (flow, hidden)."""
@@ -67,12 +68,14 @@ class EvaFlow(nn.Module):
         self.encoder = Encoder(config.enc_channels, config.enc_blocks)
         self.levels = nn.ModuleList(
             SMRLevel(feats[i], config.hidden[i], config.head[i], config.hidden[i - 1] if i else 0,
-                     config.warp, config.corr_radius) for i in range(len(levels)))
+                     config.warp, config.corr_radius, config.separable) for i in range(len(levels)))
         finest = levels[-1]
         if config.upsample == "convex":
             self.upsample = ConvexUpsampler(config.hidden[-1], config.mask_channels, finest)
         else:
-            self.upsample = BilinearUpsampler(finest)
+            self.upsample = BilinearUpsampler(finest, config.resample)
+        # bilinear ×2 between levels: Resize, or the same numbers as a conv + DepthToSpace
+        self.upsample2 = ShuffleBilinear(2) if config.resample == "shuffle" else upsample2
         self.state_names = state_names(levels)
         self._init_weights()
         self._shape = {**{f"ref{s}": (c, s) for s, c in zip(levels, feats)},
@@ -86,7 +89,8 @@ class EvaFlow(nn.Module):
         for m in self.modules():
             if isinstance(m, nn.Conv2d):
                 nn.init.kaiming_normal_(m.weight, a=0.1, mode="fan_in", nonlinearity="leaky_relu")
-                nn.init.zeros_(m.bias)
+                if m.bias is not None:
+                    nn.init.zeros_(m.bias)
         for level in self.levels:
             nn.init.zeros_(level.head.conv2.weight)
 
@@ -129,8 +133,8 @@ class EvaFlow(nn.Module):
         flow, h_coarser, new_hiddens, flow_coarsest = coarse_flow, None, [], None
         for i, level in enumerate(self.levels):
             if i:
-                flow = 2.0 * upsample2(flow)
-                h_coarser = upsample2(h_coarser)
+                flow = 2.0 * self.upsample2(flow)
+                h_coarser = self.upsample2(h_coarser)
             flow, h = level(feats[i], refs[i], flow, hiddens[i], h_coarser)
             h_coarser = h
             new_hiddens.append(h)

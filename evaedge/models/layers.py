@@ -6,9 +6,25 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .resample import ShuffleBilinear
 
-def conv3x3(cin: int, cout: int, stride: int = 1) -> nn.Conv2d:
+
+SEPARABLE_CHANNEL_BLOCK = 16  # onnxruntime's NCHWc block on AVX-512 (8 on AVX2)
+
+
+def conv3x3(cin: int, cout: int, stride: int = 1, separable: bool = False) -> nn.Module:
+    """A 3×3 conv; separable: depthwise 3×3 then pointwise 1×1 (about 9× fewer MACs)."""
+    if separable:
+        return SeparableConv(cin, cout, stride)
     return nn.Conv2d(cin, cout, 3, stride=stride, padding=1)
+
+
+class SeparableConv(nn.Sequential):
+    """Depthwise 3×3 (no bias, no activation between: Xception's form) + pointwise 1×1."""
+
+    def __init__(self, cin: int, cout: int, stride: int = 1):
+        super().__init__(nn.Conv2d(cin, cin, 3, stride=stride, padding=1, groups=cin, bias=False),
+                         nn.Conv2d(cin, cout, 1))
 
 
 def act(x: torch.Tensor) -> torch.Tensor:
@@ -58,25 +74,32 @@ class Encoder(nn.Module):
 class ConvGRU(nn.Module):
     """h' = (1−z)·h + z·tanh(Conv([r·h, x])), z, r = σ(Conv([h, x])) (one fused conv for z and r)."""
 
-    def __init__(self, hidden: int, inputs: int):
+    def __init__(self, hidden: int, inputs: int, separable: bool = False):
         super().__init__()
         self.hidden = hidden
-        self.convzr = conv3x3(hidden + inputs, 2 * hidden)
-        self.convq = conv3x3(hidden + inputs, hidden)
+        # separable: zero channels pad [h, x] to a multiple of 16, where onnxruntime's blocked
+        # (NCHWc) depthwise kernel applies; on 131 channels its generic grouped conv was ~7x slower
+        self.pad = -(hidden + inputs) % SEPARABLE_CHANNEL_BLOCK if separable else 0
+        self.convzr = conv3x3(hidden + inputs + self.pad, 2 * hidden, separable=separable)
+        self.convq = conv3x3(hidden + inputs + self.pad, hidden, separable=separable)
+
+    def _cat(self, h, x):
+        hx = torch.cat((h, x), dim=1)
+        return F.pad(hx, (0, 0, 0, 0, 0, self.pad)) if self.pad else hx
 
     def forward(self, h, x):
-        zr = torch.sigmoid(self.convzr(torch.cat((h, x), dim=1)))
+        zr = torch.sigmoid(self.convzr(self._cat(h, x)))
         z, r = zr[:, :self.hidden], zr[:, self.hidden:]
-        q = torch.tanh(self.convq(torch.cat((r * h, x), dim=1)))
+        q = torch.tanh(self.convq(self._cat(r * h, x)))
         return h + z * (q - h)
 
 
 class FlowHead(nn.Module):
     """Hidden state -> residual flow [B,2,h,w] (two convs, as the paper)."""
 
-    def __init__(self, hidden: int, mid: int):
+    def __init__(self, hidden: int, mid: int, separable: bool = False):
         super().__init__()
-        self.conv1 = conv3x3(hidden, mid)
+        self.conv1 = conv3x3(hidden, mid, separable=separable)
         self.conv2 = conv3x3(mid, 2)
 
     def forward(self, h):
@@ -134,10 +157,13 @@ class ConvexUpsampler(nn.Module):
 class BilinearUpsampler(nn.Module):
     """Flow at 1/f -> full resolution, bilinear ×f (values scaled by f)."""
 
-    def __init__(self, factor: int = 8):
+    def __init__(self, factor: int = 8, resample: str = "resize"):
         super().__init__()
         self.factor = factor
+        self.shuffle = ShuffleBilinear(factor) if resample == "shuffle" else None
 
     def forward(self, flow, h):
+        if self.shuffle is not None:
+            return self.factor * self.shuffle(flow)
         return self.factor * F.interpolate(flow, scale_factor=float(self.factor), mode="bilinear",
                                            align_corners=False)

@@ -20,8 +20,12 @@ def default_model_path() -> Path:
 
 
 def resolve_model_path(model: str | os.PathLike | None) -> str:
-    """`model`, or the embedded default; a clear error when the default is not installed."""
-    if model is not None:
+    """`model` (a path, or an embedded model's name: `edge`, `default`), or the embedded default."""
+    from ..embedded import DEFAULT_NAME, embedded_model_path, is_model_name
+
+    if model is not None and os.fspath(model) != DEFAULT_NAME:
+        if is_model_name(model) and not os.path.isfile(model):
+            return os.fspath(embedded_model_path(os.fspath(model)))
         return os.fspath(model)
     path = default_model_path()
     if not path.is_file():
