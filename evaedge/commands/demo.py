@@ -10,7 +10,7 @@ import typer
 
 def demo(
     out: Annotated[Path, typer.Option("--out", help="Folder for the recording, flows.h5 and PNGs.")] = Path("evaedge-demo"),
-    model: Annotated[Optional[Path], typer.Option("--model", "-m", help="Step model (.onnx); default: the embedded one.")] = None,
+    model: Annotated[Optional[Path], typer.Option("--model", "-m", help="Step model: an .onnx path or an embedded model by name (edge, default; see `evaedge models`); default: the embedded default.")] = None,
     seconds: Annotated[float, typer.Option("--seconds", help="Length of the synthetic recording.")] = 0.4,
     height: Annotated[int, typer.Option("--height", help="Sensor height of the synthetic recording (dynamic models).")] = 240,
     width: Annotated[int, typer.Option("--width", help="Sensor width of the synthetic recording (dynamic models).")] = 320,

@@ -34,3 +34,6 @@ def models(
                    f"{r['height']}x{r['width']:<5}{r['bins']:>5}{r['tau_us'] / 1000:>6.0f}ms")
     typer.echo("MACs: conv multiply-accumulates per bin step (encoder for one bin + SMR levels + "
                "upsampling), bias excluded; sizes not divisible by 32 are counted padded up.")
+    from ..embedded import embedded_models
+
+    typer.echo(f"embedded (evaedge run --model NAME): {', '.join(embedded_models()) or 'none in this build'}")

@@ -9,7 +9,7 @@ import typer
 
 
 def profile(
-    model: Annotated[Optional[Path], typer.Argument(help="Step model (.onnx); default: the embedded one.")] = None,
+    model: Annotated[Optional[Path], typer.Argument(help="Step model: an .onnx path or an embedded model by name (edge, default; see `evaedge models`); default: the embedded default.")] = None,
     steps: Annotated[int, typer.Option("--steps", min=2, help="Timed bins (after the warm-up).")] = 100,
     threads: Annotated[Optional[int], typer.Option("--threads", min=1, help="onnxruntime intra-op threads (default: physical cores).")] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print the report as JSON (for scripts).")] = False,

@@ -13,7 +13,7 @@ from ._common import duration_us
 
 def run(
     events: Annotated[Path, typer.Argument(help="Event recording (DSEC-layout .h5 or any supported format).")],
-    model: Annotated[Optional[Path], typer.Option("--model", "-m", help="Step model (.onnx); default: the embedded one.")] = None,
+    model: Annotated[Optional[Path], typer.Option("--model", "-m", help="Step model: an .onnx path or an embedded model by name (edge, default; see `evaedge models`); default: the embedded default.")] = None,
     tau_us: Annotated[Optional[int], typer.Option("--tau", parser=duration_us, metavar="DURATION", help="Bin spacing τ, e.g. 5ms (default: the model's; another τ is allowed and reported).")] = None,
     bins: Annotated[Optional[int], typer.Option("--bins", min=2, help="Bins per window N (default: the model's).")] = None,
     window_us: Annotated[Optional[int], typer.Option("--window", parser=duration_us, metavar="DURATION", help="Window length (N−1)·τ instead of --bins, e.g. 100ms.")] = None,
