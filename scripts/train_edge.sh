@@ -5,12 +5,12 @@
 # recordings); validation on val_mixed_900. One training, one torch thread (the shipped model was
 # trained on a shared 2-core machine beside other work), on a fixed time budget: the LR schedule
 # follows the clock.
-# Usage: scripts/train_edge.sh [DATA] [WORK]   (TIME_LIMIT, default 2820s; THREADS, default 1)
+# Usage: scripts/train_edge.sh [DATA] [WORK]   (TIME_LIMIT, default 1920s: what the shipped model had; THREADS, default 1)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${1:-out/default}
 WORK=${2:-out/edge}
-TIME_LIMIT=${TIME_LIMIT:-2820s}
+TIME_LIMIT=${TIME_LIMIT:-1920s}
 THREADS=${THREADS:-1}
 mkdir -p "$WORK"
 [ -d "$DATA/val_mixed_900" ] || { echo "no $DATA/val_mixed_900: run scripts/train_default.sh first" >&2; exit 1; }

@@ -27,7 +27,7 @@ def _edge(seed=0, **changes):
     model = EvaFlow(get_preset("edge").replace(**changes)).eval()
     with torch.no_grad():
         for level in model.levels:
-            level.head.conv2.weight.normal_(0.0, 0.03)
+            level.head.conv2.weight.normal_(0.0, 0.003)  # flows of a few pixels
     return model
 
 
@@ -80,7 +80,7 @@ def test_edge_preset_is_cheaper_than_small_and_has_no_quarter_level():
     from evaedge.models import count_macs
 
     edge, small = get_preset("edge"), get_preset("small")
-    assert edge.levels == (32, 16, 8) and edge.separable and edge.resample == "shuffle"
+    assert edge.levels == (32, 16, 8) and edge.separable and edge.corr_radius == 0
     assert count_macs(EvaFlow(edge), 288, 352) * 5 < count_macs(EvaFlow(small), 288, 352)
 
 
@@ -99,10 +99,12 @@ def test_edge_exports_with_parity(tmp_path):
     pytest.importorskip("onnxruntime")
     from evaedge.export import export_model
 
-    report = export_model(_edge(), tmp_path / "edge.onnx", height=H, width=W)
-    assert report.max_parity_px <= 1e-4
-    assert report.contract.preset == "edge"
-    assert report.macs.count("Resize") == 0  # bilinear as conv + DepthToSpace
+    report = export_model(_edge(), tmp_path / "edge.onnx", height=H, width=W, dynamic=True)
+    assert len(report.parity) == 2 and report.max_parity_px <= 1e-4
+    assert report.contract.preset == "edge" and report.contract.height is None  # symbolic H/W
+    shuffled = export_model(_edge(resample="shuffle"), tmp_path / "shuffle.onnx", height=H, width=W)
+    assert shuffled.max_parity_px <= 1e-4
+    assert shuffled.macs.count("Resize") == 0  # bilinear as conv + DepthToSpace
 
 
 # -- models by name (no torch needed, but this file needs it anyway) ------------------------------

@@ -26,7 +26,8 @@ class ModelConfig:
     separable: the SMR levels' ConvGRU and FlowHead 3×3 convs become depthwise 3×3 + pointwise 1×1.
     resample: how bilinear upsampling (between levels, and upsample="bilinear") is computed:
     "resize" (F.interpolate: an ONNX Resize) or "shuffle" (same numbers as a fixed 3×3 conv +
-    DepthToSpace, faster in onnxruntime on CPU).
+    DepthToSpace; measured no faster than Resize here, and fixed-size exports only: its batch
+    reshape leaves a symbolic dim that a dynamic H/W export rejects).
     """
 
     name: str = "custom"
@@ -93,10 +94,10 @@ PRESETS: dict[str, ModelConfig] = {
                          bins=11, tau_us=5000, height=240, width=320),
     # For a two-core CPU at τ = 5 ms (benchmarks/edge_design.py, docs/edge.md): three levels (no 1/4),
     # ConvGRU/FlowHead 3×3 convs depthwise-separable with GRU inputs padded to a multiple of 16
-    # (onnxruntime's blocked depthwise kernel), bilinear ×8 and ×2 as conv + DepthToSpace (no Resize).
+    # (onnxruntime's blocked depthwise kernel), bilinear ×8 from 1/8, no local correlation.
     "edge": ModelConfig(name="edge", enc_channels=(16, 16, 24, 32, 32), enc_blocks=(0, 0, 1, 0, 0),
                         levels=(32, 16, 8), hidden=(32, 32, 32), head=(32, 32, 32), upsample="bilinear",
-                        mask_channels=32, corr_radius=0, separable=True, resample="shuffle",
+                        mask_channels=32, corr_radius=0, separable=True,
                         bins=11, tau_us=5000, height=240, width=320),
     # For tests: tiny and fast at 64×96.
     "tiny": ModelConfig(name="tiny", enc_channels=(4, 8, 8, 8, 8), enc_blocks=(0, 0, 0, 0, 0),
