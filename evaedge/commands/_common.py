@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
+from typing import Annotated, Optional
+
 import typer
 
 from ..units import parse_duration
 
-
-def not_done(issue: int, what: str) -> None:
-    """For a command whose issue has not landed: say so, exit 2. Nothing pretends."""
-    typer.echo(f"evaedge {what}: not implemented yet (issue {issue})", err=True)
-    raise typer.Exit(2)
+# --topic of the commands that read recordings (run, convert, adapt): a ROS 2 bag's EventPacket topic
+TopicOption = Annotated[Optional[str], typer.Option(
+    "--topic", help="ROS 2 bag: the event_camera_msgs/EventPacket topic (default: the only one).")]
 
 
 def duration_us(text: str) -> int:
@@ -19,6 +19,18 @@ def duration_us(text: str) -> int:
         return parse_duration(text)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
+
+
+def pixels(text: str) -> float:
+    """typer parser for a length in pixels: "5px" or "5" -> 5.0 (positive)."""
+    value = text.strip().lower().removesuffix("px").strip()
+    try:
+        px = float(value)
+    except ValueError:
+        raise typer.BadParameter(f"{text!r} is not a length in pixels, e.g. 5px") from None
+    if not px > 0:
+        raise typer.BadParameter(f"{text!r}: the scale must be positive")
+    return px
 
 
 def require_extra(extra: str):

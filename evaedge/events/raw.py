@@ -18,7 +18,8 @@ from ..errors import EvaedgeError
 from ..fileio import atomic_output
 from .array import EventArray
 from .evt2 import Evt2State, decode_evt2, encode_evt2
-from .evt3 import Evt3State, decode_evt3, encode_evt3
+from .evt3 import Evt3State, decode_evt3
+from .evt3_encoder import encode_evt3
 from .prophesee_header import PropheseeHeader, read_header
 from .scan import Decoded, ScannedSource, byte_blocks, read_exact
 
@@ -35,13 +36,14 @@ class RawReader(ScannedSource):
         self.header = header or read_header(self.path)
         self.version = self.header.evt_version
         if self.version not in _CODECS:
-            found = f"'evt {self.version}'" if self.version else "no '% evt' / '% format' line"
+            found = f"'evt {self.version}'" if self.version else \
+                "an empty '% evt' line" if self.version == "" else "no '% evt' / '% format' line"
             raise EvaedgeError(f"{self.path}: Prophesee RAW header with {found}; "
                                f"supported: EVT 2.0, EVT 3.0")
         self._unit, self._dtype, self._decoder, state_type = _CODECS[self.version]
         self._state0 = state_type()
         self._set_declared_size()
-        self._t0 = self.header.t0_us
+        self._t0 = self.header.t0_us(self.path)
         self._block_bytes = block_bytes
         self.dropped_events = 0
         self._index()

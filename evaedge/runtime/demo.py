@@ -54,7 +54,10 @@ def run_demo(runtime: Runtime, out_dir, *, seconds: float = 0.4, height: int = 2
         log(f"running {Path(runtime.path).name} bin by bin ...")
         result = run_recording(runtime, source, out_path=flows_path, timer=timer)
     scores = _scores(flows_path, synth.flow_path, c.bins_per_window)
-    demo = DemoResult(out, result.frames, *scores["epe"], _mean_rfwl(synth.events_path, flows_path, c),
+    epe_final, epe_intermediate, epe_zero_final = scores["epe"]
+    demo = DemoResult(out_dir=out, frames=result.frames, epe_final=epe_final,
+                      epe_intermediate=epe_intermediate, epe_zero_final=epe_zero_final,
+                      rfwl_final=_mean_rfwl(synth.events_path, flows_path, c),
                       latency_ms=percentiles_ms(result.latencies_s),
                       inference_ms=timer.summary("inference"),
                       gmacs_per_step=c.macs_at(*result.model_input) / 1e9, wall_s=result.wall_s,
@@ -97,6 +100,7 @@ def _mean_rfwl(events_path, flows_path, contract) -> float:
 
 
 def _pictures(out: Path, events_path, flows_path, gt_path, count: int, contract) -> list[str]:
+    from ..flowvideo import png_name
     from ..viz import events_image, flow_to_color, side_by_side, wheel_image, write_png
 
     pred, gt = read_flow_file(flows_path), read_flow_file(gt_path)
@@ -108,7 +112,7 @@ def _pictures(out: Path, events_path, flows_path, gt_path, count: int, contract)
             t0, t1 = int(pred.window_start_us[k]), int(pred.t_us[k])
             g = gt.flow[gt_index[(t1, t0)]]
             scale = float(np.nanmax(np.hypot(g[0], g[1]))) or 1.0  # one scale for both flows
-            path = os.fspath(out / f"flow_{n}_{t1}us.png")
+            path = os.fspath(out / png_name(n, t1))
             write_png(path, flow_to_color(pred.flow[k], max_flow=scale))
             paths.append(path)
             if n == 0:

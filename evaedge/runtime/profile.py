@@ -16,28 +16,9 @@ from time import perf_counter
 
 import numpy as np
 
+from .timing import StageTimer, percentiles_ms  # noqa: F401  (re-exported: older imports)
+
 STAGES = ("read", "uvg", "rectify", "inference", "write")
-
-
-class StageTimer:
-    """Collects durations (seconds) per stage; `skip` drops the first samples (warm-up)."""
-
-    def __init__(self):
-        self.samples: dict[str, list[float]] = {}
-
-    def add(self, stage: str, seconds: float) -> None:
-        self.samples.setdefault(stage, []).append(seconds)
-
-    def summary(self, stage: str, skip: int = 0) -> dict | None:
-        values = self.samples.get(stage, [])[skip:]
-        return percentiles_ms(values) if values else None
-
-
-def percentiles_ms(seconds) -> dict:
-    a = np.asarray(seconds, np.float64) * 1e3
-    p50, p90, p99 = np.percentile(a, [50, 90, 99])
-    return dict(p50=float(p50), p90=float(p90), p99=float(p99), max=float(a.max()),
-                mean=float(a.mean()), min=float(a.min()), n=int(a.size))
 
 
 def matmul_gmacs(seconds: float = 0.6, sizes=(512, 1024)) -> float:
@@ -79,12 +60,17 @@ class ProfileReport:
     realtime_factor: float = 0.0
     achieved_gmacs: float = 0.0
     matmul_fraction: float = 0.0
+    per_bin_ms: dict = field(default_factory=dict)  # stage -> CPU-path time per stepped bin (ms)
     versions: dict = field(default_factory=dict)
 
     def __post_init__(self):
         self.bins_per_s = self.bins / self.wall_s if self.wall_s > 0 else 0.0
         # stream time processed per wall second: > 1 means faster than real time
         self.realtime_factor = self.bins_per_s * self.tau_us / 1e6
+        # a stage's samples are per chunk (read), per push (uvg), per step or per frame (write):
+        # their total over the bins stepped puts every stage on the same footing, beside τ
+        self.per_bin_ms = {name: st["mean"] * st["n"] / self.bins for name, st in self.stages.items()
+                           if self.bins}
         inf = self.stages.get("inference")
         if inf and self.macs_per_step:
             self.achieved_gmacs = self.macs_per_step / (inf["p50"] / 1e3) / 1e9
@@ -96,12 +82,20 @@ class ProfileReport:
     def lines(self) -> list[str]:
         out = [f"model {self.model}  input {self.input_size}  threads {self.threads}  "
                f"tau {self.tau_us} us",
-               f"{'stage':<12}{'p50':>9}{'p90':>9}{'p99':>9}{'max':>9}   (ms, n)"]
+               f"{'stage':<12}{'p50':>9}{'p90':>9}{'p99':>9}{'max':>9}{'per bin':>9}{'of tau':>8}"
+               f"   (ms, n)"]
         rows = [(s, self.stages.get(s)) for s in STAGES] + [("end-to-end", self.latency)]
+        tau_ms = self.tau_us / 1e3
         for name, st in rows:
             if st:
+                per_bin = self.per_bin_ms.get(name)
+                share = "" if per_bin is None else f"{per_bin:9.2f}{100 * per_bin / tau_ms:7.0f}%"
                 out.append(f"{name:<12}{st['p50']:9.2f}{st['p90']:9.2f}{st['p99']:9.2f}"
-                           f"{st['max']:9.2f}   n={st['n']}")
+                           f"{st['max']:9.2f}{share:<17}   n={st['n']}")
+        if self.per_bin_ms:
+            total = sum(self.per_bin_ms.values())
+            out.append(f"{'all stages':<12}{'':36}{total:9.2f}{100 * total / tau_ms:7.0f}%   "
+                       f"per bin, beside tau = {tau_ms:g} ms")
         out.append(f"throughput {self.bins_per_s:.1f} bins/s, real-time factor "
                    f"{self.realtime_factor:.2f}x (bins of {self.tau_us} us)")
         if self.macs_per_step:
@@ -136,21 +130,6 @@ def make_report(runtime, timer: StageTimer, *, height: int, width: int, tau_us: 
         matmul_gmacs=matmul_gmacs(matmul_s), versions=versions())
 
 
-def random_recording(path, *, height: int, width: int, duration_us: int, event_rate: float,
-                     seed: int = 0) -> None:
-    """A DSEC-layout file of uniform random events (compute does not depend on the content)."""
-    from ..events.array import EventArray
-    from ..events.dsec import write_dsec
-
-    rng = np.random.default_rng(seed)
-    n = max(int(event_rate * duration_us / 1e6), 1)
-    t_us = np.sort(rng.integers(0, duration_us, n)).astype(np.int64)
-    events = EventArray(rng.integers(0, width, n).astype(np.uint16),
-                        rng.integers(0, height, n).astype(np.uint16), t_us,
-                        rng.integers(0, 2, n).astype(np.uint8), width, height)
-    write_dsec(path, events, t_offset_us=0)
-
-
 def warm_up(runtime, height: int, width: int, steps: int) -> None:
     """Steps on random bins so that timed steps see warm caches and a sized memory arena."""
     rng = np.random.default_rng(1)
@@ -167,6 +146,7 @@ def profile_model(runtime, *, steps: int = 100, height: int | None = None, width
     from pathlib import Path
 
     from ..events import open_events
+    from ..events.synth import random_recording
     from .pipeline import run_recording
 
     h, w = runtime.contract.resolve_size(height or 480, width or 640) if runtime.contract.dynamic \
