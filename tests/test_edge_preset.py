@@ -122,3 +122,17 @@ def test_model_names_resolve_to_embedded_assets(tmp_path, monkeypatch):
     assert resolve_model_path("m.onnx") == "m.onnx"
     with pytest.raises(EvaedgeError, match=r"nope: no embedded model .*embedded: default, edge"):
         resolve_model_path("nope")
+
+
+def test_embedded_edge_model_runs_by_name():
+    pytest.importorskip("onnxruntime")
+    import numpy as np
+
+    from evaedge.runtime import Runtime, resolve_model_path
+
+    path = resolve_model_path("edge")
+    assert path.endswith("assets/edge.onnx")
+    runtime = Runtime(path, threads=1)
+    assert runtime.contract.preset == "edge" and runtime.contract.height is None  # dynamic H/W
+    feeds = {s: np.zeros(runtime.contract.state_shape(s, 64, 96), np.float32) for s in runtime.state_names}
+    assert len(feeds) == 7  # ref32/16/8, h32/16/8, flow32: no 1/4 level
