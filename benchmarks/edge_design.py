@@ -198,8 +198,8 @@ def main():
                                                              for k, v in changes.items()},
                               params=count_params(model), macs=report.macs.conv_macs,
                               nodes=report.nodes_after, parity_px=report.max_parity_px)
-            print(f"exported {name} ({time.perf_counter() - start:.0f} s): {report.macs.conv_macs / 1e6:.0f} MMAC, {report.nodes_after} nodes",
-                  flush=True)
+            print(f"exported {name} ({time.perf_counter() - start:.0f} s): "
+                  f"{report.macs.conv_macs / 1e6:.0f} MMAC, {report.nodes_after} nodes", flush=True)
         times, rates = time_all(paths, args.threads, height, width, args.warmup, args.steps, args.clock)
     rate = max(rates)
     budget_ms = BUDGET_GMACS / rate * 1e3
@@ -217,7 +217,8 @@ def main():
         print(f"{name:<12}{r['params'] / 1e3:>8.0f}k{r['macs'] / 1e6:>7.0f}{r['nodes']:>6}{r['p50_ms']:>8.2f}"
               f"{r['p99_ms']:>8.2f}{r['p99_gmac_equiv']:>12.2f}  {'ok' if r['meets'] else '--':<4}  {r['note']}")
     if args.json:
-        Path(args.json).write_text(json.dumps(dict(cpu=cpu_line(), size=args.size, threads=args.threads, clock=args.clock,
+        Path(args.json).write_text(json.dumps(dict(cpu=cpu_line(), size=args.size, threads=args.threads,
+                                                   clock=args.clock,
                                                    steps=args.steps, matmul_gmacs=rates,
                                                    budget_ms=budget_ms, rows=rows), indent=1))
 
