@@ -36,6 +36,9 @@ def models(
     typer.echo(f"MACs: conv multiply-accumulates per bin step (encoder for one bin + SMR levels + "
                f"upsampling), bias excluded; sizes not divisible by 32 are counted padded up. "
                f"Figures {source}.")
+    from ..embedded import embedded_models
+
+    typer.echo(f"embedded (evaedge run --model NAME): {', '.join(embedded_models()) or 'none in this build'}")
 
 
 def format_table(rows: list[dict]) -> str:
