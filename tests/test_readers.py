@@ -22,6 +22,7 @@ from evaedge.events.evt3_encoder import encode_evt3
 from evaedge.events.registry import detect_format
 from evaedge.events.scan import TruncatedFileWarning
 from fixtures.real_data import REAL_FILES
+from fuzz.seeds import aedat4_bytes
 
 # ---------------------------------------------------------------------------------------------
 # Reference decoders: one word at a time, the documented policies written the obvious way.
@@ -368,30 +369,7 @@ def test_aedat4_without_lz4_says_what_to_install(real_file, monkeypatch):
 # Synthetic files of every format
 
 
-def _aedat4_bytes(ev: EventArray, compression: int, packet_events: int = 300) -> bytes:
-    """A minimal AEDAT 4.0 file written by hand (flatbuffers laid out explicitly)."""
-    desc = (f'<dv version="2.0"><node name="outInfo" path="/mainloop/Recorder/outInfo/">'
-            f'<node name="0" path="/mainloop/Recorder/outInfo/0/">'
-            f'<attr key="typeIdentifier" type="string">EVTS</attr>'
-            f'<node name="info" path="/mainloop/Recorder/outInfo/0/info/">'
-            f'<attr key="sizeX" type="int">{ev.width}</attr>'
-            f'<attr key="sizeY" type="int">{ev.height}</attr></node></node></node></dv>').encode()
-    header = (struct.pack("<I4s", 24, b"IOHE") + struct.pack("<5H", 10, 20, 4, 8, 16) + b"\0" * 6
-              + struct.pack("<iiqI", 16, compression, -1, 4) + struct.pack("<I", len(desc))
-              + desc + b"\0")
-    out = [b"#!AER-DAT4.0\r\n", struct.pack("<I", len(header)), header]
-    compress = {0: lambda b: b, 1: __import__("lz4.frame").frame.compress,
-                3: __import__("zstandard").ZstdCompressor().compress}[compression]
-    rec = np.zeros(len(ev), [("t", "<i8"), ("x", "<i2"), ("y", "<i2"), ("on", "u1"), ("_", "V3")])
-    rec["t"], rec["x"], rec["y"], rec["on"] = ev.t_us, ev.x, ev.y, ev.p
-    for i in range(0, len(ev), packet_events):
-        part = rec[i:i + packet_events]
-        body = (struct.pack("<I4s", 16, b"EVTS") + struct.pack("<3H", 6, 8, 4) + b"\0" * 2
-                + struct.pack("<iI", 8, 8) + b"\0" * 4 + struct.pack("<I", len(part))
-                + part.tobytes())
-        payload = compress(struct.pack("<I", len(body)) + body)
-        out += [struct.pack("<iI", 0, len(payload)), payload]
-    return b"".join(out)
+_aedat4_bytes = aedat4_bytes  # a minimal AEDAT 4.0 file written by hand (tests/fuzz/seeds.py)
 
 
 @pytest.mark.parametrize("compression", [0, 1, 3])

@@ -25,7 +25,7 @@ import numpy as np
 from ..errors import EvaedgeError
 from ..fileio import AtomicOutput
 from .array import EventArray
-from .limits import H5_ERRORS, MAX_SENSOR_SIDE, check_event_times, check_sensor_size, check_time_offset
+from .limits import H5_ERRORS, check_event_times, check_sensor_size, check_time_offset
 from .source import EventSource
 
 DSEC_WIDTH, DSEC_HEIGHT = 640, 480
@@ -145,8 +145,9 @@ class DsecReader(EventSource):
         t = self._d["t"]
         self._t_first = int(t[0])
         self._t_last = int(t[self.num_events - 1])
-        ends = np.array([self._t_first, self._t_last], np.int64)
-        check_event_times(self.path, ends.astype(object) + self.t_offset_us, "events/t + t_offset")
+        for t_rel in (self._t_first, self._t_last):  # Python ints: a uint64 time cannot wrap here
+            check_event_times(self.path, np.array([t_rel + self.t_offset_us], object),
+                              "events/t + t_offset")
         self.t_start_us = self._t_first + self.t_offset_us
         self.t_end_us = self._t_last + self.t_offset_us + 1
 

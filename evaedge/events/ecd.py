@@ -93,9 +93,12 @@ class EcdReader(ScannedSource):
         bad = bad_xy | ~((p == 0) | (p == 1) | (p == -1)) | ~np.isfinite(t_s)
         if bad.any():
             row = int(np.flatnonzero(bad)[0])
-            what = (f"pixel ({x[row]:g}, {y[row]:g}) is not a whole pixel in 0..{MAX_SENSOR_SIDE - 1}"
-                    if bad_xy[row] else f"polarity {p[row]:g} is not 0, 1 or -1"
-                    if np.isfinite(t_s[row]) else f"time {t_s[row]:g} is not a finite number")
+            if bad_xy[row]:
+                what = f"pixel ({x[row]:g}, {y[row]:g}) is not a whole pixel in 0..{MAX_SENSOR_SIDE - 1}"
+            elif np.isfinite(t_s[row]):
+                what = f"polarity {p[row]:g} is not 0, 1 or -1"
+            else:
+                what = f"time {t_s[row]:g} is not a finite number"
             raise EvaedgeError(f"{self.path}: line {line_no + _line_of_row(data, row)}: {what}")
 
     def _parse(self, data: bytes, line_no: int, scanning: bool, last: bool) -> np.ndarray:

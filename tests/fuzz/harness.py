@@ -185,6 +185,21 @@ class Report:
         return "\n".join(lines)
 
 
+def _import_before_forking(cli: bool) -> None:
+    """Readers (imported lazily by the registry) and the CLI are imported once here, not in every
+    child: a child then only decodes, and a timeout measures the reader, not Python's imports."""
+    import importlib
+
+    from evaedge.events.registry import READERS
+
+    for module, _ in READERS.values():
+        importlib.import_module(f"evaedge.events.{module}")
+    if cli:
+        import typer.testing  # noqa: F401
+
+        import evaedge.cli  # noqa: F401
+
+
 def fuzz(formats, cases: int, seed: int = 0, work: str | os.PathLike | None = None,
          timeout_s: float = 20.0, mem_bytes: int = 4 << 30, cli_every: int = 0,
          real: bool = True, keep_dir: str | os.PathLike | None = None, progress=None,
@@ -196,6 +211,7 @@ def fuzz(formats, cases: int, seed: int = 0, work: str | os.PathLike | None = No
     from .mutate import mutate
     from .seeds import FORMATS, make_seeds
 
+    _import_before_forking(cli_every > 0)
     report = Report()
     with tempfile.TemporaryDirectory(prefix="evaedge-fuzz-") as tmp:
         work = Path(work or tmp)
