@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+from enum import Enum
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -9,7 +11,18 @@ import typer
 
 from ..fileio import check_output, check_output_dir
 from ..units import MAX_TAU_US, format_duration
-from ._common import duration_us
+from ._common import TopicOption, duration_us, pixels
+from ._progress import progress_bar
+
+
+class Store(str, Enum):  # flowio.STORE_MODES
+    all = "all"
+    final = "final"
+
+
+class FlowDtype(str, Enum):  # flowio.FLOW_DTYPES
+    float32 = "float32"
+    float16 = "float16"
 
 
 def run(
@@ -19,13 +32,20 @@ def run(
     bins: Annotated[Optional[int], typer.Option("--bins", min=2, help="Bins per window N (default: the model's).")] = None,
     window_us: Annotated[Optional[int], typer.Option("--window", parser=duration_us, metavar="DURATION", help="Window length (N−1)·τ instead of --bins, e.g. 100ms.")] = None,
     start_us: Annotated[Optional[int], typer.Option("--start-us", help="Start of the first window, absolute µs (default: the recording's start).")] = None,
-    out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output flows file (default: NAME.flows.h5 in the current folder, NAME from EVENTS).")] = None,
+    out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output flows file: .h5, or .mcap for a ROS 2 bag (default: NAME.flows.h5 in the current folder, NAME from EVENTS).")] = None,
     force: Annotated[bool, typer.Option("--force", help="Replace an existing output file.")] = False,
-    viz: Annotated[Optional[Path], typer.Option("--viz", help="Write flow-colour PNGs of each window's final flow here.")] = None,
+    viz: Annotated[Optional[Path], typer.Option("--viz", help="A flow video (out.mp4 / out.gif: events | flow colour | colour key, needs evaedge[video]) or a folder for flow-colour PNGs, of each window's final flow.")] = None,
     viz_all: Annotated[bool, typer.Option("--viz-all", help="With --viz: a PNG for every frame, not only window ends.")] = False,
     profile: Annotated[bool, typer.Option("--profile", help="Print per-stage latency, throughput and MAC rate.")] = False,
     rectify_map: Annotated[Optional[Path], typer.Option("--rectify-map", help="DSEC rectify_map.h5: bin at the distorted pixel, resample into the rectified frame (flows line up with DSEC's rectified ground truth).")] = None,
     threads: Annotated[Optional[int], typer.Option("--threads", min=1, help="onnxruntime intra-op threads (default: physical cores).")] = None,
+    realtime: Annotated[bool, typer.Option("--realtime", help="Replay the recording at its own speed, as a camera delivers events, and stay live: when a step is slower than τ, drop to the newest bin and start a new window there (see docs/live.md).")] = False,
+    stats: Annotated[Optional[Path], typer.Option("--stats", metavar="S.json", help="Write latency_ms {p50, p99, max, max_per_second}, step_ms {p50, p99}, bins_total, dropped_bins as JSON.")] = None,
+    viz_scale: Annotated[Optional[float], typer.Option("--viz-scale", parser=pixels, metavar="PX", help="With --viz: the displacement at full colour, the same in every frame, e.g. 5px (default: from the first frame).")] = None,
+    viz_arrows: Annotated[int, typer.Option("--viz-arrows", min=0, metavar="PX", help="With a --viz video: a flow arrow every PX pixels (0: none).")] = 0,
+    topic: TopicOption = None,
+    store: Annotated[Store, typer.Option("--store", help="Frames kept in the output: all (every bin) or final (each window's last bin only).")] = Store.all,
+    dtype: Annotated[FlowDtype, typer.Option("--dtype", help="flows.h5 flow precision (float16 halves the file; ~1e-3 relative error).")] = FlowDtype.float32,
 ) -> None:
     """Stream EVENTS through the model every τ and write the flows (displacement from each window's
     start to each bin centre) to flows.h5."""
@@ -33,27 +53,34 @@ def run(
     from ..events.rectify import Rectifier
     from ..runtime import Runtime, resolve_model_path
     from ..runtime.pipeline import run_recording
+    from ..runtime.live import live_stats, stats_lines, write_stats
     from ..runtime.profile import StageTimer, make_report
 
     out = check_output(out or default_flows_path(events), [events, model, rectify_map], force)
     if viz is not None:
         check_output_dir(viz, inputs=[events])
-    timer = StageTimer() if profile else None
-    with open_events(events) as source:  # the recording first: its errors name the user's file
+    timer = StageTimer() if profile or stats is not None else None
+    with open_events(events, topic=topic) as source:  # the recording first: its errors name the user's file
         rectifier = None if rectify_map is None else Rectifier(rectify_map)
         runtime = Runtime(resolve_model_path(model), threads=threads)
         tau, n_bins = resolve_timing(runtime.contract, tau_us, bins, window_us)
         with _progress(source, start_us) as on_progress:
             result = run_recording(runtime, source, out_path=out, tau_us=tau, bins=n_bins,
                                    start_us=start_us, viz_dir=viz, viz_all=viz_all, timer=timer,
-                                   on_progress=on_progress, rectifier=rectifier)
+                                   on_progress=on_progress, rectifier=rectifier, realtime=realtime,
+                                   store=store.value, dtype=dtype.value, viz_scale_px=viz_scale,
+                                   viz_arrow_step=viz_arrows)
     for line in summary_lines(runtime, result, events):
         typer.echo(line)
+    live = None if timer is None else live_stats(result, timer.samples.get("inference", []), result.dropped_bins)
+    if stats is not None:
+        write_stats(stats, live)
+        typer.echo(f"wrote {stats}")
     if profile:
         h, w = result.model_input
         report = make_report(runtime, timer, height=h, width=w, tau_us=tau,
                              latencies_s=result.latencies_s, wall_s=result.wall_s, bins=result.bins)
-        for line in report.lines():
+        for line in report.lines() + stats_lines(live):
             typer.echo(line)
 
 
@@ -92,41 +119,26 @@ def summary_lines(runtime, result, events) -> list[str]:
     rtf = covered_s / result.wall_s if result.wall_s else 0.0
     lines.append(f"wrote {result.out_path}: {result.frames} frames, {result.windows} full windows, "
                  f"{covered_s:.2f} s of events in {result.wall_s:.2f} s (real-time factor {rtf:.2f}x)"
-                 + (f", {result.resets - 1} time-jump resets" if result.resets > 1 else ""))
+                 + (f", {result.resets - 1} time-jump resets" if result.resets > 1 else "")
+                 + (f"; {result.stored} stored (window-final)" if result.stored != result.frames else ""))
     if result.pngs:
         lines.append(f"wrote {len(result.pngs)} PNGs to {Path(result.pngs[0]).parent}")
+    if result.video:
+        lines.append(f"wrote {result.video}: {result.video_frames} video frames")
     return lines
 
 
-class _progress:
-    """A rich progress bar over the recording's time span, showing the real-time factor."""
+@contextlib.contextmanager
+def _progress(source, start_us):
+    """A progress bar over the recording's time span, showing the real-time factor; yields
+    run_recording's on_progress."""
+    from ..runtime.pipeline import recording_start_us
 
-    def __init__(self, source, start_us):
-        from ..runtime.pipeline import recording_start_us
+    t0 = recording_start_us(source) if start_us is None else int(start_us)
+    with progress_bar("run", max((source.t_end_us - t0) / 1e3, 1e-3), note=True) as bar:
+        def on_progress(chunk_end_us, result, wall_s):
+            done_ms = (chunk_end_us - t0) / 1e3
+            bar.set(done_ms, f"{done_ms / 1e3 / wall_s:.2f}x real time" if wall_s > 0 else "")
 
-        self.t0 = recording_start_us(source) if start_us is None else int(start_us)
-        self.total_ms = max((source.t_end_us - self.t0) / 1e3, 1e-3)
-        self.bar = None
-
-    def __enter__(self):
-        from rich.console import Console
-        from rich.progress import (BarColumn, Progress, TaskProgressColumn, TextColumn,
-                                   TimeRemainingColumn)
-
-        console = Console(stderr=True)
-        self.bar = Progress(TextColumn("run"), BarColumn(), TaskProgressColumn(),
-                            TextColumn("{task.fields[rtf]}"), TimeRemainingColumn(),
-                            console=console, transient=True, disable=not console.is_terminal)
-        self.bar.__enter__()
-        self.task = self.bar.add_task("run", total=self.total_ms, rtf="")
-        return self.update
-
-    def update(self, chunk_end_us, result, wall_s):
-        done_ms = (chunk_end_us - self.t0) / 1e3
-        rtf = f"{done_ms / 1e3 / wall_s:.2f}x real time" if wall_s > 0 else ""
-        self.bar.update(self.task, completed=min(done_ms, self.total_ms), rtf=rtf)
-
-    def __exit__(self, *exc):
-        self.bar.__exit__(*exc)
-        return False
+        yield on_progress
 
