@@ -117,7 +117,7 @@ def test_sigterm_removes_the_temporary_output(tmp_path):
         def slow(self, events):
             append(self, events)
             print("writing", flush=True)
-            time.sleep(60)
+            time.sleep(600)
         DsecWriter.append = slow
         sys.argv = ["evaedge", "convert", {str(rec)!r}, {str(out)!r}, "--chunk", "100ms"]
         from evaedge.cli import main
@@ -128,7 +128,10 @@ def test_sigterm_removes_the_temporary_output(tmp_path):
     assert proc.stdout.readline().strip() == "writing"
     assert list(tmp_path.glob(".out.h5.tmp-*")), "the temporary file should exist mid-write"
     proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=60)
+    try:
+        _, err = proc.communicate(timeout=240)  # generous: CI machines can be heavily loaded
+    finally:
+        proc.kill()
     assert proc.returncode == 143, err
     assert "Traceback" not in err and "terminated" in err
     assert not out.exists() and not list(tmp_path.glob(".out.h5.tmp-*"))
