@@ -16,10 +16,16 @@ _COLUMNS = ("EPE", "AE", "1PE", "3PE", "5PE")
 
 def evaluate(
     flows: Annotated[Path, typer.Argument(help="flows.h5 written by `evaedge run`.")],
-    gt: Annotated[Path, typer.Argument(help="Ground truth in the same layout with a valid mask "
-                                            "(flow_gt.h5 from `evaedge synth`).")],
+    gt: Annotated[Optional[Path], typer.Argument(help="Ground truth in the same layout with a valid mask "
+                                                      "(flow_gt.h5 from `evaedge synth`).")] = None,
     json_out: Annotated[Optional[Path], typer.Option("--json", metavar="OUT",
                                                      help="Also write the report as JSON.")] = None,
+    events: Annotated[Optional[Path], typer.Option("--events", metavar="REC", help="Without ground truth: "
+                                                   "score FLOWS on the events of REC by RFWL, per bin, beside "
+                                                   "zero flow and the best global integer shift.")] = None,
+    vote: Annotated[str, typer.Option("--vote", metavar="nearest|bilinear", help="With --events: how a "
+                                      "warped event votes (nearest does not blur sub-pixel warps; docs/rfwl.md).")]
+    = "nearest",
     strict: Annotated[bool, typer.Option("--strict", help="Exit 1 when any frame of either file has no "
                                                           "match (the warning alone otherwise).")] = False,
 ) -> None:
@@ -30,13 +36,21 @@ def evaluate(
     from ..metrics import evaluate_files
 
     if json_out is not None:
-        check_output(json_out, [flows, gt])
+        check_output(json_out, [flows, gt if gt is not None else events])
 
-    report = evaluate_files(flows, gt)
-    typer.echo(format_report(report))
-    warning = unmatched_warning(report)
-    if warning:
-        typer.echo(f"warning: {warning}", err=True)
+    warning = ""
+    if events is not None:
+        from ..rfwl_report import events_report, format_events_report
+        report = events_report(flows, events, vote=vote)
+        typer.echo(format_events_report(report))
+    elif gt is None:
+        raise typer.BadParameter("give GT (a ground-truth file) or --events REC", param_hint="GT")
+    else:
+        report = evaluate_files(flows, gt)
+        typer.echo(format_report(report))
+        warning = unmatched_warning(report)
+        if warning:
+            typer.echo(f"warning: {warning}", err=True)
     if json_out is not None:
         with atomic_output(json_out) as tmp:
             Path(tmp).write_text(json.dumps(_jsonable(report), indent=2) + "\n")

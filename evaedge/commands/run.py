@@ -28,7 +28,9 @@ class FlowDtype(str, Enum):  # flowio.FLOW_DTYPES
 def run(
     events: Annotated[Path, typer.Argument(help="Event recording (DSEC-layout .h5 or any supported format).")],
     model: Annotated[Optional[Path], typer.Option(
-        "--model", "-m", help="Step model (.onnx); default: the embedded one.")] = None,
+        "--model", "-m",
+        help="Step model: an .onnx path or an embedded model by name (edge, default; see `evaedge models`); "
+             "default: the embedded default.")] = None,
     tau_us: Annotated[Optional[int], typer.Option(
         "--tau", parser=duration_us, metavar="DURATION",
         help="Bin spacing τ, e.g. 5ms (default: the model's; another τ is allowed and reported).")] = None,
