@@ -12,29 +12,15 @@ from __future__ import annotations
 
 import argparse
 import tempfile
-import time
 from pathlib import Path
 
 from evaedge.events import open_events
 from evaedge.events.synth import random_recording
 from evaedge.runtime import Runtime, resolve_model_path
-from evaedge.runtime.live import latency_goal_ms, live_stats
+from evaedge.runtime.live import SlowRuntime, latency_goal_ms, live_stats
 from evaedge.runtime.pipeline import run_recording
 from evaedge.runtime.timing import StageTimer
 
-
-class SlowRuntime:
-    """`inner` with every step `delay_s` slower."""
-
-    def __init__(self, inner: Runtime, delay_s: float):
-        self.inner, self.delay_s = inner, delay_s
-
-    def __getattr__(self, name):
-        return getattr(self.inner, name)
-
-    def step(self, bin, state, reset=False):
-        time.sleep(self.delay_s)
-        return self.inner.step(bin, state, reset)
 
 
 def main() -> None:

@@ -15,6 +15,7 @@ from evaedge.models import EvaFlow, get_preset, load_checkpoint  # noqa: E402
 from evaedge.models.checkpoint import read_checkpoint  # noqa: E402
 from evaedge.models.layers import ConvGRU, SeparableConv  # noqa: E402
 from evaedge.models.resample import ShuffleBilinear  # noqa: E402
+from fixtures.model import randomize_flow_heads  # noqa: E402
 
 pytestmark = pytest.mark.torch
 REPO = Path(__file__).resolve().parent.parent
@@ -25,10 +26,7 @@ def _edge(seed=0, **changes):
     """The edge preset with random (non-zero) flow heads."""
     torch.manual_seed(seed)
     model = EvaFlow(get_preset("edge").replace(**changes)).eval()
-    with torch.no_grad():
-        for level in model.levels:
-            level.head.conv2.weight.normal_(0.0, 0.003)  # flows of a few pixels
-    return model
+    return randomize_flow_heads(model, std=0.003)  # flows of a few pixels
 
 
 @pytest.mark.parametrize("factor", [2, 4, 8])

@@ -17,7 +17,7 @@ from evaedge.events import open_events
 from evaedge.events.synth import random_recording
 from evaedge.flowio import read_flow_file
 from evaedge.runtime import FlowStream, Runtime
-from evaedge.runtime.live import latency_goal_ms, live_stats, max_per_second_ms
+from evaedge.runtime.live import SlowRuntime, latency_goal_ms, live_stats, max_per_second_ms
 from evaedge.runtime.pipeline import run_recording
 from evaedge.runtime.timing import StageTimer
 from evaedge.uvg import unified_voxel_grid
@@ -27,19 +27,6 @@ from fixtures.toy_onnx import TOY_BINS, TOY_TAU_US
 H, W = 32, 64
 TAU = TOY_TAU_US
 
-
-class SlowRuntime:
-    """The toy Runtime with every step `delay_s` slower: a model that cannot keep up with τ."""
-
-    def __init__(self, inner: Runtime, delay_s: float):
-        self.inner, self.delay_s = inner, delay_s
-
-    def __getattr__(self, name):
-        return getattr(self.inner, name)
-
-    def step(self, bin, state, reset=False):
-        time.sleep(self.delay_s)
-        return self.inner.step(bin, state, reset)
 
 
 @pytest.fixture(scope="module")

@@ -9,6 +9,7 @@ from evaedge.errors import EvaedgeError  # noqa: E402
 from evaedge.models import (PRESETS, STATE_NAMES, EvaFlow, count_macs, count_params,  # noqa: E402
                             get_preset, load_checkpoint, save_checkpoint)
 from evaedge.models.warp import warp_gather, warp_grid_sample  # noqa: E402
+from fixtures.model import randomize_flow_heads  # noqa: E402
 
 H, W = 64, 96
 
@@ -17,10 +18,7 @@ def _model(seed=0, **changes):
     """A tiny model with random (non-zero) flow heads."""
     torch.manual_seed(seed)
     model = EvaFlow(get_preset("tiny").replace(**changes)).eval()
-    with torch.no_grad():
-        for level in model.levels:
-            level.head.conv2.weight.normal_(0.0, 0.03)  # flows of a few pixels
-    return model
+    return randomize_flow_heads(model, std=0.03)  # flows of a few pixels
 
 
 def test_fresh_model_predicts_zero_flow():

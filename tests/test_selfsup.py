@@ -14,13 +14,7 @@ from evaedge.models.selfsup import EventBatch, contrast_loss, selfsup_loss  # no
 from fixtures.synth import small_config  # noqa: E402
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Scatter-heavy code: on a loaded two-core machine one thread is several times faster."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _window(motion: str, seed: int):

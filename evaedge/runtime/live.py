@@ -20,6 +20,21 @@ from ..fileio import atomic_output
 from .timing import percentiles_ms
 
 
+class SlowRuntime:
+    """`inner` (a Runtime) with every step `delay_s` slower: a model that cannot keep up with τ,
+    to see the live policy at work (tests, benchmarks/bench_live.py)."""
+
+    def __init__(self, inner, delay_s: float):
+        self.inner, self.delay_s = inner, delay_s
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def step(self, bin, state, reset=False):
+        sleep(self.delay_s)
+        return self.inner.step(bin, state, reset)
+
+
 class ReplayClock:
     """Stream time ↔ wall time for a replay at the recording's own speed, starting at `base_us`."""
 
