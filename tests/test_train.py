@@ -281,6 +281,22 @@ def test_init_fine_tunes_from_weights_with_a_fresh_optimizer(synth_dir, tmp_path
                 _opts(tmp_path, steps=1, out=str(tmp_path / "x.pt"), init=str(tmp_path / "t.pt")))
 
 
+def test_init_accepts_a_checkpoint_written_before_newer_config_fields(synth_dir, tmp_path):
+    """The shipped default predates the `separable` / `resample` fields: --init must still take it."""
+    from evaedge.models.checkpoint import read_checkpoint
+
+    data = load_windows([synth_dir], bins=BINS, tau_us=TAU_US)
+    Trainer(get_preset("tiny"), data, _opts(tmp_path, steps=1, ckpt_every=1), log=lambda s: None).run()
+    old = read_checkpoint(tmp_path / "t.pt")
+    for field in ("separable", "resample"):
+        assert field in old["config"]
+        del old["config"][field]
+    torch.save(old, tmp_path / "old.pt")
+    tuned = Trainer(get_preset("tiny"), data, _opts(tmp_path, steps=1, out=str(tmp_path / "ft.pt"),
+                                                    init=str(tmp_path / "old.pt")), log=lambda s: None)
+    assert tuned.step == 0
+
+
 # --- CLI and DDP ------------------------------------------------------------------------------
 
 def test_cli_train(synth_dir, tmp_path):

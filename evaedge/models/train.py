@@ -148,7 +148,7 @@ class Trainer:
     def _load_weights(self, path: str, option: str) -> dict:
         """The checkpoint at `path` (its weights loaded), which must have this model's config."""
         data = read_checkpoint(path)
-        if data.get("config") != self.model.config.to_dict():
+        if _config_of(data, path) != self.model.config:
             raise EvaedgeError(f"{path}: {option} checkpoint has a different model config "
                                f"(preset {data.get('meta', {}).get('preset')!r}, bins, τ or widths)")
         self.model.load_state_dict(data["model"], strict=True)
@@ -235,6 +235,13 @@ class Trainer:
         if self.world > 1:
             torch.distributed.broadcast(stop, 0)
         return bool(stop.item())
+
+
+def _config_of(data: dict, path: str) -> ModelConfig | None:
+    """The checkpoint's config with today's defaults for fields added since it was written (an
+    older checkpoint of the same architecture matches its preset)."""
+    config = data.get("config")
+    return ModelConfig.from_dict(config, source=path) if isinstance(config, dict) else None
 
 
 def _format_record(r: dict) -> str:
