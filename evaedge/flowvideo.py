@@ -84,6 +84,7 @@ class FlowVideo:
         self._atomic = atomic_output(self.path)
         self._tmp = self._atomic.__enter__()
         self._sink = None
+        self._key_image = None  # the colour key: fixed once scale_px is
         self.paths = [self.path]
 
     def add(self, frame, events) -> None:
@@ -101,7 +102,9 @@ class FlowVideo:
         """The picture of one frame, uint8 [H', W', 3]."""
         ev = events_image(events.x, events.y, events.p, self.height, self.width)
         flow = self._arrows(flow_to_color(frame.flow, max_flow=self.scale_px), frame.flow)
-        key = self._key(min(self.height, max(64, self.height // 2)))
+        if self._key_image is None:
+            self._key_image = self._key(min(self.height, max(64, self.height // 2)))
+        key = self._key_image
         panels = side_by_side([ev, flow, key], gap=_GAP)
         return self._caption(panels, frame)
 
@@ -124,7 +127,7 @@ class FlowVideo:
         wheel = wheel_image(size)
         img = self._image.fromarray(np.vstack([wheel, np.full((16, size, 3), 255, np.uint8)]))
         draw = self._draw.Draw(img)
-        bar = max(1, min(size // 2, int(round(size / 2))))  # the wheel's radius in pixels
+        bar = size // 2  # the wheel's radius in pixels
         draw.line([(size // 2, size + 3), (size // 2 + bar, size + 3)], fill=(0, 0, 0), width=2)
         draw.text((2, size + 5), f"r = {self.scale_px:.3g} px", fill=(0, 0, 0))
         return np.asarray(img)

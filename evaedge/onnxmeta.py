@@ -10,10 +10,10 @@ small reads whatever the model's size.
 from __future__ import annotations
 
 import os
-from pathlib import Path
 from typing import BinaryIO
 
 from .contract import Contract
+from .embedded import ASSETS_DIR, DEFAULT_NAME
 from .errors import EvaedgeError
 
 _METADATA_PROPS = 14
@@ -97,7 +97,7 @@ def _skip(f: BinaryIO, wire: int, path) -> None:
         raise EvaedgeError(f"{path}: not an ONNX model (protobuf wire type {wire})")
 
 
-DEFAULT_MODEL_FILE = Path(__file__).resolve().parent / "assets" / "default.onnx"
+DEFAULT_MODEL_FILE = ASSETS_DIR / f"{DEFAULT_NAME}.onnx"
 
 
 def read_contract(path: str | os.PathLike) -> Contract:

@@ -15,9 +15,10 @@ from typing import Annotated
 import typer
 
 from ..errors import EvaedgeError
+from ..embedded import ASSETS_DIR
 from ._common import require_extra
 
-PRESET_TABLE = Path(__file__).resolve().parents[1] / "assets" / "presets.json"
+PRESET_TABLE = ASSETS_DIR / "presets.json"
 MEASURE_COMMAND = "python scripts/measure_presets.py"
 
 

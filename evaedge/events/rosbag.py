@@ -51,14 +51,6 @@ def typestore():
     return store
 
 
-def is_rosbag(path: str | os.PathLike) -> bool:
-    """A bag folder (metadata.yaml) or an MCAP / SQLite file."""
-    path = Path(path)
-    if path.is_dir():
-        return (path / "metadata.yaml").is_file()
-    return storage_of(path) is not None
-
-
 def storage_of(path: Path) -> str | None:
     """"mcap" or "sqlite3" from the file's first bytes (None for anything else)."""
     try:

@@ -69,7 +69,7 @@ def _recording_windows(path, n, tau_us, normalize, start_us, end_us, min_events,
     from ..uvg import unified_voxel_grid
 
     window_us = (n - 1) * tau_us
-    with (open_events(path, **reader_kwargs) if reader_kwargs else open_events(path)) as src:
+    with open_events(path, **(reader_kwargs or {})) as src:
         if start_us is not None and end_us is not None and end_us <= start_us:
             raise EvaedgeError(f"{path}: --end ({end_us / 1e6:g} s) is not after --start "
                                f"({start_us / 1e6:g} s)")
@@ -97,7 +97,7 @@ def _recording_windows(path, n, tau_us, normalize, start_us, end_us, min_events,
     return windows
 
 
-def check_crop(data: RealWindowSet, crop: tuple[int, int], label: str = "self-supervised data") -> None:
+def check_crop(data: RealWindowSet, crop: tuple[int, int]) -> None:
     """EvaedgeError if the crop does not fit every recording's sensor."""
     for w in data.windows:
         h, wd = w.bins.shape[1:]

@@ -7,17 +7,16 @@ bin's flow is judged on the events it covers and a motion that turns inside the 
 is scored by its true path, not by a straight line to the final flow (the paper's "time-dense"
 claim, and the sequential warping of Paredes-Vallés et al. 2023, "Taming contrast maximization").
 For each bin j the events in [t0, t_j] form two images of warped events, per polarity, splatted
-bilinearly (differentiable in the positions):
-- forward: warped to t0, each event carrying its normalised timestamp (t − t0)/(t_j − t0);
-- backward: warped to t_j (x0 + F_j(x)), carrying (t_j − t)/(t_j − t0).
-The score is Σ over pixels and polarities of the squared average-timestamp image, divided by the
-number of pixels that received events (Zhu et al. 2019; Hagenaars et al. 2021): a trail of events
-that a wrong flow leaves behind holds pixels with only late (or early) timestamps, and the
-per-pixel normalisation stops the trivial win of spreading events thin. Why this objective rather
-than IWE variance or gradient magnitude (Shiba et al. 2022): those reward collapsing all events
-onto a few pixels, a timestamp average does not (a pixel's mean time does not grow with its
-count), and two reference times (t0 and t_j, Shiba's remedy) make collapsing at one of them cost
-at the other. Further guards:
+bilinearly (differentiable in the positions), one at each reference time: warped to t0, and warped
+on to t_j (x0 + F_j(x)). The score of an image is the mean squared gradient magnitude of the image
+blurred by σ = 1 px (Shiba et al. 2022; `measure="variance"` scores its variance instead); the loss
+is the zero-flow score over the model's score. Why not the squared average-timestamp image of Zhu
+et al. 2019 / Hagenaars et al. 2021: on 50 ms windows of textured scenes every pixel sees events
+all through the window, its mean timestamp is ≈ 0.5 whatever the warp, and the true flow scored no
+better than zero flow. Gradient magnitude rewards collapsing events onto few pixels; the second
+reference time (collapsing at t0 spreads them at t_j), the ratio and the smoothness term guard
+against it. Events are dithered uniformly inside their pixel (the zero-flow image too), so a
+sub-pixel warp is not scored worse than a whole-pixel one. Further guards:
 - events that leave the frame under either warp are left out (of both the warped and the zero-flow
   image, Paredes-Vallés 2023), so pushing events out of view earns nothing;
 - each bin's score is divided by the same score with zero flow on the same events (detached):

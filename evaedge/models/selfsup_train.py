@@ -44,6 +44,7 @@ def heldout_rfwl(model, data: RealWindowSet, max_windows: int = 16) -> float:
     """Mean final-bin RFWL (nearest-pixel vote) of the model over up to max_windows held-out windows
     (evenly spread), full sensor, zero-padded to multiples of 32."""
     from ..metrics import rfwl
+    from .train import pad_to_multiple
 
     model.eval()
     picks = np.unique(np.linspace(0, len(data) - 1, min(max_windows, len(data))).astype(int))
@@ -52,7 +53,7 @@ def heldout_rfwl(model, data: RealWindowSet, max_windows: int = 16) -> float:
         win = data.windows[int(k)]
         n, h, w = win.bins.shape
         bins = torch.from_numpy(win.bins.astype(np.float32))[None]
-        flow = model(torch.nn.functional.pad(bins, (0, -w % 32, 0, -h % 32)))[0, -1, :, :h, :w].numpy()
+        flow = model(pad_to_multiple(bins))[0, -1, :, :h, :w].numpy()
         window_us = (n - 1) * data.tau_us
         score = rfwl(win.x, win.y, win.t_us.astype(np.int64), win.p, flow, t0_us=0, t1_us=window_us,
                      height=h, width=w, vote="nearest")
