@@ -159,17 +159,17 @@ class RosbagReader(ScannedSource):
                                f"'{msg.encoding}' at message {i} of {self.topic}")
 
     def _decode(self, handle) -> Decoded:
-        return self._guard(self._decode_block, handle)[0]
+        return self._guard(self._decode_block, handle, False)[0]
 
-    def _decode_block(self, handle) -> tuple[Decoded, TriggerEvents]:
+    def _decode_block(self, handle, triggers: bool = True) -> tuple[Decoded, TriggerEvents]:
         first, count, state = handle
         msgs = []
         for msg in self._messages(first):
             msgs.append(msg)
             if len(msgs) == count:
                 break
-        dec, triggers, _ = _decode_messages(msgs, state)
-        return dec, triggers
+        dec, edges, _ = _decode_messages(msgs, state, triggers)
+        return dec, edges
 
     def read_triggers(self) -> TriggerEvents:
         """Every external-trigger edge of the topic (evt3 bags; empty for the others)."""
@@ -186,20 +186,20 @@ class RosbagReader(ScannedSource):
         self._storages = []
 
 
-def _decode_messages(msgs: list, state: CodecState) -> tuple[Decoded, TriggerEvents, CodecState]:
+def _decode_messages(msgs: list, state: CodecState,
+                     triggers: bool = True) -> tuple[Decoded, TriggerEvents, CodecState]:
     if msgs and msgs[0].encoding == "evt3":
         # one decode for the block: EVT 3 carries no per-packet time base, and each message's
         # whole words (an odd trailing byte is dropped, as per message) continue the stream
         words = np.concatenate([m.events[:m.events.size - m.events.size % 2] for m in msgs])
-        dec, triggers, state = decode_packet("evt3", words, 0, int(msgs[0].width),
-                                             int(msgs[0].height), state)
-        return dec, triggers, state
+        return decode_packet("evt3", words, 0, int(msgs[0].width), int(msgs[0].height), state,
+                             triggers)
     parts, trig = [], []
     for msg in msgs:
-        dec, triggers, state = decode_packet(msg.encoding, msg.events, int(msg.time_base),
-                                             int(msg.width), int(msg.height), state)
+        dec, edges, state = decode_packet(msg.encoding, msg.events, int(msg.time_base),
+                                          int(msg.width), int(msg.height), state, triggers)
         parts.append(dec)
-        trig.append(triggers)
+        trig.append(edges)
     cat = [np.concatenate([getattr(d, f) for d in parts]) for f in ("x", "y", "t_us", "p")]
     tcat = [np.concatenate([getattr(t, f) for t in trig]) for f in ("t_us", "edge", "id")]
     return Decoded(*cat), TriggerEvents(*tcat), state

@@ -62,13 +62,15 @@ SUPPORTED_ENCODINGS = ("evt3", "libcaer", "libcaer_cmp")
 
 
 def decode_packet(encoding: str, payload: np.ndarray, time_base_ns: int, width: int, height: int,
-                  state: CodecState) -> tuple[Decoded, TriggerEvents, CodecState]:
-    """One message's events (bytes as uint8) -> (CD events, trigger events, state after)."""
+                  state: CodecState, triggers: bool = True) -> tuple[Decoded, TriggerEvents, CodecState]:
+    """One message's events (bytes as uint8) -> (CD events, trigger events, state after).
+    triggers=False: leave the trigger edges undecoded (empty), for reads of CD events only."""
     new = state.copy()
-    triggers = TriggerEvents.empty()
+    edges = TriggerEvents.empty()
     if encoding == "evt3":
         words = _words(payload, 2, "<u2")
-        triggers = _evt3_triggers(words, state.evt3)
+        if triggers:
+            edges = _evt3_triggers(words, state.evt3)
         dec, new.evt3 = decode_evt3(words, state.evt3)
     elif encoding == "libcaer":
         dec = _decode_libcaer(_words(payload, 8, "<u4"), time_base_ns)
@@ -78,7 +80,7 @@ def decode_packet(encoding: str, payload: np.ndarray, time_base_ns: int, width: 
         raise ValueError(f"unsupported encoding {encoding!r}")
     dec = _inside(dec, width, height, new)
     _clamp_time(dec, new)
-    return dec, triggers, new
+    return dec, edges, new
 
 
 def _words(payload: np.ndarray, unit: int, dtype: str) -> np.ndarray:
