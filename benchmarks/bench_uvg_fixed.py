@@ -1,9 +1,10 @@
 """Per-bin CPU cost of the streaming UVG builder, in frame passes (issue 13, item 4).
 
     nice -n 10 python benchmarks/bench_uvg_fixed.py                 # 346x260 and 640x480
-    python benchmarks/bench_uvg_fixed.py --sizes 480x640 --rates 0 1 --repeat 5
+    python benchmarks/bench_uvg_fixed.py --sizes 480x640 --rates 0 1 --repeat 5 --builders numpy
 
-`UVGStream.push` gets uniform random events in packets of --packet events over --bins bins of τ;
+Each builder (numpy: evaedge.uvg.UVGStream; c: the C builder of libevaedge.so through
+evaedge.uvg_native, what FlowStream uses when it is built; scripts/build_c.sh) gets uniform random events in packets of --packet events over --bins bins of τ;
 the CPU time of push + flush per emitted bin is divided by the CPU time of one in-place float32 pass
 over a frame of the same size (`np.multiply(frame, 1.0001, out=frame)`), measured in the same
 process, interleaved with the UVG runs (rounds), medians over rounds. Rate 0 means a near-silent
@@ -22,6 +23,9 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 from evaedge.uvg import UVGStream  # noqa: E402
+from evaedge.uvg_native import NativeUVGStream, native_available  # noqa: E402
+
+BUILDERS = {"numpy": UVGStream, "c": NativeUVGStream}
 
 
 def make_events(rate_mev: float, bins: int, tau_us: int, height: int, width: int, seed: int = 0):
@@ -36,9 +40,9 @@ def make_events(rate_mev: float, bins: int, tau_us: int, height: int, width: int
             t, rng.integers(0, 2, n).astype(np.uint8))
 
 
-def uvg_cpu_per_bin(events, packet: int, tau_us: int, height: int, width: int) -> float:
+def uvg_cpu_per_bin(builder: str, events, packet: int, tau_us: int, height: int, width: int) -> float:
     x, y, t, p = events
-    stream = UVGStream(0, tau_us, height, width)
+    stream = BUILDERS[builder](0, tau_us, height, width)
     bins = 0
     cpu = time.process_time()
     for lo in range(0, len(t), packet):
@@ -65,21 +69,26 @@ def main() -> None:
     ap.add_argument("--packet", type=int, default=5000, help="events per push")
     ap.add_argument("--tau-us", type=int, default=5000)
     ap.add_argument("--repeat", type=int, default=3, help="interleaved rounds (medians)")
+    ap.add_argument("--builders", nargs="+", choices=sorted(BUILDERS), default=None,
+                    help="default: numpy, and c when libevaedge.so is built")
     args = ap.parse_args()
-    print(f"UVGStream per-bin CPU, packets of {args.packet} events, {args.bins} bins of "
+    builders = args.builders or (["numpy", "c"] if native_available() else ["numpy"])
+    print(f"streaming UVG per-bin CPU, packets of {args.packet} events, {args.bins} bins of "
           f"{args.tau_us} us, normalize=bin, numpy {np.__version__}")
-    print(f"{'size':>9} {'Mev/s':>6} {'pass ms':>8} {'bin ms':>8} {'passes/bin':>11}")
+    print(f"{'size':>9} {'Mev/s':>6} {'builder':>7} {'pass ms':>8} {'bin ms':>8} {'passes/bin':>11}")
     for size in args.sizes:
         h, w = map(int, size.lower().split("x"))
         for rate in args.rates:
             events = make_events(rate, args.bins, args.tau_us, h, w)
-            passes, per_bin = [], []
+            passes, per_bin = [], {b: [] for b in builders}
             for _ in range(args.repeat):
                 passes.append(frame_pass_cpu(h, w))
-                per_bin.append(uvg_cpu_per_bin(events, args.packet, args.tau_us, h, w))
-            ratio = float(np.median(np.array(per_bin) / np.array(passes)))
-            print(f"{size:>9} {rate:>6g} {np.median(passes) * 1e3:>8.3f} {np.median(per_bin) * 1e3:>8.3f} "
-                  f"{ratio:>11.1f}")
+                for b in builders:
+                    per_bin[b].append(uvg_cpu_per_bin(b, events, args.packet, args.tau_us, h, w))
+            for b in builders:
+                ratio = float(np.median(np.array(per_bin[b]) / np.array(passes)))
+                print(f"{size:>9} {rate:>6g} {b:>7} {np.median(passes) * 1e3:>8.3f} "
+                      f"{np.median(per_bin[b]) * 1e3:>8.3f} {ratio:>11.1f}")
 
 
 if __name__ == "__main__":

@@ -56,7 +56,7 @@ def _is_integer(x, y) -> bool:
     return x.dtype.kind in "iu" and y.dtype.kind in "iu"  # np.issubdtype(.., np.integer), 20x cheaper
 
 
-def _spatial_check(x, y, height: int, width: int) -> None:
+def spatial_check(x, y, height: int, width: int) -> None:
     """Integer coordinates must lie on the sensor (float ones may fall off: corners are dropped)."""
     if _is_integer(x, y) and x.size and (int(x.max()) >= width or int(y.max()) >= height
                                          or int(x.min()) < 0 or int(y.min()) < 0):
@@ -67,7 +67,7 @@ def _spatial_terms(x, y, height: int, width: int, check: bool = True):
     """[(flat pixel index, weight or None)]: one term for integer coordinates, four for float."""
     x, y = np.asarray(x), np.asarray(y)
     if check:
-        _spatial_check(x, y, height, width)
+        spatial_check(x, y, height, width)
     if _is_integer(x, y):
         pix = np.multiply(y, width, dtype=np.int64)
         pix += x
@@ -240,11 +240,27 @@ def voxel_grid(x, y, t_us, p, *, bins: int, height: int, width: int, t0_us: int 
 
 # -- streaming -----------------------------------------------------------------------------------
 
+def first_bin_at_or_after(t_us: int, t0_us: int, tau_us: int) -> int:
+    """Index of the first bin whose centre t0 + j·τ is at or after t_us."""
+    return -(-(int(t_us) - t0_us) // tau_us)
+
+
+def check_late_events(t_us: np.ndarray, next_bin: int, next_bin_t_us: int, t0_us: int,
+                      tau_us: int) -> None:
+    """A stream's events would be lost if they fell in the support of a bin already emitted."""
+    if next_bin == 0 or int(t_us.min()) >= next_bin_t_us:
+        return
+    late = (t_us > t0_us - tau_us) & (t_us < next_bin_t_us)
+    if late.any():
+        raise ValueError(f"event at {int(t_us[late][0])} µs arrived after bin "
+                         f"{next_bin - 1} was emitted (events must be in time order)")
+
+
 _SIGN = np.array([-1.0, 1.0])  # polarity p (clipped to 0/1, so any p > 0 is ON) -> s
 
 
 class UVGStream:
-    """Builds UVG bins from a time-ordered event stream, emitting each as soon as it is complete.
+    """The numpy builder (evaedge.uvg_native has the C one behind the same calls). Builds UVG bins from a time-ordered event stream, emitting each as soon as it is complete.
 
     `push` returns [(t_j, bin float32 [H, W])] for every bin j (global index 0, 1, ... from t0) whose
     support has closed: an event with t >= t_j + τ arrived. `advance_to(t_us)` says the sensor was
@@ -258,6 +274,8 @@ class UVGStream:
     straight into them with np.add.at: a push costs time in proportion to its events; the H·W work
     of a bin is done once, when it is emitted.
     """
+
+    builder = "numpy"
 
     def __init__(self, t0_us: int, tau_us: int, height: int, width: int, normalize: str = "bin"):
         _check_args(tau_us, height, width, normalize, allowed=("none", "bin"))
@@ -282,15 +300,15 @@ class UVGStream:
     def drop_until(self, t_us: int) -> None:
         """Bins centred before t_us are discarded when they close, not built: a live consumer that
         fell behind skips them (the bins from t_us on are exactly what they would have been)."""
-        self._drop_before = max(self._drop_before, -(-(int(t_us) - self.t0_us) // self.tau_us))
+        self._drop_before = max(self._drop_before, first_bin_at_or_after(t_us, self.t0_us, self.tau_us))
 
     def push(self, x, y, t_us, p) -> list[tuple[int, np.ndarray]]:
         t_us = np.asarray(t_us, np.int64)
         if t_us.size == 0:
             return []
         x, y, p = np.asarray(x), np.asarray(y), np.asarray(p)
-        _spatial_check(x, y, self.height, self.width)
-        self._check_late(t_us)
+        spatial_check(x, y, self.height, self.width)
+        check_late_events(t_us, self._next, self.next_bin_t_us, self.t0_us, self.tau_us)
         if t_us.size > 1 and np.any(t_us[1:] < t_us[:-1]):
             order = np.argsort(t_us, kind="stable")
             x, y, t_us, p = x[order], y[order], t_us[order], p[order]
@@ -318,15 +336,6 @@ class UVGStream:
         """An event at t_us arrived: emit the bins it closes (t_j + τ <= t_us)."""
         self._last_t_us = t_us if self._last_t_us is None else max(self._last_t_us, t_us)
         return self._emit_while(lambda t_j: t_j + self.tau_us <= self._last_t_us)
-
-    def _check_late(self, t_us: np.ndarray) -> None:
-        """An event would be lost if it fell in the support of a bin already emitted."""
-        if self._next == 0 or int(t_us.min()) >= self.next_bin_t_us:
-            return
-        late = (t_us > self.t0_us - self.tau_us) & (t_us < self.next_bin_t_us)
-        if late.any():
-            raise ValueError(f"event at {int(t_us[late][0])} µs arrived after bin "
-                             f"{self._next - 1} was emitted (events must be in time order)")
 
     def _add_run(self, x, y, t_us, p, j: int, t_j: int) -> None:
         """Events with t_j <= t < t_j + τ: s·q·(τ − r) into bin j, s·q·r into bin j + 1."""

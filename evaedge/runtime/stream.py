@@ -1,4 +1,5 @@
-"""FlowStream: events in, anytime flow out. Owns the recurrent state and a UVGStream.
+"""FlowStream: events in, anytime flow out. Owns the recurrent state and a streaming UVG builder
+(the C one when libevaedge.so is built, else numpy's: the same bins, evaedge/uvg_native.py).
 
 Window chaining (DESIGN.md): the first bin of a stream is stepped with reset=1 and its flow
 dropped (the incoming state is zero); it starts the window. After N−1 further bins, the last bin of
@@ -35,7 +36,8 @@ from typing import TYPE_CHECKING, Callable
 import numpy as np
 
 from ..errors import EvaedgeError
-from ..uvg import UVGStream, normalize_bin
+from ..uvg import normalize_bin
+from ..uvg_native import resolve_builder, uvg_stream
 from .timing import timer_or_null
 
 if TYPE_CHECKING:  # session.Runtime.stream() builds a FlowStream: a runtime import would be circular
@@ -62,7 +64,8 @@ class FlowStream:
     def __init__(self, runtime: Runtime, t0_us: int | None = None, height: int | None = None,
                  width: int | None = None, tau_us: int | None = None, bins: int | None = None, *,
                  backwards: str = "reset", timer=None, rectifier=None, live: bool = False,
-                 latency_budget_s: float | None = None, clock: Callable[[int], float] | None = None):
+                 latency_budget_s: float | None = None, clock: Callable[[int], float] | None = None,
+                 uvg_builder: str = "auto"):
         c = runtime.contract
         self.runtime = runtime
         self.tau_us = int(tau_us or c.tau_us)
@@ -85,6 +88,7 @@ class FlowStream:
         self.padded = (self.model_height, self.model_width) != (self.height, self.width)
         self._pad = np.zeros((self.model_height, self.model_width), np.float32) if self.padded else None
         self.backwards = backwards
+        self.uvg_builder = resolve_builder(uvg_builder)  # "c" or "numpy": same bins (uvg_native)
         self.timer = timer_or_null(timer)
         self.live, self.latency_budget_s, self.clock = live, latency_budget_s, clock
         self._recent_steps_s: deque[float] = deque(maxlen=STEP_HISTORY)
@@ -141,7 +145,8 @@ class FlowStream:
     def _start(self, first_t_us: int) -> None:
         t0 = first_t_us if self._t0_us is None else self._t0_us
         normalize = "none" if self.rectifier is not None else self.runtime.contract.normalization
-        self._uvg = UVGStream(t0, self.tau_us, self.height, self.width, normalize=normalize)
+        self._uvg = uvg_stream(t0, self.tau_us, self.height, self.width, normalize=normalize,
+                               builder=self.uvg_builder)
         self._t0_us = t0
 
     def _end_segment(self, arrival: float) -> list[FlowFrame]:

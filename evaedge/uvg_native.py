@@ -1,0 +1,114 @@
+"""The streaming UVG on the C builder (libevaedge.so, when it is built), behind UVGStream's calls.
+
+Why: numpy pays a fixed cost per call, and a bin takes some 30 calls (accumulate, sort the touched
+pixels, normalise, emit), so at 346×260 the Python builder spends ~20 frame passes per bin when the
+sensor is silent and ~90 at 1 M events/s (benchmarks/bench_uvg_fixed.py); the C builder does
+the same arithmetic in one pass over the events plus a few over the bin. Its bins are bit for bit
+those of evaedge.uvg.UVGStream (both follow the arithmetic the uvg module documents; tests hold it),
+so the choice changes speed only.
+
+`uvg_stream(..., builder="auto")` returns the C builder when the library loads and the Python one
+otherwise; EVAEDGE_UVG=numpy|c|auto overrides "auto" (e.g. to compare them).
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from .errors import EvaedgeError
+from .uvg import UVGStream, check_late_events, first_bin_at_or_after, spatial_check
+
+BUILDERS = ("auto", "c", "numpy")
+_native_ok: bool | None = None  # auto: did the library load (asked once per process)
+
+
+def native_available() -> bool:
+    """Whether the C builder can be used (libevaedge.so found and loadable)."""
+    global _native_ok
+    if _native_ok is None:
+        from . import cruntime
+        try:
+            cruntime.load_library()
+            _native_ok = True
+        except (EvaedgeError, OSError):
+            _native_ok = False
+    return _native_ok
+
+
+def resolve_builder(builder: str = "auto") -> str:
+    """"c" or "numpy" for a requested builder (auto: the environment's EVAEDGE_UVG, then C if built)."""
+    if builder == "auto":
+        builder = os.environ.get("EVAEDGE_UVG", "auto").strip().lower() or "auto"
+    if builder not in BUILDERS:
+        raise EvaedgeError(f"unknown UVG builder {builder!r} (EVAEDGE_UVG): use one of {', '.join(BUILDERS)}")
+    if builder == "auto":
+        return "c" if native_available() else "numpy"
+    if builder == "c" and not native_available():
+        from .cruntime import library_path
+        raise EvaedgeError(f"{library_path()}: the C UVG builder is not built (run scripts/build_c.sh)")
+    return builder
+
+
+def uvg_stream(t0_us: int, tau_us: int, height: int, width: int, normalize: str = "bin",
+               builder: str = "auto"):
+    """A streaming UVG builder: NativeUVGStream or UVGStream (same calls, same bins)."""
+    cls = NativeUVGStream if resolve_builder(builder) == "c" else UVGStream
+    return cls(t0_us, tau_us, height, width, normalize=normalize)
+
+
+class NativeUVGStream:
+    """UVGStream's interface (push/advance_to/flush -> [(t_j, bin)], next_bin_t_us, drop_until) on
+    the C builder. Integer event coordinates only (what every reader gives)."""
+
+    builder = "c"
+
+    def __init__(self, t0_us: int, tau_us: int, height: int, width: int, normalize: str = "bin"):
+        from .cruntime import CUVGStream
+        self._c = CUVGStream(t0_us, tau_us, height, width, normalize)
+        self.t0_us, self.tau_us = int(t0_us), int(tau_us)
+        self.height, self.width = int(height), int(width)
+        self.normalize = normalize
+        self._next = 0  # index of the next bin to emit
+        self._drop_before = 0
+
+    @property
+    def next_bin_t_us(self) -> int:
+        return self.t0_us + self._next * self.tau_us
+
+    def drop_until(self, t_us: int) -> None:
+        """Bins centred before t_us are discarded when they close (the C builder still forms them:
+        a few frame passes, not the numpy builder's cost)."""
+        self._drop_before = max(self._drop_before, first_bin_at_or_after(t_us, self.t0_us, self.tau_us))
+
+    def push(self, x, y, t_us, p) -> list[tuple[int, np.ndarray]]:
+        t_us = np.asarray(t_us, np.int64)
+        if t_us.size == 0:
+            return []
+        x, y, p = np.asarray(x), np.asarray(y), np.asarray(p)
+        if x.dtype.kind not in "iu" or y.dtype.kind not in "iu":
+            raise ValueError("the C UVG builder takes integer coordinates (use UVGStream for float ones)")
+        spatial_check(x, y, self.height, self.width)
+        check_late_events(t_us, self._next, self.next_bin_t_us, self.t0_us, self.tau_us)
+        if t_us.size > 1 and np.any(t_us[1:] < t_us[:-1]):  # as UVGStream: a push may be unsorted
+            order = np.argsort(t_us, kind="stable")
+            x, y, t_us, p = x[order], y[order], t_us[order], p[order]
+        return self._kept(self._c.push(x, y, t_us, p))
+
+    def advance_to(self, t_us: int) -> list[tuple[int, np.ndarray]]:
+        return self._kept(self._c.advance_to(int(t_us)))
+
+    def flush(self) -> list[tuple[int, np.ndarray]]:
+        return self._kept(self._c.flush())
+
+    def close(self) -> None:
+        self._c.close()
+
+    def _kept(self, bins: list[tuple[int, np.ndarray]]) -> list[tuple[int, np.ndarray]]:
+        out = []
+        for t_j, b in bins:
+            if self._next >= self._drop_before:
+                out.append((int(t_j), b))
+            self._next += 1
+        return out
