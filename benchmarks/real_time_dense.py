@@ -33,6 +33,9 @@ from evaedge.rfwl_report import best_global_shift  # noqa: E402
 REAL = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "shared", "data", "real")
 FILES = ["prophesee-gen3-evt2-faery/evt2.raw", "dvxplorer-aedat4-tonic/sample.aedat4",
          "ncars-atis-dat-tonic/sample_ncars.dat", "ros2-davis346-mcap", "ros2-evt3-db3"]
+# ~0.1 s samples, too short to split: scored whole; the default model's recipe never trains on them
+# (scripts/split_real.py)
+WHOLE = ["prophesee-gen3-evt2-faery/evt2.raw", "ncars-atis-dat-tonic/sample_ncars.dat"]
 
 
 def span_of(path: str) -> tuple[int, int]:
@@ -69,6 +72,15 @@ def score_windows(model, windows, tau_us: int, vote: str, radius: int) -> dict:
             "still": int(still.sum())}
 
 
+def print_summary(rows) -> None:
+    """The held-out parts against issue 11's goals: final >= peer; >= 0.97 on still windows."""
+    print("\nheld-out | model | windows | final | peer | final >= peer | still windows | still final >= 0.97")
+    for rel, name, r in rows:
+        still_ok = "-" if not r["still"] else ("yes" if r["still_final"] >= 0.97 else "NO")
+        print(f"{rel} | {name} | {r['windows']} | {r['final']:.3f} | {r['peer']:.3f} | "
+              f"{'yes' if r['final'] >= r['peer'] else 'NO'} | {r['still']} | {still_ok}")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("checkpoints", nargs="+")
@@ -77,34 +89,42 @@ def main() -> int:
     ap.add_argument("--radius", type=int, default=10)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--files", nargs="+", default=FILES)
+    ap.add_argument("--whole", nargs="*", default=WHOLE,
+                    help="files scored whole as held-out (not split: never trained on)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     models = [(c, load_checkpoint(c)) for c in args.checkpoints]
     meta = models[0][1].meta
     n, tau = int(meta["bins"]), int(meta["tau_us"])
     started = time.perf_counter()
+    summary = []
     print(f"bins {n}, τ {tau} µs, vote {args.vote}; split: train = first {args.split:.0%} of each file")
     for rel in args.files:
         path = os.path.join(REAL, rel)
         if not os.path.exists(path):
             print(f"skip {rel}: absent")
             continue
-        try:
-            t0, t1 = span_of(path)
-            cut = int((t1 - t0) * args.split)
-            parts = {"train": load_real_windows([path], bins=n, tau_us=tau, end_us=cut, min_events=100),
-                     "held-out": load_real_windows([path], bins=n, tau_us=tau, start_us=cut, min_events=100)}
-        except EvaedgeError as exc:
-            parts = {}
-            print(f"{rel}: {exc}")
-        for part, windows in parts.items():
+        t0, t1 = span_of(path)
+        cut = int((t1 - t0) * args.split)
+        spans = ({"held-out (whole)": (None, None)} if rel in args.whole
+                 else {"train": (None, cut), "held-out": (cut, None)})
+        for part, (start, end) in spans.items():
+            try:
+                windows = load_real_windows([path], bins=n, tau_us=tau, start_us=start, end_us=end,
+                                            min_events=100)
+            except EvaedgeError as exc:
+                print(f"{rel} [{part}]: {exc}")
+                continue
             for name, model in models:
                 r = score_windows(model, windows, tau, args.vote, args.radius)
+                if part.startswith("held-out"):
+                    summary.append((rel, os.path.basename(name), r))
                 print(f"{rel} [{part}, {r['windows']} windows] {os.path.basename(name)}: final {r['final']:.3f}, "
                       f"peer {r['peer']:.3f}, beats peer {r['beats']:.0%}; still windows ({r['still']}): "
                       f"{r['still_final']:.3f}")
                 print("   per bin  model: " + " ".join(f"{v:.3f}" for v in r["per_bin"]))
                 print("   per bin interp: " + " ".join(f"{v:.3f}" for v in r["interp"]))
+    print_summary(summary)
     print(f"{time.perf_counter() - started:.0f} s")
     return 0
 

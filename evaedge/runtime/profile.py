@@ -81,7 +81,7 @@ class ProfileReport:
 
     def lines(self) -> list[str]:
         out = [f"model {self.model}  input {self.input_size}  threads {self.threads}  "
-               f"tau {self.tau_us} us",
+               f"tau {self.tau_us} us  uvg builder {self.versions.get('uvg_builder', '?')}",
                f"{'stage':<12}{'p50':>9}{'p90':>9}{'p99':>9}{'max':>9}{'per bin':>9}{'of tau':>8}"
                f"   (ms, n)"]
         rows = [(s, self.stages.get(s)) for s in STAGES] + [("end-to-end", self.latency)]
@@ -111,8 +111,11 @@ class ProfileReport:
 def versions() -> dict:
     import onnxruntime
 
+    from ..uvg_native import resolve_builder
+
     return dict(python=platform.python_version(), numpy=np.__version__,
-                onnxruntime=onnxruntime.__version__, machine=platform.machine())
+                onnxruntime=onnxruntime.__version__, machine=platform.machine(),
+                uvg_builder=resolve_builder())
 
 
 def make_report(runtime, timer: StageTimer, *, height: int, width: int, tau_us: int,
