@@ -316,14 +316,18 @@ class CUVGStream(_Producer):
         cfg = _UvgConfig(int(t0_us), int(tau_us), int(height), int(width), modes[normalize])
         self._h = _P()
         _check(self._lib.evaedge_uvg_create(C.byref(cfg), C.byref(self._h)))
-        self._bin = np.zeros((height, width), np.float32)
+        self._shape = (int(height), int(width))
+        self._bin: np.ndarray | None = None  # where C writes the next bin (every value of it)
         self._frame = _Frame()
 
     def _out(self):
+        if self._bin is None:  # a fresh one only once the last was handed out: no copy per bin
+            self._bin = np.empty(self._shape, np.float32)
         return C.byref(self._frame), self._bin.ctypes.data, self._bin.size
 
     def _take(self) -> tuple[int, np.ndarray]:
-        return self._frame.t_us, self._bin.copy()
+        out, self._bin = self._bin, None
+        return self._frame.t_us, out
 
     def push(self, x, y, t_us, p) -> list[tuple[int, np.ndarray]]:
         return self._push(self._lib.evaedge_uvg_push, x, y, t_us, p)

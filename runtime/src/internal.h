@@ -77,7 +77,15 @@ typedef struct ee_uvg {
   uint32_t *list[2];   /* the pixels with a side-buffer sum, per slot */
   size_t list_len[2];
   int dirty;           /* acc may hold non-zeros (a restart must clear it) */
-  float *flat;         /* [H*W rounded up to 64]: the emitted bin, row-major (normalisation sums) */
+  float *flat;         /* [H*W rounded up to 64]: the emitted bin, row-major (normalisation sums);
+                          the sparse path keeps its non-zero values here, in increasing pixel order */
+  uint32_t *nz;        /* [H*W]: the sparse path's non-zero pixels (flat row-major index), increasing */
+  uint64_t *touched;   /* [2][words]: bit p of bitmap k&1 set when an event of period k (t_k <= t <
+                          t_k + tau; bin 0's early events: period -1) hit pixel p; bin j's pixels
+                          with terms are among those of periods j - 1 and j, the two bitmaps */
+  size_t words;        /* 64-bit words per bitmap: ceil(H*W / 64) */
+  size_t events[2];    /* events (terms) added to each slot since it opened: bounds its touched pixels */
+  int64_t sparse_max;  /* a bin whose slot took at most this many events is emitted sparsely (-1: none) */
   int64_t next;        /* j: index of the next bin to emit */
   int64_t t_next_us;   /* t_j = t0 + j*tau */
   int64_t last_t_us;   /* latest event time seen (valid when have_last) */

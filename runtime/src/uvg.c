@@ -43,6 +43,20 @@ static void *alloc_zeroed(size_t bytes) {
   return p;
 }
 
+/* The sparse emission's limit, in events per slot (each event touches at most one pixel): n/SPARSE
+ * by default; EVAEDGE_UVG_SPARSE_MAX overrides it (tests and tuning: -1 never, a large value always;
+ * both paths give the same bins). */
+#define SPARSE 8
+static int64_t sparse_max(size_t n) {
+  const char *env = getenv("EVAEDGE_UVG_SPARSE_MAX");
+  if (env && *env) {
+    char *end;
+    const long long v = strtoll(env, &end, 10);
+    if (!*end) return v < 0 ? -1 : (int64_t)v;
+  }
+  return (int64_t)(n / SPARSE);
+}
+
 evaedge_status ee_uvg_init(ee_uvg *u, int64_t t0_us, int64_t tau_us, int32_t h, int32_t w, int normalize) {
   memset(u, 0, sizeof *u);
   if (tau_us <= 0 || tau_us > MAX_TAU_US)
@@ -60,12 +74,16 @@ evaedge_status ee_uvg_init(ee_uvg *u, int64_t t0_us, int64_t tau_us, int32_t h, 
   u->list[0] = malloc(n * sizeof *u->list[0]);
   u->list[1] = malloc(n * sizeof *u->list[1]);
   u->flat = calloc((n + LANES - 1) / LANES * LANES, sizeof *u->flat); /* the tail stays zero */
-  if (!u->acc || !u->wide || !u->listed || !u->list[0] || !u->list[1] || !u->flat) {
+  u->nz = malloc(n * sizeof *u->nz);
+  u->words = (n + 63) / 64;
+  u->touched = calloc(2 * u->words, sizeof *u->touched);
+  if (!u->touched || !u->acc || !u->wide || !u->listed || !u->list[0] || !u->list[1] || !u->flat || !u->nz) {
     ee_uvg_free(u);
     return ee_fail(EVAEDGE_ERR_MEMORY, "out of memory for a %dx%d UVG builder", w, h);
   }
   u->tau_us = tau_us;
   u->normalize = normalize;
+  u->sparse_max = sparse_max(n);
   u->dirty = 1;
   ee_uvg_restart(u, t0_us);
   return EVAEDGE_OK;
@@ -73,7 +91,9 @@ evaedge_status ee_uvg_init(ee_uvg *u, int64_t t0_us, int64_t tau_us, int32_t h, 
 
 void ee_uvg_free(ee_uvg *u) {
   free(u->acc), free(u->wide), free(u->listed), free(u->list[0]), free(u->list[1]), free(u->flat);
+  free(u->nz), free(u->touched);
   u->acc = NULL, u->wide = NULL, u->listed = NULL, u->list[0] = u->list[1] = NULL, u->flat = NULL;
+  u->nz = NULL, u->touched = NULL;
 }
 
 /* Slot `slot`'s side-buffer pixels back to zero (after emitting them or to start over). */
@@ -87,10 +107,14 @@ static void clear_list(ee_uvg *u, size_t slot) {
 }
 
 void ee_uvg_restart(ee_uvg *u, int64_t t0_us) {
-  if (u->dirty) memset(u->acc, 0, 2 * pixels(u) * sizeof *u->acc);
+  if (u->dirty) {
+    memset(u->acc, 0, 2 * pixels(u) * sizeof *u->acc);
+    memset(u->touched, 0, 2 * u->words * sizeof *u->touched);
+  }
   clear_list(u, 0);
   clear_list(u, 1);
   u->dirty = 0;
+  u->events[0] = u->events[1] = 0;
   u->t0_us = t0_us;
   u->t_next_us = t0_us;
   u->next = 0;
@@ -121,6 +145,8 @@ static void add_wide_event(ee_uvg *u, uint32_t x, uint32_t y, uint8_t p, int64_t
   const int32_t sign = p ? 1 : -1, ri = (int32_t)r;
   int16_t *a = u->acc + 2 * px;
   store_wide(u, px, s, a[s] + sign * ((int32_t)u->tau_us - ri), a[s ^ 1] + sign * ri);
+  u->touched[s * u->words + (px >> 6)] |= UINT64_C(1) << (px & 63);
+  u->events[0]++, u->events[1]++;
   u->dirty = 1;
 }
 
@@ -142,6 +168,8 @@ static int add_early(ee_uvg *u, uint32_t x, uint32_t y, uint8_t p, int64_t t, in
   const size_t px = (size_t)y * u->width + x, s = (size_t)(u->next & 1);
   int16_t *a = u->acc + 2 * px;
   store_wide(u, px, s, a[s] + (p ? 1 : -1) * (int32_t)(r + u->tau_us), a[s ^ 1]);
+  u->touched[(s ^ 1) * u->words + (px >> 6)] |= UINT64_C(1) << (px & 63); /* period -1 */
+  u->events[s]++;
   u->dirty = 1;
   return 1;
 }
@@ -164,8 +192,8 @@ typedef struct run_arrays {
 
 /* Event k of a run; 0 when it is not the usual case (or its sums leave int16). */
 static inline __attribute__((always_inline)) int add_one(
-    int16_t *acc, run_arrays e, ptrdiff_t k, uint64_t W, uint64_t H, uint64_t tau, uint64_t tj,
-    uint64_t *prev, uint64_t max_gap, const int check, const int slot) {
+    int16_t *acc, uint64_t *touched, run_arrays e, ptrdiff_t k, uint64_t W, uint64_t H, uint64_t tau,
+    uint64_t tj, uint64_t *prev, uint64_t max_gap, const int check, const int slot) {
   const int64_t t = e.t[k];
   const uint64_t r = (uint64_t)t - tj; /* wraps below t_j: one unsigned test for both ends */
   if (check && (uint64_t)t - *prev > max_gap) return 0; /* backwards wraps too */
@@ -173,11 +201,13 @@ static inline __attribute__((always_inline)) int add_one(
   if ((r >= tau) | ((int64_t)((x - W) & (y - H)) >= 0)) return 0; /* both negative: inside */
   /* s*(tau - r) to bin j, s*r to bin j+1; s from a table: polarity is random, no branch */
   const int32_t s = SIGN[e.p[k]], ri = (int32_t)r;
-  int16_t *a = acc + 2 * (y * W + x);
+  const uint64_t px = y * W + x;
+  int16_t *a = acc + 2 * px;
   const int32_t v0 = a[slot] + s * ((int32_t)tau - ri), v1 = a[slot ^ 1] + s * ri;
   if (((uint32_t)(v0 + 32768) | (uint32_t)(v1 + 32768)) > 65535u) return 0; /* leaves int16 */
   a[slot] = (int16_t)v0;
   a[slot ^ 1] = (int16_t)v1;
+  touched[px >> 6] |= UINT64_C(1) << (px & 63); /* this period's bitmap */
   if (check) *prev = (uint64_t)t;
   return 1;
 }
@@ -198,6 +228,7 @@ static inline __attribute__((always_inline)) size_t add_run(
   const uint64_t W = (uint64_t)u->width, H = (uint64_t)u->height;
   const uint64_t tau = (uint64_t)u->tau_us, tj = (uint64_t)u->t_next_us;
   int16_t *acc = u->acc;
+  uint64_t *touched = u->touched + (size_t)slot * u->words; /* period j's bitmap: j & 1, as the slot */
   uint64_t prev = check ? (uint64_t)gap->prev_t_us : 0;
   const uint64_t max_gap = check ? (uint64_t)gap->max_gap_us : 0;
   const size_t start = i;
@@ -206,7 +237,7 @@ static inline __attribute__((always_inline)) size_t add_run(
     ptrdiff_t k = (ptrdiff_t)i - (ptrdiff_t)ahead;
     for (; k < 0; k++) {
       __builtin_prefetch(acc + 2 * (e.y[k + PREFETCH] * W + e.x[k + PREFETCH]), 1, 1);
-      if (!add_one(acc, e, k, W, H, tau, tj, &prev, max_gap, check, slot)) break;
+      if (!add_one(acc, touched, e, k, W, H, tau, tj, &prev, max_gap, check, slot)) break;
     }
     i = (size_t)((ptrdiff_t)ahead + k);
     if (k < 0) goto done;
@@ -215,7 +246,7 @@ static inline __attribute__((always_inline)) size_t add_run(
     const run_arrays e = arrays_at(ev, n);
     ptrdiff_t k = (ptrdiff_t)i - (ptrdiff_t)n;
     for (; k < 0; k++)
-      if (!add_one(acc, e, k, W, H, tau, tj, &prev, max_gap, check, slot)) break;
+      if (!add_one(acc, touched, e, k, W, H, tau, tj, &prev, max_gap, check, slot)) break;
     i = (size_t)((ptrdiff_t)n + k);
   }
 done:
@@ -253,7 +284,9 @@ static size_t add_events(ee_uvg *u, const evaedge_events *ev, size_t i, int *com
       gap->prev_t_us = ev->t_us[i];
       gap->have_prev = 1;
     }
+    const size_t from = i;
     i = run(u, ev, i, &last, gap);
+    u->events[0] += i - from, u->events[1] += i - from; /* each event adds to bins j and j + 1 */
     if (i == ev->count) break;
     const int64_t t = ev->t_us[i], r = (int64_t)((uint64_t)t - (uint64_t)u->t_next_us);
     const uint32_t x = ev->x[i], y = ev->y[i];
@@ -373,10 +406,103 @@ static void normalize_bin(float *dst, size_t stride, int32_t h, int32_t w, const
   }
 }
 
+/* The sparse path, for a bin whose slot took few events (u->events bounds its pixels with terms):
+ * the values of write_values + gather_flat + normalize_bin, visiting only the pixels that an event
+ * of period j - 1 or j hit (the two bitmaps), in increasing flat index. Those with a non-zero sum
+ * go, in that order, into u->nz (index) and u->flat (value), and the mean's lane sums are taken on
+ * the way: lane i & 63 adds its terms in increasing i, as the dense pass, which also adds +0.0 for
+ * every zero; that changes nothing, since a lane never holds -0.0 (no term is -0.0 and x + -x is
+ * +0.0). Clears the slot (acc, side buffer, list) and period j - 1's bitmap (it becomes j + 1's).
+ * Returns the number of non-zeros; their values are written by write_sparse. */
+static size_t gather_sparse(ee_uvg *u, size_t slot, double lane[LANES]) {
+  const double dtau = (double)u->tau_us;
+  int16_t *restrict acc = u->acc;
+  const uint32_t *list = u->list[slot];
+  const size_t wide_len = u->list_len[slot], words = u->words;
+  for (size_t k = 0; k < wide_len; k++) { /* the int16 part joins the double one */
+    const size_t q = 2 * (size_t)list[k] + slot;
+    u->wide[q] += (double)acc[q];
+    acc[q] = 0;
+  }
+  const uint8_t on_list = (uint8_t)(1u << slot);
+  const uint64_t *restrict now = u->touched + slot * words;
+  uint64_t *restrict before = u->touched + (slot ^ 1) * words;
+  uint32_t *restrict nz = u->nz;
+  float *restrict val = u->flat;
+  size_t m = 0;
+  for (size_t wi = 0; wi < words; wi++) {
+    uint64_t bits = now[wi] | before[wi];
+    if (!bits) continue;
+    before[wi] = 0;
+    const size_t base = wi * 64;
+    do {
+      const unsigned l = (unsigned)__builtin_ctzll(bits); /* = q & 63, the lane */
+      const size_t q = base + l;
+      bits &= bits - 1;
+      int16_t *a = acc + 2 * q + slot;
+      const double sum = wide_len && (u->listed[q] & on_list) ? u->wide[2 * q + slot] : (double)*a;
+      *a = 0;
+      const float v = (float)(sum / dtau);
+      lane[l] += (double)v;
+      nz[m] = (uint32_t)q, val[m] = v;
+      m += sum != 0.0; /* terms that cancel leave a zero, which is not kept */
+    } while (bits);
+  }
+  clear_list(u, slot);
+  return m;
+}
+
+/* The sparse bin into dst: zeros, then the m non-zeros (normalised with mean/div when `norm`). */
+static void write_sparse(const ee_uvg *u, float *dst, size_t stride, size_t m, int norm, double mean, double div) {
+  const size_t w = (size_t)u->width, h = (size_t)u->height;
+  if (stride == w) memset(dst, 0, h * w * sizeof *dst);
+  else
+    for (size_t y = 0; y < h; y++) memset(dst + y * stride, 0, w * sizeof *dst);
+  const uint32_t *restrict nz = u->nz;
+  const float *restrict val = u->flat;
+  float *row = dst; /* the row holding flat indices row0..row_end-1 */
+  size_t row0 = 0, row_end = w;
+  for (size_t k = 0; k < m; k++) {
+    const size_t q = nz[k];
+    while (q >= row_end) row0 = row_end, row_end += w, row += stride;
+    row[q - row0] = norm ? (float)(((double)val[k] - mean) / div) : val[k];
+  }
+}
+
+static void emit_sparse(ee_uvg *u, size_t slot, float *dst, size_t stride) {
+  double lane[LANES] = {0};
+  const size_t m = gather_sparse(u, slot, lane);
+  if (u->normalize != EVAEDGE_NORMALIZE_BIN || m == 0) {
+    write_sparse(u, dst, stride, m, 0, 0.0, 1.0);
+    return;
+  }
+  /* normalize_bin's mean and std: the same sums in the same order */
+  double sum = 0.0;
+  for (size_t l = 0; l < LANES; l++) sum += lane[l], lane[l] = 0.0;
+  const double mean = sum / (double)m;
+  const uint32_t *restrict nz = u->nz;
+  const float *restrict val = u->flat;
+  for (size_t k = 0; k < m; k++) {
+    const double dev = (double)val[k] - mean;
+    lane[nz[k] & (LANES - 1)] += dev * dev;
+  }
+  double squares = 0.0;
+  for (size_t l = 0; l < LANES; l++) squares += lane[l];
+  const double std = sqrt(squares / (double)m);
+  write_sparse(u, dst, stride, m, 1, mean, std > 0.0 ? std : 1.0);
+}
+
 int64_t ee_uvg_emit(ee_uvg *u, float *dst, size_t dst_stride) {
-  write_values(u, (size_t)(u->next & 1), dst, dst_stride);
-  if (u->normalize == EVAEDGE_NORMALIZE_BIN)
-    normalize_bin(dst, dst_stride, u->height, u->width, u->flat, gather_flat(u, dst, dst_stride));
+  const size_t slot = (size_t)(u->next & 1);
+  if (u->sparse_max >= 0 && u->events[slot] <= (uint64_t)u->sparse_max) {
+    emit_sparse(u, slot, dst, dst_stride);
+  } else {
+    write_values(u, slot, dst, dst_stride);
+    memset(u->touched + (slot ^ 1) * u->words, 0, u->words * sizeof *u->touched); /* period j - 1 */
+    if (u->normalize == EVAEDGE_NORMALIZE_BIN)
+      normalize_bin(dst, dst_stride, u->height, u->width, u->flat, gather_flat(u, dst, dst_stride));
+  }
+  u->events[slot] = 0; /* the slot opens for bin j + 2 */
   const int64_t t_j = u->t_next_us;
   u->next++;
   u->t_next_us += u->tau_us;
