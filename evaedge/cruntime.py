@@ -9,7 +9,10 @@ Also reads the flow dump written by runtime/examples/run_events (`read_flow_dump
 from __future__ import annotations
 
 import ctypes as C
+import mmap
 import os
+import sys
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,10 +35,11 @@ class CRuntimeError(EvaedgeError):
 
 
 class _EventsStruct(C.Structure):
-    """evaedge_events: pointers into an _EventArrays."""
+    """evaedge_events: pointers into an _EventArrays (const uint16_t *x, *y; const int64_t *t_us;
+    const uint8_t *p; as addresses: set from integers, no ctypes pointer objects per call)."""
 
-    _fields_ = [("x", C.POINTER(C.c_uint16)), ("y", C.POINTER(C.c_uint16)),
-                ("t_us", C.POINTER(C.c_int64)), ("p", C.POINTER(C.c_uint8)), ("count", C.c_size_t)]
+    _fields_ = [("x", C.c_void_p), ("y", C.c_void_p), ("t_us", C.c_void_p), ("p", C.c_void_p),
+                ("count", C.c_size_t)]
 
 
 class _Frame(C.Structure):
@@ -60,6 +64,30 @@ class _UvgConfig(C.Structure):
                 ("width", C.c_int32), ("normalize", C.c_int32)]
 
 
+def _zeroed_bin(shape: tuple[int, int]) -> np.ndarray:
+    """A float32 array of zeros on its own anonymous mapping: the kernel gives its pages zeroed on
+    first touch, so the pages a sparse bin leaves at zero cost nothing (np.zeros of a few hundred
+    KiB comes from the heap and is memset: every page touched, ~20 frame passes in page faults).
+    The mapping goes when the array does (it is the array's base; views' base is the array)."""
+    return np.ndarray(shape, np.float32, buffer=mmap.mmap(-1, shape[0] * shape[1] * 4))
+
+
+def _ref_baselines() -> tuple[int, int]:
+    """sys.getrefcount of a _zeroed_bin that only a deque holds, and of its base (the mapping)."""
+    d = deque([_zeroed_bin((1, 1))])
+    return sys.getrefcount(d[0]), sys.getrefcount(d[0].base)
+
+
+_HELD_BY_US, _BASE_HELD_BY_ARRAY = _ref_baselines()
+
+
+def _nobody_else_holds(handed: deque, k: int) -> bool:
+    """Whether handed[k] (a bin we handed out) has no reference but the deque's: no name, list,
+    view (a view's base is the array), memoryview or tensor on it, nor on its mapping."""
+    if sys.getrefcount(handed[k]) > _HELD_BY_US:
+        return False
+    return handed[k].base is None or sys.getrefcount(handed[k].base) <= _BASE_HELD_BY_ARRAY
+
 _CLOCK = C.CFUNCTYPE(C.c_int64, C.c_int64, C.c_void_p)  # live mode: t_us -> CLOCK_MONOTONIC ns
 
 
@@ -81,6 +109,7 @@ _SIGNATURES = {
     "evaedge_runtime_info": (C.c_int, [_P, C.POINTER(_ModelInfo)]),
     "evaedge_uvg_create": (C.c_int, [C.POINTER(_UvgConfig), C.POINTER(_P)]),
     "evaedge_uvg_destroy": (None, [_P]),
+    "evaedge_uvg_set_zeroed_bins": (C.c_int, [_P, C.c_int]),
     "evaedge_uvg_push": (C.c_int, [_P, C.POINTER(_EventsStruct), C.POINTER(C.c_size_t),
                                    C.POINTER(_Frame), _P, C.c_size_t]),
     "evaedge_uvg_advance_to": (C.c_int, [_P, C.c_int64, C.POINTER(_Frame), _P, C.c_size_t]),
@@ -155,12 +184,13 @@ class _EventArrays:
         p = np.asarray(p)  # uint8 goes as it is (the C side reads any p > 0 as ON, like uvg.py)
         self.p = np.ascontiguousarray(p if p.dtype == np.uint8 else p > 0, np.uint8)
         self.n = int(self.t.shape[0])
+        self._base = tuple(a.ctypes.data for a in (self.x, self.y, self.t, self.p)) if self.n else None
 
     def at(self, offset: int) -> _EventsStruct:
-        def ptr(a, ctype):
-            return a[offset:].ctypes.data_as(C.POINTER(ctype)) if self.n else None
-        return _EventsStruct(ptr(self.x, C.c_uint16), ptr(self.y, C.c_uint16), ptr(self.t, C.c_int64),
-                             ptr(self.p, C.c_uint8), self.n - offset)
+        if not self._base:
+            return _EventsStruct(None, None, None, None, 0)
+        x, y, t, p = self._base
+        return _EventsStruct(x + 2 * offset, y + 2 * offset, t + 8 * offset, p + offset, self.n - offset)
 
 
 class _Handle:
@@ -318,15 +348,40 @@ class CUVGStream(_Producer):
         _check(self._lib.evaedge_uvg_create(C.byref(cfg), C.byref(self._h)))
         self._shape = (int(height), int(width))
         self._bin: np.ndarray | None = None  # where C writes the next bin (every value of it)
+        self._handed: deque[np.ndarray] = deque(maxlen=self._RECYCLE)
+        self._zeroed = False  # the builder's evaedge_uvg_set_zeroed_bins setting
         self._frame = _Frame()
 
+    # C writes each bin straight into the array that is handed out (no copy), and a bin handed
+    # out is never written again while anything can see it. The next bin goes into one that was
+    # handed out and that nobody holds any more (its pages are mapped: C clears and writes it), or
+    # else into a fresh zeroed mapping (_zeroed_bin: C writes only a sparse bin's non-zeros).
+    _RECYCLE = 4  # handed-out arrays watched for reuse
+
+    def _next_array(self) -> np.ndarray:
+        handed = self._handed
+        for k in range(len(handed)):
+            if _nobody_else_holds(handed, k):
+                a = handed[k]
+                del handed[k]
+                self._set_zeroed(False)
+                return a
+        self._set_zeroed(True)
+        return _zeroed_bin(self._shape)
+
+    def _set_zeroed(self, zeroed: bool) -> None:
+        if zeroed != self._zeroed:
+            _check(self._lib.evaedge_uvg_set_zeroed_bins(self._h, int(zeroed)))
+            self._zeroed = zeroed
+
     def _out(self):
-        if self._bin is None:  # a fresh one only once the last was handed out: no copy per bin
-            self._bin = np.empty(self._shape, np.float32)
+        if self._bin is None:
+            self._bin = self._next_array()
         return C.byref(self._frame), self._bin.ctypes.data, self._bin.size
 
     def _take(self) -> tuple[int, np.ndarray]:
         out, self._bin = self._bin, None
+        self._handed.append(out)
         return self._frame.t_us, out
 
     def push(self, x, y, t_us, p) -> list[tuple[int, np.ndarray]]:

@@ -187,6 +187,13 @@ EVAEDGE_API evaedge_status evaedge_uvg_advance_to(evaedge_uvg *uvg, int64_t t_us
  *  until frame->ready == 0). */
 EVAEDGE_API evaedge_status evaedge_uvg_flush(evaedge_uvg *uvg, evaedge_frame *frame, float *bin,
                                              size_t bin_len);
+/**
+ * Whether the `bin` buffers of the following push/advance_to/flush calls hold zeros: 0 (the
+ * default) unknown, every emitted bin is written whole; 1 all zeros (e.g. fresh from calloc or an
+ * anonymous mmap), so a bin with few events writes only its non-zero pixels: the memory that a
+ * near-silent sensor's bins leave at zero is never touched. Stays set until changed.
+ */
+EVAEDGE_API evaedge_status evaedge_uvg_set_zeroed_bins(evaedge_uvg *uvg, int zeroed);
 
 /* ---------------------------------------------------------------------------------------------- */
 /* Stream: events in, flow frames out.                                                            */

@@ -85,6 +85,7 @@ typedef struct ee_uvg {
                           with terms are among those of periods j - 1 and j, the two bitmaps */
   size_t words;        /* 64-bit words per bitmap: ceil(H*W / 64) */
   size_t events[2];    /* events (terms) added to each slot since it opened: bounds its touched pixels */
+  int dst_zeroed;      /* the caller's bins hold zeros: the sparse path writes only the non-zeros */
   int64_t sparse_max;  /* a bin whose slot took at most this many events is emitted sparsely (-1: none) */
   int64_t next;        /* j: index of the next bin to emit */
   int64_t t_next_us;   /* t_j = t0 + j*tau */

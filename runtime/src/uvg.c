@@ -424,29 +424,33 @@ static size_t gather_sparse(ee_uvg *u, size_t slot, double lane[LANES]) {
     u->wide[q] += (double)acc[q];
     acc[q] = 0;
   }
-  const uint8_t on_list = (uint8_t)(1u << slot);
   const uint64_t *restrict now = u->touched + slot * words;
   uint64_t *restrict before = u->touched + (slot ^ 1) * words;
   uint32_t *restrict nz = u->nz;
-  float *restrict val = u->flat;
-  size_t m = 0;
+  size_t c = 0; /* first the candidates' indices (the branches here mispredict once a word)... */
   for (size_t wi = 0; wi < words; wi++) {
     uint64_t bits = now[wi] | before[wi];
     if (!bits) continue;
     before[wi] = 0;
-    const size_t base = wi * 64;
+    const uint32_t base = (uint32_t)(wi * 64);
     do {
-      const unsigned l = (unsigned)__builtin_ctzll(bits); /* = q & 63, the lane */
-      const size_t q = base + l;
+      nz[c++] = base + (uint32_t)__builtin_ctzll(bits);
       bits &= bits - 1;
-      int16_t *a = acc + 2 * q + slot;
-      const double sum = wide_len && (u->listed[q] & on_list) ? u->wide[2 * q + slot] : (double)*a;
-      *a = 0;
-      const float v = (float)(sum / dtau);
-      lane[l] += (double)v;
-      nz[m] = (uint32_t)q, val[m] = v;
-      m += sum != 0.0; /* terms that cancel leave a zero, which is not kept */
     } while (bits);
+  }
+  /* ...then their values, a loop without such branches, whose divisions overlap */
+  const uint8_t on_list = (uint8_t)(1u << slot);
+  float *restrict val = u->flat;
+  size_t m = 0;
+  for (size_t k = 0; k < c; k++) {
+    const size_t q = nz[k];
+    int16_t *a = acc + 2 * q + slot;
+    const double sum = wide_len && (u->listed[q] & on_list) ? u->wide[2 * q + slot] : (double)*a;
+    *a = 0;
+    const float v = (float)(sum / dtau);
+    lane[q & (LANES - 1)] += (double)v;
+    nz[m] = (uint32_t)q, val[m] = v; /* m <= k: compacting in place */
+    m += sum != 0.0; /* terms that cancel leave a zero, which is not kept */
   }
   clear_list(u, slot);
   return m;
@@ -455,9 +459,12 @@ static size_t gather_sparse(ee_uvg *u, size_t slot, double lane[LANES]) {
 /* The sparse bin into dst: zeros, then the m non-zeros (normalised with mean/div when `norm`). */
 static void write_sparse(const ee_uvg *u, float *dst, size_t stride, size_t m, int norm, double mean, double div) {
   const size_t w = (size_t)u->width, h = (size_t)u->height;
-  if (stride == w) memset(dst, 0, h * w * sizeof *dst);
-  else
+  if (u->dst_zeroed) { /* nothing to clear */
+  } else if (stride == w) {
+    memset(dst, 0, h * w * sizeof *dst);
+  } else {
     for (size_t y = 0; y < h; y++) memset(dst + y * stride, 0, w * sizeof *dst);
+  }
   const uint32_t *restrict nz = u->nz;
   const float *restrict val = u->flat;
   float *row = dst; /* the row holding flat indices row0..row_end-1 */

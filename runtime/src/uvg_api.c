@@ -73,6 +73,12 @@ EVAEDGE_API evaedge_status evaedge_uvg_advance_to(evaedge_uvg *g, int64_t t_us, 
   return st;
 }
 
+EVAEDGE_API evaedge_status evaedge_uvg_set_zeroed_bins(evaedge_uvg *g, int zeroed) {
+  if (!g) return ee_fail(EVAEDGE_ERR_ARGUMENT, "evaedge_uvg_set_zeroed_bins: NULL builder");
+  g->u.dst_zeroed = zeroed != 0;
+  return EVAEDGE_OK;
+}
+
 EVAEDGE_API evaedge_status evaedge_uvg_flush(evaedge_uvg *g, evaedge_frame *frame, float *bin, size_t bin_len) {
   evaedge_status st = check_out(g, frame, bin, bin_len, "evaedge_uvg_flush");
   if (!st && g->u.have_last && g->u.t_next_us <= g->u.last_t_us) emit_frame(g, frame, bin);
