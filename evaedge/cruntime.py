@@ -174,6 +174,11 @@ class CFrame:
     ort_ns: int
 
 
+def _address(a: np.ndarray) -> int:
+    """The address of a contiguous array's data (from_buffer: a third of .ctypes.data's cost)."""
+    return C.addressof(C.c_char.from_buffer(a)) if a.flags.writeable else a.ctypes.data
+
+
 class _EventArrays:
     """Contiguous typed copies of an event chunk, kept alive while C reads them."""
 
@@ -184,7 +189,7 @@ class _EventArrays:
         p = np.asarray(p)  # uint8 goes as it is (the C side reads any p > 0 as ON, like uvg.py)
         self.p = np.ascontiguousarray(p if p.dtype == np.uint8 else p > 0, np.uint8)
         self.n = int(self.t.shape[0])
-        self._base = tuple(a.ctypes.data for a in (self.x, self.y, self.t, self.p)) if self.n else None
+        self._base = tuple(map(_address, (self.x, self.y, self.t, self.p))) if self.n else None
 
     def at(self, offset: int) -> _EventsStruct:
         if not self._base:

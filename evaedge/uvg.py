@@ -58,8 +58,10 @@ def _is_integer(x, y) -> bool:
 
 def spatial_check(x, y, height: int, width: int) -> None:
     """Integer coordinates must lie on the sensor (float ones may fall off: corners are dropped)."""
-    if _is_integer(x, y) and x.size and (int(x.max()) >= width or int(y.max()) >= height
-                                         or int(x.min()) < 0 or int(y.min()) < 0):
+    if not (_is_integer(x, y) and x.size):
+        return
+    if int(x.max()) >= width or int(y.max()) >= height or (  # unsigned ones cannot be negative
+            x.dtype.kind == "i" and int(x.min()) < 0) or (y.dtype.kind == "i" and int(y.min()) < 0):
         raise ValueError(f"event coordinates outside the {width}x{height} sensor")
 
 

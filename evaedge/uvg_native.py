@@ -91,7 +91,7 @@ class NativeUVGStream:
             raise ValueError("the C UVG builder takes integer coordinates (use UVGStream for float ones)")
         spatial_check(x, y, self.height, self.width)
         check_late_events(t_us, self._next, self.next_bin_t_us, self.t0_us, self.tau_us)
-        if t_us.size > 1 and np.any(t_us[1:] < t_us[:-1]):  # as UVGStream: a push may be unsorted
+        if t_us.size > 1 and (t_us[1:] < t_us[:-1]).any():  # as UVGStream: a push may be unsorted
             order = np.argsort(t_us, kind="stable")
             x, y, t_us, p = x[order], y[order], t_us[order], p[order]
         return self._kept(self._c.push(x, y, t_us, p))

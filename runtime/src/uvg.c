@@ -74,7 +74,7 @@ evaedge_status ee_uvg_init(ee_uvg *u, int64_t t0_us, int64_t tau_us, int32_t h, 
   u->list[0] = malloc(n * sizeof *u->list[0]);
   u->list[1] = malloc(n * sizeof *u->list[1]);
   u->flat = calloc((n + LANES - 1) / LANES * LANES, sizeof *u->flat); /* the tail stays zero */
-  u->nz = malloc(n * sizeof *u->nz);
+  u->nz = malloc((n + 8) * sizeof *u->nz); /* touched_pixels writes up to 7 past the end */
   u->words = (n + 63) / 64;
   u->touched = calloc(2 * u->words, sizeof *u->touched);
   if (!u->touched || !u->acc || !u->wide || !u->listed || !u->list[0] || !u->list[1] || !u->flat || !u->nz) {
@@ -409,86 +409,102 @@ static void normalize_bin(float *dst, size_t stride, int32_t h, int32_t w, const
 /* The sparse path, for a bin whose slot took few events (u->events bounds its pixels with terms):
  * the values of write_values + gather_flat + normalize_bin, visiting only the pixels that an event
  * of period j - 1 or j hit (the two bitmaps), in increasing flat index. Those with a non-zero sum
- * go, in that order, into u->nz (index) and u->flat (value), and the mean's lane sums are taken on
- * the way: lane i & 63 adds its terms in increasing i, as the dense pass, which also adds +0.0 for
- * every zero; that changes nothing, since a lane never holds -0.0 (no term is -0.0 and x + -x is
- * +0.0). Clears the slot (acc, side buffer, list) and period j - 1's bitmap (it becomes j + 1's).
- * Returns the number of non-zeros; their values are written by write_sparse. */
-static size_t gather_sparse(ee_uvg *u, size_t slot, double lane[LANES]) {
-  const double dtau = (double)u->tau_us;
+ * go, in that order, into u->nz (index) and u->flat (value), so that the lane sums (lane i & 63
+ * adding its terms in increasing i) add the very terms of the dense pass, which also adds +0.0 for
+ * every zero: that changes nothing, since a lane never holds -0.0 (no term is -0.0, and x + -x is
+ * +0.0). Each step is a loop of its own: the bit scan's branches mispredict once a word and
+ * stall nothing else, and the divisions run in loops the compiler vectorises. */
+
+/* The candidates (pixels hit by period j - 1 or j) into nz, increasing; period j - 1's bitmap is
+ * cleared on the way (it becomes period j + 1's). Returns their number. */
+static size_t touched_pixels(ee_uvg *u, size_t slot) {
+  const size_t words = u->words;
+  const uint64_t *restrict now = u->touched + slot * words;
+  uint64_t *restrict before = u->touched + (slot ^ 1) * words;
+  uint32_t *restrict nz = u->nz;
+  size_t c = 0;
+  for (size_t wi = 0; wi < words; wi++) {
+    uint64_t bits = now[wi] | before[wi];
+    if (!bits) continue;
+    before[wi] = 0;
+    /* 8 indices a step whatever the word holds (a spent word gives base + 63, written past the
+     * end of the list and overwritten next), so that the loop's branch rarely mispredicts */
+    const uint32_t base = (uint32_t)(wi * 64);
+    uint32_t *out = nz + c;
+    for (;;) {
+      for (int k = 0; k < 8; k++) {
+        out[k] = base + (uint32_t)__builtin_ctzll(bits | (UINT64_C(1) << 63));
+        c += bits != 0;
+        bits &= bits - 1;
+      }
+      if (!bits) break;
+      out += 8;
+    }
+  }
+  return c;
+}
+
+/* Position of pixel q in nz[0..m) (sorted; q is there). */
+static size_t find_pixel(const uint32_t *nz, size_t m, uint32_t q) {
+  size_t lo = 0, hi = m;
+  while (hi - lo > 1) {
+    const size_t mid = lo + (hi - lo) / 2;
+    if (nz[mid] <= q) lo = mid;
+    else hi = mid;
+  }
+  return lo;
+}
+
+/* Bin j's non-zeros into u->nz/u->flat (returns their number m) and its slot cleared. */
+static size_t gather_sparse(ee_uvg *u, size_t slot) {
+  const size_t c = touched_pixels(u, slot);
   int16_t *restrict acc = u->acc;
   const uint32_t *list = u->list[slot];
-  const size_t wide_len = u->list_len[slot], words = u->words;
+  const size_t wide_len = u->list_len[slot];
+  const uint8_t on_list = (uint8_t)(1u << slot);
   for (size_t k = 0; k < wide_len; k++) { /* the int16 part joins the double one */
     const size_t q = 2 * (size_t)list[k] + slot;
     u->wide[q] += (double)acc[q];
     acc[q] = 0;
   }
-  const uint64_t *restrict now = u->touched + slot * words;
-  uint64_t *restrict before = u->touched + (slot ^ 1) * words;
   uint32_t *restrict nz = u->nz;
-  size_t c = 0; /* first the candidates' indices (the branches here mispredict once a word)... */
-  for (size_t wi = 0; wi < words; wi++) {
-    uint64_t bits = now[wi] | before[wi];
-    if (!bits) continue;
-    before[wi] = 0;
-    const uint32_t base = (uint32_t)(wi * 64);
-    do {
-      nz[c++] = base + (uint32_t)__builtin_ctzll(bits);
-      bits &= bits - 1;
-    } while (bits);
-  }
-  /* ...then their values, a loop without such branches, whose divisions overlap */
-  const uint8_t on_list = (uint8_t)(1u << slot);
   float *restrict val = u->flat;
   size_t m = 0;
-  for (size_t k = 0; k < c; k++) {
-    const size_t q = nz[k];
-    int16_t *a = acc + 2 * q + slot;
-    const double sum = wide_len && (u->listed[q] & on_list) ? u->wide[2 * q + slot] : (double)*a;
+  for (size_t k = 0; k < c; k++) { /* the int16 sums (exact in float), kept when non-zero */
+    const uint32_t q = nz[k];
+    int16_t *a = acc + 2 * (size_t)q + slot;
+    const int32_t v = *a;
     *a = 0;
-    const float v = (float)(sum / dtau);
-    lane[q & (LANES - 1)] += (double)v;
-    nz[m] = (uint32_t)q, val[m] = v; /* m <= k: compacting in place */
-    m += sum != 0.0; /* terms that cancel leave a zero, which is not kept */
+    const int wide = wide_len && (u->listed[q] & on_list); /* its sum: in the side buffer */
+    nz[m] = q, val[m] = (float)v; /* m <= k: compacting in place */
+    m += v != 0 || (wide && u->wide[2 * (size_t)q + slot] != 0.0); /* a cancelled sum is a zero */
+  }
+  /* float(A / tau), the division in double; for |A| < 2^24 and tau <= 2^24 (both exact in float)
+   * the single-precision division is the same number: double rounding is innocuous for a
+   * quotient when 53 >= 2*24 + 2 (Figueroa 1995), and it vectorises 4 wide */
+  const double dtau = (double)u->tau_us;
+  if (u->tau_us <= (INT64_C(1) << 24)) {
+    const float ftau = (float)u->tau_us;
+    for (size_t k = 0; k < m; k++) val[k] = val[k] / ftau;
+  } else {
+    for (size_t k = 0; k < m; k++) val[k] = (float)((double)val[k] / dtau);
+  }
+  for (size_t k = 0; k < wide_len; k++) { /* the side-buffer sums, in double */
+    const uint32_t q = list[k];
+    const double sum = u->wide[2 * (size_t)q + slot];
+    if (sum != 0.0) val[find_pixel(nz, m, q)] = (float)(sum / dtau);
   }
   clear_list(u, slot);
   return m;
 }
 
-/* The sparse bin into dst: zeros, then the m non-zeros (normalised with mean/div when `norm`). */
-static void write_sparse(const ee_uvg *u, float *dst, size_t stride, size_t m, int norm, double mean, double div) {
-  const size_t w = (size_t)u->width, h = (size_t)u->height;
-  if (u->dst_zeroed) { /* nothing to clear */
-  } else if (stride == w) {
-    memset(dst, 0, h * w * sizeof *dst);
-  } else {
-    for (size_t y = 0; y < h; y++) memset(dst + y * stride, 0, w * sizeof *dst);
-  }
-  const uint32_t *restrict nz = u->nz;
-  const float *restrict val = u->flat;
-  float *row = dst; /* the row holding flat indices row0..row_end-1 */
-  size_t row0 = 0, row_end = w;
-  for (size_t k = 0; k < m; k++) {
-    const size_t q = nz[k];
-    while (q >= row_end) row0 = row_end, row_end += w, row += stride;
-    row[q - row0] = norm ? (float)(((double)val[k] - mean) / div) : val[k];
-  }
-}
-
-static void emit_sparse(ee_uvg *u, size_t slot, float *dst, size_t stride) {
+/* normalize_bin over the m non-zeros: the same sums in the same order, the same expression. */
+static void normalize_sparse(const uint32_t *restrict nz, float *restrict val, size_t m) {
   double lane[LANES] = {0};
-  const size_t m = gather_sparse(u, slot, lane);
-  if (u->normalize != EVAEDGE_NORMALIZE_BIN || m == 0) {
-    write_sparse(u, dst, stride, m, 0, 0.0, 1.0);
-    return;
-  }
-  /* normalize_bin's mean and std: the same sums in the same order */
+  for (size_t k = 0; k < m; k++) lane[nz[k] & (LANES - 1)] += (double)val[k];
   double sum = 0.0;
   for (size_t l = 0; l < LANES; l++) sum += lane[l], lane[l] = 0.0;
   const double mean = sum / (double)m;
-  const uint32_t *restrict nz = u->nz;
-  const float *restrict val = u->flat;
   for (size_t k = 0; k < m; k++) {
     const double dev = (double)val[k] - mean;
     lane[nz[k] & (LANES - 1)] += dev * dev;
@@ -496,7 +512,35 @@ static void emit_sparse(ee_uvg *u, size_t slot, float *dst, size_t stride) {
   double squares = 0.0;
   for (size_t l = 0; l < LANES; l++) squares += lane[l];
   const double std = sqrt(squares / (double)m);
-  write_sparse(u, dst, stride, m, 1, mean, std > 0.0 ? std : 1.0);
+  const double div = std > 0.0 ? std : 1.0;
+  for (size_t k = 0; k < m; k++) val[k] = (float)(((double)val[k] - mean) / div);
+}
+
+/* The sparse bin into dst: zeros (unless the caller's buffer holds them), then the m values. */
+static void write_sparse(const ee_uvg *u, float *dst, size_t stride, size_t m) {
+  const size_t w = (size_t)u->width, h = (size_t)u->height;
+  const uint32_t *restrict nz = u->nz;
+  const float *restrict val = u->flat;
+  if (stride == w) {
+    if (!u->dst_zeroed) memset(dst, 0, h * w * sizeof *dst);
+    for (size_t k = 0; k < m; k++) dst[nz[k]] = val[k];
+    return;
+  }
+  if (!u->dst_zeroed)
+    for (size_t y = 0; y < h; y++) memset(dst + y * stride, 0, w * sizeof *dst);
+  float *row = dst; /* the row holding flat indices row0..row_end-1 */
+  size_t row0 = 0, row_end = w;
+  for (size_t k = 0; k < m; k++) {
+    const size_t q = nz[k];
+    while (q >= row_end) row0 = row_end, row_end += w, row += stride;
+    row[q - row0] = val[k];
+  }
+}
+
+static void emit_sparse(ee_uvg *u, size_t slot, float *dst, size_t stride) {
+  const size_t m = gather_sparse(u, slot);
+  if (u->normalize == EVAEDGE_NORMALIZE_BIN && m) normalize_sparse(u->nz, u->flat, m);
+  write_sparse(u, dst, stride, m);
 }
 
 int64_t ee_uvg_emit(ee_uvg *u, float *dst, size_t dst_stride) {
