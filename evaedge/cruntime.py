@@ -225,16 +225,22 @@ class _Producer(_Handle):
 
     _frame: _Frame
 
+    _rest_after_last = True  # call again with no events left after a result (the stream may
+    # still give one); the UVG builder gives none then
+
     def _push(self, call, x, y, t_us, p) -> list:
         """Push a whole chunk: call again with the rest after every produced result."""
         ev, out, offset = _EventArrays(x, y, t_us, p), [], 0
         used = C.c_size_t()
+        used_ref = C.byref(used)
         while True:
             chunk = ev.at(offset)
-            _check(call(self._h, C.byref(chunk), C.byref(used), *self._out()))
+            _check(call(self._h, C.byref(chunk), used_ref, *self._out()))
             offset += used.value
             if self._frame.ready:
                 out.append(self._take())
+                if offset >= ev.n and not self._rest_after_last:
+                    return out
             elif offset >= ev.n:
                 return out
 
@@ -342,6 +348,7 @@ class CUVGStream(_Producer):
     """The C UVG builder with UVGStream's calls: push/advance_to/flush -> [(t_us, bin [H,W])]."""
 
     _destroy = "evaedge_uvg_destroy"
+    _rest_after_last = False  # evaedge_uvg_push completes a bin only on an event
 
     def __init__(self, t0_us: int, tau_us: int, height: int, width: int, normalize: str = "bin"):
         self._lib = load_library()
@@ -353,6 +360,7 @@ class CUVGStream(_Producer):
         _check(self._lib.evaedge_uvg_create(C.byref(cfg), C.byref(self._h)))
         self._shape = (int(height), int(width))
         self._bin: np.ndarray | None = None  # where C writes the next bin (every value of it)
+        self._bin_out: tuple = ()  # _out() for it
         self._handed: deque[np.ndarray] = deque(maxlen=self._RECYCLE)
         self._zeroed = False  # the builder's evaedge_uvg_set_zeroed_bins setting
         self._frame = _Frame()
@@ -382,10 +390,11 @@ class CUVGStream(_Producer):
     def _out(self):
         if self._bin is None:
             self._bin = self._next_array()
-        return C.byref(self._frame), self._bin.ctypes.data, self._bin.size
+            self._bin_out = (C.byref(self._frame), _address(self._bin), self._bin.size)
+        return self._bin_out
 
     def _take(self) -> tuple[int, np.ndarray]:
-        out, self._bin = self._bin, None
+        out, self._bin, self._bin_out = self._bin, None, ()
         self._handed.append(out)
         return self._frame.t_us, out
 

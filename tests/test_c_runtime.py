@@ -315,6 +315,172 @@ def test_uvg_advance_to_and_late_events(cr):
         c.push([1], [1], [3500], [1])
 
 
+# -- UVG: the sparse emission (bins with few events) gives the dense one's bins ---------------------
+
+def _sparse_mix_events(h, w, seed, tau=5000):
+    """Bins of every kind, in time order: silent ones, a few events, hot pixels past int16 (the
+    side buffer) whose terms cancel to zero, ON/OFF pairs that cancel in one bin or in both, and
+    dense stretches (above 1/8 of the pixels: the dense path), next to sparse ones."""
+    rng = np.random.default_rng(seed)
+    parts = []
+
+    def add(x, y, t, p):
+        parts.append((np.asarray(x, np.int64), np.asarray(y, np.int64), np.asarray(t, np.int64),
+                      np.asarray(p, np.int64)))
+
+    n_px = h * w
+    for j in range(40):
+        t_j, kind = j * tau, j % 8
+        if kind == 0:  # silent
+            continue
+        if kind == 1:  # a few events, random pixels
+            k = int(rng.integers(1, 30))
+            add(rng.integers(0, w, k), rng.integers(0, h, k), t_j + rng.integers(0, tau, k), rng.integers(0, 2, k))
+        elif kind == 2:  # a hot pixel: 12 ON then 12 OFF at one time: past int16, then back to 0
+            x0, y0, r = int(rng.integers(0, w)), int(rng.integers(0, h)), int(rng.integers(0, tau))
+            add([x0] * 24, [y0] * 24, [t_j + r] * 24, [1] * 12 + [0] * 12)
+            k = 50  # and some others, one of them hot for good (a non-zero side-buffer sum)
+            add(np.r_[rng.integers(0, w, k), [w - 1] * 9], np.r_[rng.integers(0, h, k), [h - 1] * 9],
+                t_j + np.r_[rng.integers(0, tau, k), [1] * 9], np.r_[rng.integers(0, 2, k), [1] * 9])
+        elif kind == 3:  # ON/OFF pairs at one time: cancel in bins j and j+1
+            k = 40
+            x, y, r = rng.integers(0, w, k), rng.integers(0, h, k), rng.integers(0, tau, k)
+            add(np.r_[x, x], np.r_[y, y], t_j + np.r_[r, r], np.r_[np.ones(k), np.zeros(k)])
+        elif kind == 4:  # ON at r in period j, OFF at tau - r in period j+1: bin j+1 cancels only
+            k = 40
+            x, y, r = rng.integers(0, w, k), rng.integers(0, h, k), rng.integers(1, tau, k)
+            add(x, y, t_j + r, np.ones(k))
+            add(x, y, t_j + tau + (tau - r), np.zeros(k))
+        elif kind == 5:  # dense: about half the pixels (the dense path), hot ones included
+            k = n_px // 2
+            add(rng.integers(0, w, k), rng.integers(0, h, k), t_j + rng.integers(0, tau, k), rng.integers(0, 2, k))
+        elif kind == 6:  # just at the switch: n/8 events, then a few more
+            k = n_px // 8 + int(rng.integers(-2, 3))
+            add(rng.integers(0, w, k), rng.integers(0, h, k), t_j + rng.integers(0, tau, k), rng.integers(0, 2, k))
+        else:  # the last column and row, and pixel 0 (the bitmaps' first and last words)
+            add([0, w - 1, w - 1, 0, w // 2], [0, h - 1, 0, h - 1, h // 2], t_j + np.array([0, 1, 2, 3, tau - 1]),
+                [1, 0, 1, 1, 0])
+    x, y, t, p = (np.concatenate(c) for c in zip(*parts))
+    order = np.argsort(t, kind="stable")
+    return x[order].astype(np.uint16), y[order].astype(np.uint16), t[order], p[order].astype(np.uint8)
+
+
+def _assert_same_bins(a, b):
+    assert [tb for tb, _ in b] == [ta for ta, _ in a] and len(a) > 0
+    for (_, u), (_, v) in zip(a, b):
+        assert v.dtype == np.float32 and v.shape == u.shape
+        np.testing.assert_array_equal(v, u)
+
+
+@pytest.mark.parametrize("sparse_max", ["", "-1", "1000000000"])  # default, always dense, always sparse
+@pytest.mark.parametrize("normalize", ["bin", "none"])
+def test_uvg_sparse_and_dense_bins_equal_python_at_346x260(cr, monkeypatch, normalize, sparse_max):
+    """346x260 (a width that is no multiple of 8 or 64) with bins of every kind; whichever path
+    emits a bin (EVAEDGE_UVG_SPARSE_MAX forces one), it is numpy's bin. Chunks of 997 events
+    (bins one by one: handed-out arrays reused) and one push of all (fresh zeroed arrays)."""
+    monkeypatch.setenv("EVAEDGE_UVG_SPARSE_MAX", sparse_max)
+    from evaedge.uvg_native import NativeUVGStream
+
+    h, w = 260, 346
+    events = _sparse_mix_events(h, w, seed=21)
+    ref = _push_all(UVGStream(0, 5000, h, w, normalize), events, 997)
+    assert any(not b.any() for _, b in ref) and sum(np.count_nonzero(b) > h * w // 4 for _, b in ref) >= 5
+    for chunk in (997, len(events[2])):
+        _assert_same_bins(ref, _push_all(cr.CUVGStream(0, 5000, h, w, normalize), events, chunk))
+    _assert_same_bins(ref, _push_all(NativeUVGStream(0, 5000, h, w, normalize), events, 4096))
+
+
+@pytest.mark.parametrize("sparse_max", ["-1", "1000000000"])
+def test_uvg_forced_paths_on_dense_bins_with_inexact_sums(cr, monkeypatch, sparse_max):
+    """Dense bins through either path (forced), with sums of very different sizes: their 64-lane
+    double sums round, so the lanes' order shows in the normalised bins (small sparse bins are
+    exact in any order)."""
+    monkeypatch.setenv("EVAEDGE_UVG_SPARSE_MAX", sparse_max)
+    h, w, tau = 260, 346, 5000
+    events = _dense_events(600_000, h, w, 3 * tau, seed=3)
+    a = _push_all(UVGStream(0, tau, h, w), events, 1 << 18)
+    b = _push_all(cr.CUVGStream(0, tau, h, w), events, 1 << 18)
+    _assert_same_bins(a, b)
+
+
+@pytest.mark.parametrize("sparse_max", ["", "-1"])  # the sparse path (by default), the dense one
+def test_uvg_lane_order_shows_in_a_sparse_bin(cr, monkeypatch, sparse_max):
+    """A sparse bin whose mean's lane sums round: two hot pixels at +-1024 (tau = 1 s: values with
+    bits down to 2^-43) among 5000 pixels at 1e-6, where v - mean is a few ulps of the mean: any
+    other order of the 64-lane sums gives other bins. The sparse path and the dense one agree."""
+    monkeypatch.setenv("EVAEDGE_UVG_SPARSE_MAX", sparse_max)
+    h, w, tau = 260, 346, 1_000_000
+    rng = np.random.default_rng(12)
+    pix = rng.choice(np.arange(2, h * w), 5000, replace=False)
+    x = np.r_[[0] * 1024, [1] * 1024, pix % w].astype(np.uint16)
+    y = np.r_[[0] * 2048, pix // w].astype(np.uint16)
+    t = np.r_[[tau] * 2048, [2 * tau - 1] * 5000, [3 * tau]].astype(np.int64)
+    x, y = np.r_[x, [5]].astype(np.uint16), np.r_[y, [5]].astype(np.uint16)
+    p = np.r_[[1] * 1024, [0] * 1024, [1] * 5001].astype(np.uint8)
+    a = _push_all(UVGStream(0, tau, h, w), (x, y, t, p), 4000)
+    b = _push_all(cr.CUVGStream(0, tau, h, w), (x, y, t, p), 4000)
+    _assert_same_bins(a, b)
+    assert np.count_nonzero(b[1][1]) == 5002
+
+
+def test_uvg_sparse_cancelled_sums_are_zeros_not_normalised(cr):
+    """A pixel whose terms cancel (also after leaving int16) is a zero: not counted in the mean."""
+    h, w = 20, 36
+    x = [3] * 24 + [5, 7]
+    y = [2] * 24 + [4, 9]
+    t = [1000] * 24 + [1500, 2500]
+    p = [1] * 12 + [0] * 12 + [1, 0]
+    a = _push_all(UVGStream(0, 5000, h, w), (x, y, t, p), 100)
+    b = _push_all(cr.CUVGStream(0, 5000, h, w), (x, y, t, p), 100)
+    _assert_same_bins(a, b)
+    assert b[0][1][2, 3] == 0 and np.count_nonzero(b[0][1]) == 2
+
+
+def test_uvg_handed_out_bins_are_never_overwritten(cr):
+    """Bins (and views of them) that are still held keep their values while later bins are built;
+    the ones let go are reused."""
+    h, w = 260, 346
+    events = _sparse_mix_events(h, w, seed=5)
+    ref = _push_all(UVGStream(0, 5000, h, w), events, 2000)
+    c = cr.CUVGStream(0, 5000, h, w)
+    x, y, t, p = events
+    kept, views, ids = {}, {}, set()
+    for sl in _chunks(len(t), 2000):
+        for k, (t_j, b) in enumerate(c.push(x[sl], y[sl], t[sl], p[sl])):
+            ids.add(id(b))
+            j = t_j // 5000
+            if j % 3 == 0:
+                kept[j] = b
+            elif j % 3 == 1:
+                views[j] = b[1:, ::2]  # only a view: the array must not be reused either
+    for j, b in kept.items():
+        np.testing.assert_array_equal(b, ref[j][1])
+    for j, v in views.items():
+        np.testing.assert_array_equal(v, ref[j][1][1:, ::2])
+    assert len(ids) < len(ref)  # some arrays were reused
+
+
+def test_uvg_set_zeroed_bins_argument(cr):
+    with pytest.raises(cr.CRuntimeError) as e:
+        cr._check(cr.load_library().evaedge_uvg_set_zeroed_bins(None, 1))
+    assert _status(e) == "EVAEDGE_ERR_ARGUMENT"
+
+
+def test_stream_sparse_bins_with_padding_match_python(cr, c_toy_models):
+    """The C stream emits sparse bins into its padded model input (a row stride): 50x70 padded to
+    64x96, few events per bin and a silent stretch; flows as FlowStream's on numpy's bins."""
+    h, w = 50, 70
+    x, y, t, p = toy_events(7, 6000, h, w, 1_000_000, 300_000)
+    t = t.copy()
+    t[3000:] += 40_000  # silent bins in between
+    path = c_toy_models["dynamic"]
+    py = FlowStream(Runtime(path, threads=1), None, h, w, uvg_builder="numpy")
+    with cr.CRuntime(path, threads=1) as rt:
+        c = cr.CFlowStream(rt, None, h, w)
+        _compare_frames(_push_all(py, (x, y, t, p), 700), _push_all(c, (x, y, t, p), 700))
+        c.close()
+
+
 # -- the stream: the flows of evaedge.runtime.FlowStream -------------------------------------------
 
 def _compare_frames(py_frames, c_frames):
