@@ -373,7 +373,7 @@ class CUVGStream(_Producer):
 
     def _next_array(self) -> np.ndarray:
         handed = self._handed
-        for k in range(len(handed)):
+        for k in range(len(handed) - 1, -1, -1):  # the latest first: its memory is the warmest
             if _nobody_else_holds(handed, k):
                 a = handed[k]
                 del handed[k]

@@ -320,7 +320,7 @@ def test_uvg_advance_to_and_late_events(cr):
 def _sparse_mix_events(h, w, seed, tau=5000):
     """Bins of every kind, in time order: silent ones, a few events, hot pixels past int16 (the
     side buffer) whose terms cancel to zero, ON/OFF pairs that cancel in one bin or in both, and
-    dense stretches (above 1/8 of the pixels: the dense path), next to sparse ones."""
+    dense stretches (above one event per pixel: the dense path), next to sparse ones."""
     rng = np.random.default_rng(seed)
     parts = []
 
@@ -351,11 +351,11 @@ def _sparse_mix_events(h, w, seed, tau=5000):
             x, y, r = rng.integers(0, w, k), rng.integers(0, h, k), rng.integers(1, tau, k)
             add(x, y, t_j + r, np.ones(k))
             add(x, y, t_j + tau + (tau - r), np.zeros(k))
-        elif kind == 5:  # dense: about half the pixels (the dense path), hot ones included
-            k = n_px // 2
+        elif kind == 5:  # dense: 1.2 events per pixel (the dense path), hot ones included
+            k = n_px * 6 // 5
             add(rng.integers(0, w, k), rng.integers(0, h, k), t_j + rng.integers(0, tau, k), rng.integers(0, 2, k))
-        elif kind == 6:  # just at the switch: n/8 events, then a few more
-            k = n_px // 8 + int(rng.integers(-2, 3))
+        elif kind == 6:  # half as many: bin j (with period j - 1's) dense, bin j + 1 sparse
+            k = n_px // 2 + int(rng.integers(-2, 3))
             add(rng.integers(0, w, k), rng.integers(0, h, k), t_j + rng.integers(0, tau, k), rng.integers(0, 2, k))
         else:  # the last column and row, and pixel 0 (the bitmaps' first and last words)
             add([0, w - 1, w - 1, 0, w // 2], [0, h - 1, 0, h - 1, h // 2], t_j + np.array([0, 1, 2, 3, tau - 1]),

@@ -43,10 +43,11 @@ static void *alloc_zeroed(size_t bytes) {
   return p;
 }
 
-/* The sparse emission's limit, in events per slot (each event touches at most one pixel): n/SPARSE
- * by default; EVAEDGE_UVG_SPARSE_MAX overrides it (tests and tuning: -1 never, a large value always;
- * both paths give the same bins). */
-#define SPARSE 8
+/* The sparse emission's limit, in events per slot (each event touches at most one pixel): n, one
+ * event per pixel (~63% of the pixels hit when they are uniform), by default. Measured at 346x260
+ * (uniform events, tau = 5 ms, one loaded 2 GHz core): sparse ~90 us a bin at 10k events, about
+ * half the dense path's time up to ~1 event per pixel, on a par at ~2. EVAEDGE_UVG_SPARSE_MAX
+ * overrides it (tests, tuning: -1 never, a large value always; both paths give the same bins). */
 static int64_t sparse_max(size_t n) {
   const char *env = getenv("EVAEDGE_UVG_SPARSE_MAX");
   if (env && *env) {
@@ -54,7 +55,7 @@ static int64_t sparse_max(size_t n) {
     const long long v = strtoll(env, &end, 10);
     if (!*end) return v < 0 ? -1 : (int64_t)v;
   }
-  return (int64_t)(n / SPARSE);
+  return (int64_t)n;
 }
 
 evaedge_status ee_uvg_init(ee_uvg *u, int64_t t0_us, int64_t tau_us, int32_t h, int32_t w, int normalize) {
@@ -472,6 +473,7 @@ static size_t gather_sparse(ee_uvg *u, size_t slot) {
   size_t m = 0;
   for (size_t k = 0; k < c; k++) { /* the int16 sums (exact in float), kept when non-zero */
     const uint32_t q = nz[k];
+    __builtin_prefetch(acc + 2 * (size_t)nz[k + 16 < c ? k + 16 : k], 1, 3);
     int16_t *a = acc + 2 * (size_t)q + slot;
     const int32_t v = *a;
     *a = 0;
