@@ -90,10 +90,12 @@ class NativeUVGStream:
         if x.dtype.kind not in "iu" or y.dtype.kind not in "iu":
             raise ValueError("the C UVG builder takes integer coordinates (use UVGStream for float ones)")
         spatial_check(x, y, self.height, self.width)
-        check_late_events(t_us, self._next, self.next_bin_t_us, self.t0_us, self.tau_us)
         if t_us.size > 1 and (t_us[1:] < t_us[:-1]).any():  # as UVGStream: a push may be unsorted
             order = np.argsort(t_us, kind="stable")
             x, y, t_us, p = x[order], y[order], t_us[order], p[order]
+        # sorted: t_us[0] is the earliest (check_late_events needs all only when it is late)
+        check_late_events(t_us if t_us[0] < self.next_bin_t_us else t_us[:1], self._next,
+                          self.next_bin_t_us, self.t0_us, self.tau_us)
         return self._kept(self._c.push(x, y, t_us, p))
 
     def advance_to(self, t_us: int) -> list[tuple[int, np.ndarray]]:

@@ -460,6 +460,25 @@ def test_uvg_handed_out_bins_are_never_overwritten(cr):
     assert len(ids) < len(ref)  # some arrays were reused
 
 
+def test_native_uvg_unsorted_pushes_and_late_events_as_python(cr):
+    """NativeUVGStream sorts a push as UVGStream does, and refuses a late event the same way."""
+    from evaedge.uvg_native import NativeUVGStream
+
+    h, w = 260, 346
+    x, y, t, p = _sparse_mix_events(h, w, seed=8)
+    rng = np.random.default_rng(1)
+    for sl in _chunks(len(t), 3000):  # shuffle within each push
+        perm = sl.start + rng.permutation(len(t[sl]))
+        x[sl], y[sl], t[sl], p[sl] = x[perm], y[perm], t[perm], p[perm]
+    py, c = UVGStream(0, 5000, h, w), NativeUVGStream(0, 5000, h, w)
+    _assert_same_bins(_push_all(py, (x, y, t, p), 3000), _push_all(c, (x, y, t, p), 3000))
+    py, c = UVGStream(0, 1000, 8, 8), NativeUVGStream(0, 1000, 8, 8)
+    for s in (py, c):
+        s.push([1, 2], [1, 2], [100, 2500], [1, 0])
+        with pytest.raises(ValueError, match="arrived after bin 1 was emitted"):
+            s.push([3, 3], [3, 3], [3000, 900], [1, 1])
+
+
 def test_uvg_set_zeroed_bins_argument(cr):
     with pytest.raises(cr.CRuntimeError) as e:
         cr._check(cr.load_library().evaedge_uvg_set_zeroed_bins(None, 1))
