@@ -2,8 +2,10 @@
 
 Why: numpy pays a fixed cost per call, and a bin takes some 30 calls (accumulate, sort the touched
 pixels, normalise, emit), so at 346×260 the Python builder spends ~20 frame passes per bin when the
-sensor is silent and ~90 at 1 M events/s (benchmarks/bench_uvg_fixed.py); the C builder does
-the same arithmetic in one pass over the events plus a few over the bin. Its bins are bit for bit
+sensor is silent and ~70-90 at 1 M events/s (benchmarks/bench_uvg_fixed.py); the C builder does
+the same arithmetic in one pass over the events, and writes a bin with few events visiting only
+its pixels that got some, straight into the array handed out: ~4 passes silent and ~20 at
+1 M events/s at 346×260, ~1 and ~10 at 640×480 (loaded 2-core Xeon). Its bins are bit for bit
 those of evaedge.uvg.UVGStream (both follow the arithmetic the uvg module documents; tests hold it),
 so the choice changes speed only.
 

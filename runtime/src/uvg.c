@@ -237,7 +237,9 @@ static inline __attribute__((always_inline)) size_t add_run(
     const run_arrays e = arrays_at(ev, ahead);
     ptrdiff_t k = (ptrdiff_t)i - (ptrdiff_t)ahead;
     for (; k < 0; k++) {
-      __builtin_prefetch(acc + 2 * (e.y[k + PREFETCH] * W + e.x[k + PREFETCH]), 1, 1);
+      const uint64_t ahead_px = e.y[k + PREFETCH] * W + e.x[k + PREFETCH];
+      __builtin_prefetch(acc + 2 * ahead_px, 1, 1);
+      __builtin_prefetch(touched + (ahead_px >> 6), 1, 1);
       if (!add_one(acc, touched, e, k, W, H, tau, tj, &prev, max_gap, check, slot)) break;
     }
     i = (size_t)((ptrdiff_t)ahead + k);
