@@ -458,9 +458,36 @@ static size_t find_pixel(const uint32_t *nz, size_t m, uint32_t q) {
   return lo;
 }
 
-/* Bin j's non-zeros into u->nz/u->flat (returns their number m) and its slot cleared. */
-static size_t gather_sparse(ee_uvg *u, size_t slot) {
+/* The usual case, no side-buffer sum and tau <= 2^24 (see gather_sparse): the values and the
+ * mean's lane sums in the one loop. */
+static size_t gather_simple(ee_uvg *u, size_t slot, size_t c, double lane[LANES]) {
+  int16_t *restrict acc = u->acc;
+  uint32_t *restrict nz = u->nz;
+  float *restrict val = u->flat;
+  const float ftau = (float)u->tau_us;
+  size_t m = 0;
+  for (size_t k = 0; k < c; k++) {
+    const uint32_t q = nz[k];
+    int16_t *a = acc + 2 * (size_t)q + slot;
+    const int32_t v = *a;
+    *a = 0;
+    const float f = (float)v / ftau;
+    lane[q & (LANES - 1)] += (double)f; /* +0.0 for a zero: nothing */
+    nz[m] = q, val[m] = f;
+    m += v != 0;
+  }
+  return m;
+}
+
+/* Bin j's non-zeros into u->nz/u->flat (returns their number m) and its slot cleared; the mean's
+ * lane sums into lane when *lanes_done is set. */
+static size_t gather_sparse(ee_uvg *u, size_t slot, double lane[LANES], int *lanes_done) {
   const size_t c = touched_pixels(u, slot);
+  *lanes_done = 0;
+  if (u->list_len[slot] == 0 && u->tau_us <= (INT64_C(1) << 24)) {
+    *lanes_done = 1;
+    return gather_simple(u, slot, c, lane);
+  }
   int16_t *restrict acc = u->acc;
   const uint32_t *list = u->list[slot];
   const size_t wide_len = u->list_len[slot];
@@ -503,9 +530,10 @@ static size_t gather_sparse(ee_uvg *u, size_t slot) {
 }
 
 /* normalize_bin over the m non-zeros: the same sums in the same order, the same expression. */
-static void normalize_sparse(const uint32_t *restrict nz, float *restrict val, size_t m) {
-  double lane[LANES] = {0};
-  for (size_t k = 0; k < m; k++) lane[nz[k] & (LANES - 1)] += (double)val[k];
+static void normalize_sparse(const uint32_t *restrict nz, float *restrict val, size_t m,
+                             double lane[LANES], int lanes_done) {
+  if (!lanes_done)
+    for (size_t k = 0; k < m; k++) lane[nz[k] & (LANES - 1)] += (double)val[k];
   double sum = 0.0;
   for (size_t l = 0; l < LANES; l++) sum += lane[l], lane[l] = 0.0;
   const double mean = sum / (double)m;
@@ -542,8 +570,10 @@ static void write_sparse(const ee_uvg *u, float *dst, size_t stride, size_t m) {
 }
 
 static void emit_sparse(ee_uvg *u, size_t slot, float *dst, size_t stride) {
-  const size_t m = gather_sparse(u, slot);
-  if (u->normalize == EVAEDGE_NORMALIZE_BIN && m) normalize_sparse(u->nz, u->flat, m);
+  double lane[LANES] = {0};
+  int lanes_done;
+  const size_t m = gather_sparse(u, slot, lane, &lanes_done);
+  if (u->normalize == EVAEDGE_NORMALIZE_BIN && m) normalize_sparse(u->nz, u->flat, m, lane, lanes_done);
   write_sparse(u, dst, stride, m);
 }
 
