@@ -10,6 +10,11 @@ over a frame of the same size (`np.multiply(frame, 1.0001, out=frame)`), measure
 process, interleaved with the UVG runs (rounds), medians over rounds. Rate 0 means a near-silent
 sensor (one event per bin): the builder's fixed cost per bin. Goal: <= 20 passes per bin.
 One core (numpy's kernels used are single-threaded; OMP_NUM_THREADS=1).
+
+Measured (--bins 100 --repeat 5, 2-core Xeon 2.0 GHz shared with other jobs, load 3.2-3.4, three
+runs, passes/bin): 346x260 silent numpy 28-30, c 5.5-5.7; 1 Mev/s numpy 58-73, c 21-25;
+640x480 silent numpy 5.3-6, c 1.0-1.2; 1 Mev/s numpy 21-25, c 9.5-10 (c before its sparse
+emission: 60-67, 61-68, 49-52, 41-44).
 """
 
 from __future__ import annotations
