@@ -9,7 +9,10 @@ Also reads the flow dump written by runtime/examples/run_events (`read_flow_dump
 from __future__ import annotations
 
 import ctypes as C
+import mmap
 import os
+import sys
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,10 +35,11 @@ class CRuntimeError(EvaedgeError):
 
 
 class _EventsStruct(C.Structure):
-    """evaedge_events: pointers into an _EventArrays."""
+    """evaedge_events: pointers into an _EventArrays (const uint16_t *x, *y; const int64_t *t_us;
+    const uint8_t *p; as addresses: set from integers, no ctypes pointer objects per call)."""
 
-    _fields_ = [("x", C.POINTER(C.c_uint16)), ("y", C.POINTER(C.c_uint16)),
-                ("t_us", C.POINTER(C.c_int64)), ("p", C.POINTER(C.c_uint8)), ("count", C.c_size_t)]
+    _fields_ = [("x", C.c_void_p), ("y", C.c_void_p), ("t_us", C.c_void_p), ("p", C.c_void_p),
+                ("count", C.c_size_t)]
 
 
 class _Frame(C.Structure):
@@ -60,6 +64,30 @@ class _UvgConfig(C.Structure):
                 ("width", C.c_int32), ("normalize", C.c_int32)]
 
 
+def _zeroed_bin(shape: tuple[int, int]) -> np.ndarray:
+    """A float32 array of zeros on its own anonymous mapping: the kernel gives its pages zeroed on
+    first touch, so the pages a sparse bin leaves at zero cost nothing (np.zeros of a few hundred
+    KiB comes from the heap and is memset: every page touched, ~20 frame passes in page faults).
+    The mapping goes when the array does (it is the array's base; views' base is the array)."""
+    return np.ndarray(shape, np.float32, buffer=mmap.mmap(-1, shape[0] * shape[1] * 4))
+
+
+def _ref_baselines() -> tuple[int, int]:
+    """sys.getrefcount of a _zeroed_bin that only a deque holds, and of its base (the mapping)."""
+    d = deque([_zeroed_bin((1, 1))])
+    return sys.getrefcount(d[0]), sys.getrefcount(d[0].base)
+
+
+_HELD_BY_US, _BASE_HELD_BY_ARRAY = _ref_baselines()
+
+
+def _nobody_else_holds(handed: deque, k: int) -> bool:
+    """Whether handed[k] (a bin we handed out) has no reference but the deque's: no name, list,
+    view (a view's base is the array), memoryview or tensor on it, nor on its mapping."""
+    if sys.getrefcount(handed[k]) > _HELD_BY_US:
+        return False
+    return handed[k].base is None or sys.getrefcount(handed[k].base) <= _BASE_HELD_BY_ARRAY
+
 _CLOCK = C.CFUNCTYPE(C.c_int64, C.c_int64, C.c_void_p)  # live mode: t_us -> CLOCK_MONOTONIC ns
 
 
@@ -81,6 +109,7 @@ _SIGNATURES = {
     "evaedge_runtime_info": (C.c_int, [_P, C.POINTER(_ModelInfo)]),
     "evaedge_uvg_create": (C.c_int, [C.POINTER(_UvgConfig), C.POINTER(_P)]),
     "evaedge_uvg_destroy": (None, [_P]),
+    "evaedge_uvg_set_zeroed_bins": (C.c_int, [_P, C.c_int]),
     "evaedge_uvg_push": (C.c_int, [_P, C.POINTER(_EventsStruct), C.POINTER(C.c_size_t),
                                    C.POINTER(_Frame), _P, C.c_size_t]),
     "evaedge_uvg_advance_to": (C.c_int, [_P, C.c_int64, C.POINTER(_Frame), _P, C.c_size_t]),
@@ -145,6 +174,11 @@ class CFrame:
     ort_ns: int
 
 
+def _address(a: np.ndarray) -> int:
+    """The address of a contiguous array's data (from_buffer: a third of .ctypes.data's cost)."""
+    return C.addressof(C.c_char.from_buffer(a)) if a.flags.writeable else a.ctypes.data
+
+
 class _EventArrays:
     """Contiguous typed copies of an event chunk, kept alive while C reads them."""
 
@@ -155,12 +189,13 @@ class _EventArrays:
         p = np.asarray(p)  # uint8 goes as it is (the C side reads any p > 0 as ON, like uvg.py)
         self.p = np.ascontiguousarray(p if p.dtype == np.uint8 else p > 0, np.uint8)
         self.n = int(self.t.shape[0])
+        self._base = tuple(map(_address, (self.x, self.y, self.t, self.p))) if self.n else None
 
     def at(self, offset: int) -> _EventsStruct:
-        def ptr(a, ctype):
-            return a[offset:].ctypes.data_as(C.POINTER(ctype)) if self.n else None
-        return _EventsStruct(ptr(self.x, C.c_uint16), ptr(self.y, C.c_uint16), ptr(self.t, C.c_int64),
-                             ptr(self.p, C.c_uint8), self.n - offset)
+        if not self._base:
+            return _EventsStruct(None, None, None, None, 0)
+        x, y, t, p = self._base
+        return _EventsStruct(x + 2 * offset, y + 2 * offset, t + 8 * offset, p + offset, self.n - offset)
 
 
 class _Handle:
@@ -190,16 +225,22 @@ class _Producer(_Handle):
 
     _frame: _Frame
 
+    _rest_after_last = True  # call again with no events left after a result (the stream may
+    # still give one); the UVG builder gives none then
+
     def _push(self, call, x, y, t_us, p) -> list:
         """Push a whole chunk: call again with the rest after every produced result."""
         ev, out, offset = _EventArrays(x, y, t_us, p), [], 0
         used = C.c_size_t()
+        used_ref = C.byref(used)
         while True:
             chunk = ev.at(offset)
-            _check(call(self._h, C.byref(chunk), C.byref(used), *self._out()))
+            _check(call(self._h, C.byref(chunk), used_ref, *self._out()))
             offset += used.value
             if self._frame.ready:
                 out.append(self._take())
+                if offset >= ev.n and not self._rest_after_last:
+                    return out
             elif offset >= ev.n:
                 return out
 
@@ -307,6 +348,7 @@ class CUVGStream(_Producer):
     """The C UVG builder with UVGStream's calls: push/advance_to/flush -> [(t_us, bin [H,W])]."""
 
     _destroy = "evaedge_uvg_destroy"
+    _rest_after_last = False  # evaedge_uvg_push completes a bin only on an event
 
     def __init__(self, t0_us: int, tau_us: int, height: int, width: int, normalize: str = "bin"):
         self._lib = load_library()
@@ -316,14 +358,45 @@ class CUVGStream(_Producer):
         cfg = _UvgConfig(int(t0_us), int(tau_us), int(height), int(width), modes[normalize])
         self._h = _P()
         _check(self._lib.evaedge_uvg_create(C.byref(cfg), C.byref(self._h)))
-        self._bin = np.zeros((height, width), np.float32)
+        self._shape = (int(height), int(width))
+        self._bin: np.ndarray | None = None  # where C writes the next bin (every value of it)
+        self._bin_out: tuple = ()  # _out() for it
+        self._handed: deque[np.ndarray] = deque(maxlen=self._RECYCLE)
+        self._zeroed = False  # the builder's evaedge_uvg_set_zeroed_bins setting
         self._frame = _Frame()
 
+    # C writes each bin straight into the array that is handed out (no copy), and a bin handed
+    # out is never written again while anything can see it. The next bin goes into one that was
+    # handed out and that nobody holds any more (its pages are mapped: C clears and writes it), or
+    # else into a fresh zeroed mapping (_zeroed_bin: C writes only a sparse bin's non-zeros).
+    _RECYCLE = 4  # handed-out arrays watched for reuse
+
+    def _next_array(self) -> np.ndarray:
+        handed = self._handed
+        for k in range(len(handed) - 1, -1, -1):  # the latest first: its memory is the warmest
+            if _nobody_else_holds(handed, k):
+                a = handed[k]
+                del handed[k]
+                self._set_zeroed(False)
+                return a
+        self._set_zeroed(True)
+        return _zeroed_bin(self._shape)
+
+    def _set_zeroed(self, zeroed: bool) -> None:
+        if zeroed != self._zeroed:
+            _check(self._lib.evaedge_uvg_set_zeroed_bins(self._h, int(zeroed)))
+            self._zeroed = zeroed
+
     def _out(self):
-        return C.byref(self._frame), self._bin.ctypes.data, self._bin.size
+        if self._bin is None:
+            self._bin = self._next_array()
+            self._bin_out = (C.byref(self._frame), _address(self._bin), self._bin.size)
+        return self._bin_out
 
     def _take(self) -> tuple[int, np.ndarray]:
-        return self._frame.t_us, self._bin.copy()
+        out, self._bin, self._bin_out = self._bin, None, ()
+        self._handed.append(out)
+        return self._frame.t_us, out
 
     def push(self, x, y, t_us, p) -> list[tuple[int, np.ndarray]]:
         return self._push(self._lib.evaedge_uvg_push, x, y, t_us, p)

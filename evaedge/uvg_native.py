@@ -2,8 +2,10 @@
 
 Why: numpy pays a fixed cost per call, and a bin takes some 30 calls (accumulate, sort the touched
 pixels, normalise, emit), so at 346×260 the Python builder spends ~20 frame passes per bin when the
-sensor is silent and ~90 at 1 M events/s (benchmarks/bench_uvg_fixed.py); the C builder does
-the same arithmetic in one pass over the events plus a few over the bin. Its bins are bit for bit
+sensor is silent and ~70-90 at 1 M events/s (benchmarks/bench_uvg_fixed.py); the C builder does
+the same arithmetic in one pass over the events, and writes a bin with few events visiting only
+its pixels that got some, straight into the array handed out: ~4 passes silent and ~20 at
+1 M events/s at 346×260, ~1 and ~10 at 640×480 (loaded 2-core Xeon). Its bins are bit for bit
 those of evaedge.uvg.UVGStream (both follow the arithmetic the uvg module documents; tests hold it),
 so the choice changes speed only.
 
@@ -90,10 +92,12 @@ class NativeUVGStream:
         if x.dtype.kind not in "iu" or y.dtype.kind not in "iu":
             raise ValueError("the C UVG builder takes integer coordinates (use UVGStream for float ones)")
         spatial_check(x, y, self.height, self.width)
-        check_late_events(t_us, self._next, self.next_bin_t_us, self.t0_us, self.tau_us)
-        if t_us.size > 1 and np.any(t_us[1:] < t_us[:-1]):  # as UVGStream: a push may be unsorted
+        if t_us.size > 1 and (t_us[1:] < t_us[:-1]).any():  # as UVGStream: a push may be unsorted
             order = np.argsort(t_us, kind="stable")
             x, y, t_us, p = x[order], y[order], t_us[order], p[order]
+        # sorted: t_us[0] is the earliest (check_late_events needs all only when it is late)
+        check_late_events(t_us if t_us[0] < self.next_bin_t_us else t_us[:1], self._next,
+                          self.next_bin_t_us, self.t0_us, self.tau_us)
         return self._kept(self._c.push(x, y, t_us, p))
 
     def advance_to(self, t_us: int) -> list[tuple[int, np.ndarray]]:
