@@ -258,7 +258,7 @@ static int bench_stream(opts *o) {
   int rc = 1;
   if (o->events_file && !load_events(&e, o)) return free_events(&e), 1;
   evaedge_status st = evaedge_runtime_create(o->model, &rc_cfg, &rt);
-  evaedge_stream_config sc = {1, 0, o->height, o->width, o->tau_us, 0, 0};
+  evaedge_stream_config sc = {.has_t0 = 1, .height = o->height, .width = o->width, .tau_us = o->tau_us};
   if (st) {
     rc = fail("evaedge_runtime_create", st);
   } else if ((st = evaedge_stream_create(rt, &sc, &s)) || (st = evaedge_stream_flow_shape(s, shape))) {

@@ -241,7 +241,8 @@ static void summary(app *a, int64_t wall_ns) {
 
 static int setup(app *a) {
   evaedge_runtime_config rc = {a->o.threads, 0};
-  evaedge_stream_config sc = {a->o.has_t0, a->o.t0_us, 0, 0, a->o.tau_us, a->o.bins, 0};
+  evaedge_stream_config sc = {.has_t0 = a->o.has_t0, .t0_us = a->o.t0_us, .tau_us = a->o.tau_us,
+                              .bins_per_window = a->o.bins};
   size_t shape[3];
   evaedge_status st;
   if (open_events(a)) return 1;
