@@ -8,6 +8,7 @@ from ..contract import Contract
 from ..errors import EvaedgeError
 
 SYNTH_SEED = 7  # fixed: the same calibration data for every export of a model
+STILL_SEED = 8  # the still-camera calibration recording (seeds 1000+ are kept for evaluation)
 
 
 def recording_bins(path, contract: Contract, count: int, height: int, width: int) -> np.ndarray:
@@ -29,6 +30,18 @@ def synth_bins(contract: Contract, count: int, height: int, width: int) -> np.nd
     windows = -(-(count - 1) // (n - 1))
     rec = generate(seconds=windows * (n - 1) * contract.tau_us / 1e6, height=height, width=width,
                    seed=SYNTH_SEED, motion="mixed", tau_us=contract.tau_us, bins=n, gt="none")
+    return _bins(rec.events, rec.config.t0_us, contract, count, height, width, "synth")
+
+
+def still_bins(contract: Contract, count: int, height: int, width: int) -> np.ndarray:
+    """`count` bins of a still-camera synth recording (objects moving over a still background, whose
+    pixels see noise events only): int8 ranges must cover what a still scene feeds the network."""
+    from ..events.synth import generate
+
+    n = contract.bins_per_window
+    windows = -(-(count - 1) // (n - 1))
+    rec = generate(seconds=windows * (n - 1) * contract.tau_us / 1e6, height=height, width=width,
+                   seed=STILL_SEED, motion="objects", tau_us=contract.tau_us, bins=n, gt="none")
     return _bins(rec.events, rec.config.t0_us, contract, count, height, width, "synth")
 
 
