@@ -11,6 +11,8 @@ import typer
 from ..fileio import check_output
 from ._common import require_extra
 
+INT8_GOAL = 1.35  # issue 13: int8 must be at least this much faster to be worth shipping
+
 
 class Precision(str, Enum):
     fp32 = "fp32"
@@ -30,9 +32,12 @@ def export(
     width: Annotated[Optional[int], typer.Option(
         help="Input width, a multiple of 32 (default: the training width, padded up to one).")] = None,
     precision: Annotated[Precision, typer.Option(
-        help="fp32, or int8: static QDQ quantization of the convs (uint8 activations, int8 "
-             "weights), calibrated on real UVG bins; about 1.4x faster on x86. fp16 is not "
-             "offered: it does not speed up x86 CPUs (onnxruntime inserts casts).")] = Precision.fp32,
+        help="fp32, or int8: static QDQ of the ConvGRU convs only (uint8 activations, per-channel "
+             "int8 weights, percentile ranges from moving- and still-camera UVG bins); the rest "
+             "stays fp32. int8 does NOT pay on CPUs without VNNI: measured on a Xeon @ 2.00GHz "
+             "(AVX-512, no VNNI), 1 thread: x1.14 for the default (small) preset (goal x1.35), x0.94 "
+             "(slower) for edge; final-bin EPE x0.999 of fp32; see docs/int8.md. fp16 is not offered: it "
+             "does not speed up x86 CPUs (onnxruntime inserts casts).")] = Precision.fp32,
     opset: Annotated[int, typer.Option(help="ONNX opset (>= 16).")] = 17,
     dynamic: Annotated[bool, typer.Option(
         "--dynamic", help="Symbolic H and W: one file for every sensor size (multiples of 32).")] = False,
@@ -85,4 +90,8 @@ def _report_lines(report) -> list[str]:
     lines.append(f"  MACs      {macs.summary()}; PyTorch count {report.torch_macs:,} ({agree:+.2%})")
     if report.int8 is not None:
         lines.append(f"  {report.int8.line()}")
+        if report.int8.speed_ratio < INT8_GOAL:
+            lines.append(f"  note: int8 measured only {report.int8.speed_ratio:.2f}x the speed of fp32 "
+                         f"here (goal {INT8_GOAL}x; CPUs without VNNI gain little, docs/int8.md): "
+                         "fp32 may be the better export")
     return lines
