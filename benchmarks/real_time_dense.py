@@ -1,6 +1,6 @@
 """Time-dense RFWL per bin index on real recordings (the paper's Fig. 7 form), with time splits.
 
-    python benchmarks/real_time_dense.py CKPT [CKPT2 ...] [--split 0.6] [--vote nearest] [--threads 1]
+    python benchmarks/real_time_dense.py CKPT [CKPT2 ...] [--split 0.62] [--vote nearest] [--threads 1]
 
 For each file of ../shared/data/real/ (ROS 2 bags once the reader opens them) and each part of a
 time split (train: the first --split of the recording, held-out: the rest), every window of the
@@ -84,7 +84,8 @@ def print_summary(rows) -> None:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("checkpoints", nargs="+")
-    ap.add_argument("--split", type=float, default=0.6, help="share of each recording in the train part")
+    ap.add_argument("--split", type=float, default=0.62,
+                    help="share of each recording in the train part (scripts/split_real.py: 0.62)")
     ap.add_argument("--vote", default="nearest", choices=("nearest", "bilinear"))
     ap.add_argument("--radius", type=int, default=10)
     ap.add_argument("--threads", type=int, default=1)
