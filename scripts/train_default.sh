@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Reproduce the shipped default model models/evaflow-small-synth.pt, in three stages:
+# Reproduce the shipped default model models/evaflow-small-synth.pt, in four stages:
 # 1. synth training data (mixed/curved/linear/rotation, several seeds and noise levels, 240×320,
 #    τ = 5 ms, 11 bins), a held-out validation seed, then `evaedge train --preset small`;
 # 2. fine-tuning (`--init`) on those plus 20 domain-randomised recordings (`evaedge synth
@@ -7,12 +7,14 @@
 #    thresholds 0.1-0.45) — what real sensors look like;
 # 3. fine-tuning on all of it plus 20 slow randomised recordings (12-70 px/s, i.e. ~1-3 px per
 #    window, objects barely spinning: a person or a car seen by a still camera).
+# 4. fine-tuning on all of it plus camera-shake recordings, with the self-supervised contrast loss
+#    on real recordings (see below).
 # The shipped model's stage 2 was stopped by hand at step 3250 (2,406 s of a 3,900 s schedule) to
 # start stage 3; this script runs stage 2 on a 2,400 s schedule instead.
 # Usage: scripts/train_default.sh [WORKDIR]   (default out/default; STEPS / TIME_LIMIT bound stage
 # 1, FT_STEPS / FT_TIME_LIMIT stage 2, FT3_STEPS / FT3_TIME_LIMIT stage 3: whichever comes first;
 # the LR schedule follows it)
-# Two CPU cores: about 8 min of data generation, ~40 + 40 + 50 min of training.
+# Two CPU cores: about 8 min of data generation, ~40 + 40 + 50 + 85 min of training.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 WORK=${1:-out/default}
@@ -81,7 +83,39 @@ evaedge train $FT3_DIRS --preset small --steps "$FT3_STEPS" --batch 4 --crop 96x
   --time-limit "$FT3_TIME_LIMIT" --all-bins-loss --ckpt-every 250 --val "$WORK/val_mixed_900" \
   --val "$WORK/val_rand_950" --val "$WORK/val_slow_960" --threads 2 \
   --init "$WORK/evaflow-small-synth-ft.pt" --out "$WORK/evaflow-small-synth-ft3.pt" --resume
+# stage 4 (issues 11 and 12): camera shake (motion that reverses inside a window) and real events.
+# Supervised L1 on every bin of the synth windows plus the self-supervised contrast loss
+# (docs/adapt.md) on the first 62 % of three real recordings (scripts/split_real.py; the rest and the
+# two short samples stay held out). The shipped model was made in two legs: 4a without the slow
+# recordings, stopped at step 800 (the 5,000 s schedule cut short: FT4A_STEPS), then 4b adds them
+# (4a had begun to put flow on slow still-camera scenes).
+python scripts/split_real.py --out "$WORK/real"
+for s in 401 402 403 404 405 406 407 408; do echo "train_shake_$s $s"; done |
+  xargs -P 2 -L 1 sh -c '[ -f "$0/$1/flow_gt.h5" ] || evaedge synth "$0/$1" --motion shake --seed "$2" \
+    --seconds 2 --bins 11 --tau 5ms --height 240 --width 320 > /dev/null' "$WORK"
+[ -f "$WORK/val_shake_970/flow_gt.h5" ] || evaedge synth "$WORK/val_shake_970" --motion shake --seed 970 \
+  --seconds 1 --bins 11 --tau 5ms --height 240 --width 320 > /dev/null
+REAL_SSL="--self-supervised $WORK/real/davis346_train.h5 --self-supervised $WORK/real/dvxplorer_train.h5
+  --self-supervised $WORK/real/evt3db3_train.h5"
+# The shipped run's data folder held a subset of the stage 1-3 recordings (no rotation_132, rand_205-220,
+# slow_309-320); FT4_SUBSET=1 restricts stage 4 to that subset, to repeat it exactly.
+SUBSET='train_rotation_132|train_rand_(20[5-9]|21[0-9]|220)|train_slow_(309|31[0-9]|320)'
+stage4_dirs() { ls -d "$WORK"/train_* | { if [ "${FT4_SUBSET:-0}" = 1 ]; then grep -Ev "$SUBSET"; else cat; fi; }; }
+# 4a: the stage 1-3 data without the slow recordings, the shake ones, real events
+FT4A_DIRS=$(stage4_dirs | grep -v train_slow_)
+# shellcheck disable=SC2086
+evaedge train $FT4A_DIRS $REAL_SSL --preset small --steps "${FT4A_STEPS:-800}" --batch 4 --crop 96x128 \
+  --lr 2e-4 --time-limit "${FT4A_TIME_LIMIT:-5000s}" --all-bins-loss --ckpt-every 100 \
+  --val "$WORK/val_mixed_900" --val "$WORK/val_shake_970" --threads 1 \
+  --init "$WORK/evaflow-small-synth-ft3.pt" --out "$WORK/evaflow-small-synth-ft4a.pt" --resume
+# 4b: everything, slow recordings included
+FT4B_DIRS=$(stage4_dirs)
+# shellcheck disable=SC2086
+evaedge train $FT4B_DIRS $REAL_SSL --preset small --steps "${FT4B_STEPS:-20000}" --batch 4 --crop 96x128 \
+  --lr 1.5e-4 --time-limit "${FT4B_TIME_LIMIT:-1500s}" --all-bins-loss --ckpt-every 100 \
+  --val "$WORK/val_mixed_900" --val "$WORK/val_shake_970" --threads 2 \
+  --init "$WORK/evaflow-small-synth-ft4a.pt" --out "$WORK/evaflow-small-synth-ft4b.pt" --resume
 # ship the weights without the optimizer state
 python -c "from evaedge.models.checkpoint import strip_checkpoint as s; import sys; s(sys.argv[1], sys.argv[2])" \
-  "$WORK/evaflow-small-synth-ft3.pt" models/evaflow-small-synth.pt
+  "$WORK/evaflow-small-synth-ft4b.pt" models/evaflow-small-synth.pt
 ls -l models/evaflow-small-synth.pt
