@@ -19,12 +19,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 from pathlib import Path
 
 import numpy as np
 
+from machine import cpu_line  # benchmarks/machine.py
 from evaedge.runtime import Runtime
 from evaedge.runtime.profile import matmul_gmacs
 from evaedge.runtime.timing import percentiles_ms
@@ -144,23 +143,6 @@ def markdown(rows, matmul: float, cpu: str, threads: int) -> str:
                    f"{r['p99_matmul_gmacs']:.2f} | {r['bins_per_s']:.0f} | {r['realtime_factor']:.2f}x |")
     out.append(f"\nfloat32 matmul {matmul:.1f} GMAC/s in the same process; {threads} threads; {cpu}")
     return "\n".join(out)
-
-
-def cpu_line() -> str:
-    model, flags = platform.processor() or "?", set()
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                key, _, value = line.partition(":")
-                if key.strip() == "model name":
-                    model = value.strip()
-                elif key.strip() == "flags":
-                    flags = set(value.split())
-                    break
-    except OSError:
-        pass
-    simd = [f for f in ("avx2", "avx512f", "avx512_vnni", "amx_tile") if f in flags]
-    return f"{model} ({', '.join(simd) or 'no avx2'}), {os.cpu_count()} logical CPUs, load {os.getloadavg()[0]:.1f}"
 
 
 if __name__ == "__main__":

@@ -21,7 +21,6 @@ fp32/variant per-round medians. Prints the CPU model, its SIMD flags and the loa
 from __future__ import annotations
 
 import argparse
-import os
 import tempfile
 import time
 from pathlib import Path
@@ -29,6 +28,7 @@ from pathlib import Path
 import numpy as np
 import onnx
 
+from machine import cpu_line  # benchmarks/machine.py
 from evaedge.embedded import embedded_model_path, is_model_name
 from evaedge.export.calibration import recording_bins, still_bins, synth_bins
 from evaedge.export.parity import iter_steps, rollout, window_resets
@@ -50,21 +50,6 @@ def parse_args():
     ap.add_argument("--seconds", type=float, default=1.0, help="recipes: length of the eval synths")
     ap.add_argument("--real", type=Path, default=REAL_STILL, help="a real still-camera recording")
     return ap.parse_args()
-
-
-def cpu_line() -> str:
-    model, flags = "?", set()
-    with open("/proc/cpuinfo") as f:
-        for line in f:
-            key, _, value = line.partition(":")
-            if key.strip() == "model name":
-                model = value.strip()
-            elif key.strip() == "flags":
-                flags = set(value.split())
-                break
-    simd = [f for f in ("avx2", "avx512f", "avx512bw", "avx512_vnni", "avx_vnni", "amx_int8")
-            if f in flags]
-    return f"{model}, {os.cpu_count()} CPUs, {' '.join(simd)}; load {os.getloadavg()[0]:.1f}"
 
 
 class Bench:
