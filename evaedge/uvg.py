@@ -258,11 +258,28 @@ def check_late_events(t_us: np.ndarray, next_bin: int, next_bin_t_us: int, t0_us
                          f"{next_bin - 1} was emitted (events must be in time order)")
 
 
+def checked_events(stream, x, y, t_us, p):
+    """A push's events as arrays, checked against `stream` (sensor size, bins already emitted) and
+    in time order (a push may be unsorted), or None for an empty push: the prologue of every
+    streaming builder's push (UVGStream, uvg_native.NativeUVGStream)."""
+    t_us = np.asarray(t_us, np.int64)
+    if t_us.size == 0:
+        return None
+    x, y, p = np.asarray(x), np.asarray(y), np.asarray(p)
+    spatial_check(x, y, stream.height, stream.width)
+    check_late_events(t_us, stream._next, stream.next_bin_t_us, stream.t0_us, stream.tau_us)
+    if t_us.size > 1 and (t_us[1:] < t_us[:-1]).any():
+        order = np.argsort(t_us, kind="stable")
+        x, y, t_us, p = x[order], y[order], t_us[order], p[order]
+    return x, y, t_us, p
+
+
 _SIGN = np.array([-1.0, 1.0])  # polarity p (clipped to 0/1, so any p > 0 is ON) -> s
 
 
 class UVGStream:
-    """The numpy builder (evaedge.uvg_native has the C one behind the same calls). Builds UVG bins from a time-ordered event stream, emitting each as soon as it is complete.
+    """The numpy builder (evaedge.uvg_native has the C one behind the same calls): builds UVG bins
+    from a time-ordered event stream, emitting each as soon as it is complete.
 
     `push` returns [(t_j, bin float32 [H, W])] for every bin j (global index 0, 1, ... from t0) whose
     support has closed: an event with t >= t_j + τ arrived. `advance_to(t_us)` says the sensor was
@@ -305,15 +322,10 @@ class UVGStream:
         self._drop_before = max(self._drop_before, first_bin_at_or_after(t_us, self.t0_us, self.tau_us))
 
     def push(self, x, y, t_us, p) -> list[tuple[int, np.ndarray]]:
-        t_us = np.asarray(t_us, np.int64)
-        if t_us.size == 0:
+        events = checked_events(self, x, y, t_us, p)
+        if events is None:
             return []
-        x, y, p = np.asarray(x), np.asarray(y), np.asarray(p)
-        spatial_check(x, y, self.height, self.width)
-        check_late_events(t_us, self._next, self.next_bin_t_us, self.t0_us, self.tau_us)
-        if t_us.size > 1 and np.any(t_us[1:] < t_us[:-1]):
-            order = np.argsort(t_us, kind="stable")
-            x, y, t_us, p = x[order], y[order], t_us[order], p[order]
+        x, y, t_us, p = events
         out = []
         # events at or before t0 - τ lie outside every support
         lo = int(np.searchsorted(t_us, self.t0_us - self.tau_us, side="right"))

@@ -20,7 +20,7 @@ import os
 import numpy as np
 
 from .errors import EvaedgeError
-from .uvg import UVGStream, check_late_events, first_bin_at_or_after, spatial_check
+from .uvg import UVGStream, checked_events, first_bin_at_or_after
 
 BUILDERS = ("auto", "c", "numpy")
 _native_ok: bool | None = None  # auto: did the library load (asked once per process)
@@ -85,20 +85,10 @@ class NativeUVGStream:
         self._drop_before = max(self._drop_before, first_bin_at_or_after(t_us, self.t0_us, self.tau_us))
 
     def push(self, x, y, t_us, p) -> list[tuple[int, np.ndarray]]:
-        t_us = np.asarray(t_us, np.int64)
-        if t_us.size == 0:
-            return []
-        x, y, p = np.asarray(x), np.asarray(y), np.asarray(p)
-        if x.dtype.kind not in "iu" or y.dtype.kind not in "iu":
+        if np.asarray(x).dtype.kind not in "iu" or np.asarray(y).dtype.kind not in "iu":
             raise ValueError("the C UVG builder takes integer coordinates (use UVGStream for float ones)")
-        spatial_check(x, y, self.height, self.width)
-        if t_us.size > 1 and (t_us[1:] < t_us[:-1]).any():  # as UVGStream: a push may be unsorted
-            order = np.argsort(t_us, kind="stable")
-            x, y, t_us, p = x[order], y[order], t_us[order], p[order]
-        # sorted: t_us[0] is the earliest (check_late_events needs all only when it is late)
-        check_late_events(t_us if t_us[0] < self.next_bin_t_us else t_us[:1], self._next,
-                          self.next_bin_t_us, self.t0_us, self.tau_us)
-        return self._kept(self._c.push(x, y, t_us, p))
+        events = checked_events(self, x, y, t_us, p)
+        return [] if events is None else self._kept(self._c.push(*events))
 
     def advance_to(self, t_us: int) -> list[tuple[int, np.ndarray]]:
         return self._kept(self._c.advance_to(int(t_us)))

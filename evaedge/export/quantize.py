@@ -133,8 +133,7 @@ def quantize_step_graph(fp32_path, out_path, contract: Contract, height: int, wi
     onnx.save(proto, str(out_path))
     report = _evaluate({"fp32": fp32_path, "int8": out_path}, bins[split:], int8_contract, source,
                        split, height, width)
-    still_fp32, still_int8 = (still_flow_px(Runtime(p), still[still_split:])
-                              for p in (fp32_path, out_path))
+    still_fp32, still_int8 = (still_flow_px(rt, still[still_split:]) for rt in (fp32, Runtime(out_path)))
     return dataclasses.replace(report, still_fp32_px=still_fp32, still_int8_px=still_int8,
                                int8_convs=tuple(chosen), convs=convs)
 
@@ -142,12 +141,14 @@ def quantize_step_graph(fp32_path, out_path, contract: Contract, height: int, wi
 def still_pixels(bins: np.ndarray, dilation: int = STILL_DILATION_PX) -> np.ndarray:
     """[H,W] bool: pixels with no event within `dilation` px in any of `bins` [K,H,W]."""
     seen = np.any(bins != 0, axis=0)
-    padded = np.pad(seen, dilation)
-    near = np.zeros_like(seen)
     h, w = seen.shape
+    near = np.zeros_like(seen)
+    padded = np.pad(seen, ((0, 0), (dilation, dilation)))
+    for dx in range(2 * dilation + 1):  # a square dilation is a row pass then a column pass
+        near |= padded[:, dx:dx + w]
+    padded, near = np.pad(near, ((dilation, dilation), (0, 0))), np.zeros_like(seen)
     for dy in range(2 * dilation + 1):
-        for dx in range(2 * dilation + 1):
-            near |= padded[dy:dy + h, dx:dx + w]
+        near |= padded[dy:dy + h]
     return ~near
 
 
