@@ -152,13 +152,13 @@ def matmul_rate(clock: str, seconds: float = 0.6, n: int = 512) -> float:
 
 def time_all(paths: dict, threads: int, height: int, width: int, warmup: int, steps: int, clock: str):
     """Interleaved per-step wall times (ms) of every candidate, matmul rate before/between/after."""
-    from evaedge.export.parity import iter_steps, ort_session, random_bins, session_contract, window_resets
+    from evaedge.export.parity import iter_steps, random_bins, window_resets
+    from evaedge.runtime import Runtime
 
     now = time.perf_counter if clock == "wall" else time.thread_time
-    sessions = {n: ort_session(p, threads) for n, p in paths.items()}
-    contract = {n: session_contract(s) for n, s in sessions.items()}
+    sessions = {n: Runtime(p, threads) for n, p in paths.items()}
     bins = random_bins(warmup + steps, height, width, seed=1)
-    loops = {n: iter_steps(s, bins, window_resets(len(bins), contract[n].bins_per_window), contract[n])
+    loops = {n: iter_steps(s, bins, window_resets(len(bins), s.contract.bins_per_window))
              for n, s in sessions.items()}
     times = {n: [] for n in sessions}
     rates = [matmul_rate(clock)]
@@ -184,8 +184,9 @@ def main():
     for name, (base, changes) in (json.loads(args.extra) if args.extra else {}).items():
         candidates[name] = (base, {k: tuple(v) if isinstance(v, list) else v for k, v in changes.items()},
                             "extra")
-    if args.only:
-        candidates = {n: candidates[n] for n in args.only.split(",")}
+    if args.only:  # the named ones, and every --extra
+        keep = set(args.only.split(",")) | set(json.loads(args.extra) if args.extra else ())
+        candidates = {n: c for n, c in candidates.items() if n in keep}
     from evaedge.models import count_params
 
     rows, paths, start = {}, {}, time.perf_counter()
