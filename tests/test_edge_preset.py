@@ -78,7 +78,9 @@ def test_edge_preset_is_cheaper_than_small_and_has_no_quarter_level():
     from evaedge.models import count_macs
 
     edge, small = get_preset("edge"), get_preset("small")
-    assert edge.levels == (32, 16, 8) and edge.separable and edge.corr_radius == 0
+    assert edge.levels == (32, 16, 8) and edge.separable and edge.upsample == "bilinear"
+    # the default model's encoder fits it: scripts/train_edge.sh trains it with --init-encoder
+    assert (edge.enc_channels, edge.enc_blocks) == (small.enc_channels, small.enc_blocks)
     assert count_macs(EvaFlow(edge), 288, 352) * 5 < count_macs(EvaFlow(small), 288, 352)
 
 

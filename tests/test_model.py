@@ -143,6 +143,20 @@ def test_local_correlation_peaks_at_the_shift():
     assert torch.all(corr[:, :, 2:-2, 2:-2].argmax(dim=1) == 5)
 
 
+
+def test_local_correlation_is_the_mean_product_at_each_shift():
+    """The stacked form computes, per shift d, mean_c ref(x)·feat(x + d) with zeros outside."""
+    from evaedge.models.layers import local_correlation
+
+    torch.manual_seed(4)
+    ref, feat = torch.randn(2, 6, 7, 9), torch.randn(2, 6, 7, 9)
+    corr = local_correlation(ref, feat, 1)
+    padded = torch.nn.functional.pad(feat, (1, 1, 1, 1))
+    for k in range(9):
+        dy, dx = divmod(k, 3)
+        want = (ref * padded[:, :, dy:dy + 7, dx:dx + 9]).mean(dim=1)
+        assert torch.allclose(corr[:, k], want, atol=1e-6), k
+
 def test_warp_forms_agree_including_outside_the_image():
     torch.manual_seed(1)
     feat = torch.randn(2, 5, 12, 20)

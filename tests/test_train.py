@@ -297,6 +297,30 @@ def test_init_accepts_a_checkpoint_written_before_newer_config_fields(synth_dir,
     assert tuned.step == 0
 
 
+
+def test_init_encoder_transfers_and_freezes_only_the_encoder(synth_dir, tmp_path):
+    """--init-encoder takes another preset's encoder (same widths); --freeze-encoder keeps it fixed
+    while the SMR levels train; an encoder of other widths is refused."""
+    data = load_windows([synth_dir], bins=BINS, tau_us=TAU_US)
+    donor_cfg = get_preset("tiny").replace(hidden=(8, 8, 16), corr_radius=1)  # another model, same encoder
+    Trainer(donor_cfg, data, _opts(tmp_path, steps=2, ckpt_every=2, seed=3), log=lambda s: None).run()
+    donor = load_checkpoint(tmp_path / "t.pt").encoder.state_dict()
+    opts = _opts(tmp_path, steps=3, ckpt_every=3, out=str(tmp_path / "e.pt"),
+                 init_encoder=str(tmp_path / "t.pt"), freeze_encoder=True)
+    trainer = Trainer(get_preset("tiny"), data, opts, log=lambda s: None)
+    for name, value in donor.items():
+        assert torch.equal(trainer.model.encoder.state_dict()[name], value), name
+    levels_before = {k: v.clone() for k, v in trainer.model.levels.state_dict().items()}
+    trainer.run()
+    for name, value in donor.items():
+        assert torch.equal(trainer.model.encoder.state_dict()[name], value), name  # frozen
+    assert any(not torch.equal(v, trainer.model.levels.state_dict()[k]) for k, v in levels_before.items())
+    meta = load_checkpoint(tmp_path / "e.pt").meta
+    assert meta["init_encoder"] == str(tmp_path / "t.pt") and meta["freeze_encoder"] is True
+    with pytest.raises(EvaedgeError, match="--init-encoder checkpoint's encoder has other widths"):
+        Trainer(get_preset("tiny").replace(enc_channels=(4, 8, 8, 8, 16)), data,
+                _opts(tmp_path, steps=1, out=str(tmp_path / "x.pt"), init_encoder=str(tmp_path / "t.pt")))
+
 # --- CLI and DDP ------------------------------------------------------------------------------
 
 def test_cli_train(synth_dir, tmp_path):

@@ -41,6 +41,12 @@ def train(
     init: Annotated[Optional[Path], typer.Option(help="fine-tune: start from this checkpoint's "
                                                  "weights (same preset; fresh optimizer and "
                                                  "schedule; --resume takes precedence)")] = None,
+    init_encoder: Annotated[Optional[Path], typer.Option(
+        help="transfer: the encoder's weights from this checkpoint (any preset whose encoder has "
+        "the same widths, e.g. the default model for --preset edge); with --init, over its encoder")] = None,
+    freeze_encoder: Annotated[bool, typer.Option(help="train everything but the encoder (with "
+                                                 "--init-encoder: faster steps on features that "
+                                                 "already carry motion)")] = False,
     all_bins_loss: Annotated[bool, typer.Option(help="L1 on every bin's flow, not only the last "
                                                 "(needs time-dense GT: synth)")] = False,
     seed: Annotated[int, typer.Option(help="random seed (weights, batches)")] = 0,
@@ -59,7 +65,7 @@ def train(
 ) -> None:
     """Train EVA-Flow (L1 on the final flow, Adam, crop + flip); resumable; DDP under torchrun."""
     require_extra("train")
-    check_output(out, [*data, *(val or []), init])
+    check_output(out, [*data, *(val or []), init, init_encoder])
     from .training import run_training
 
     run_training(data=[str(p) for p in data], preset=preset, steps=steps, out=str(out), batch=batch,
@@ -68,6 +74,7 @@ def train(
                  val=[str(p) for p in val or []], ckpt_every=ckpt_every, resume=resume,
                  all_bins_loss=all_bins_loss, seed=seed, threads=threads,
                  init=str(init) if init else None,
+                 init_encoder=str(init_encoder) if init_encoder else None, freeze_encoder=freeze_encoder,
                  time_limit_s=duration_us(time_limit) / 1e6 if time_limit else 0.0,
                  ssl=_selfsup(self_supervised, ssl_weight, ssl_start, ssl_end))
 

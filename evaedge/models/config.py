@@ -95,9 +95,12 @@ PRESETS: dict[str, ModelConfig] = {
     # For a two-core CPU at τ = 5 ms (benchmarks/edge_design.py, docs/edge.md): three levels (no 1/4),
     # ConvGRU/FlowHead 3×3 convs depthwise-separable with GRU inputs padded to a multiple of 16
     # (onnxruntime's blocked depthwise kernel), bilinear ×8 from 1/8, no local correlation.
-    "edge": ModelConfig(name="edge", enc_channels=(16, 16, 24, 32, 32), enc_blocks=(0, 0, 1, 0, 0),
+    # Its encoder is `small`'s (same widths): trained with --init-encoder from the default model,
+    # the SMR levels learn on features that already carry motion (from scratch, at these widths
+    # or narrower, the loss stayed flat for 1,000+ steps); the 3×3 local correlation stays too.
+    "edge": ModelConfig(name="edge", enc_channels=(16, 24, 32, 40, 48), enc_blocks=(0, 0, 1, 0, 0),
                         levels=(32, 16, 8), hidden=(32, 32, 32), head=(32, 32, 32), upsample="bilinear",
-                        mask_channels=32, corr_radius=0, separable=True,
+                        mask_channels=32, corr_radius=1, separable=True,
                         bins=11, tau_us=5000, height=240, width=320),
     # For tests: tiny and fast at 64×96.
     "tiny": ModelConfig(name="tiny", enc_channels=(4, 8, 8, 8, 8), enc_blocks=(0, 0, 0, 0, 0),

@@ -109,13 +109,15 @@ class FlowHead(nn.Module):
 def local_correlation(ref: torch.Tensor, feat: torch.Tensor, radius: int) -> torch.Tensor:
     """[B,C,h,w] ×2 -> [B,(2r+1)²,h,w]: mean over channels of ref(x)·feat(x+d), |d| <= r.
 
-    A cheap explicit motion cue (padded slices, products, means: plain ONNX ops). Elementwise
-    work, not convolution MACs."""
+    A cheap explicit motion cue, in few plain ONNX ops: the (2r+1)² shifted copies of feat as one
+    [B,(2r+1)²,C,h,w] stack, one product with ref, one mean (onnxruntime's per-node cost is most of
+    a small model's step: a product and a mean per shift were ~27 nodes a level)."""
     h, w = ref.shape[-2:]
     padded = F.pad(feat, (radius, radius, radius, radius))
     size = 2 * radius + 1
-    return torch.cat([(ref * padded[:, :, dy:dy + h, dx:dx + w]).mean(dim=1, keepdim=True)
-                      for dy in range(size) for dx in range(size)], dim=1)
+    shifted = torch.stack([padded[:, :, dy:dy + h, dx:dx + w] for dy in range(size) for dx in range(size)],
+                          dim=1)
+    return (shifted * ref.unsqueeze(1)).mean(dim=2)
 
 
 def upsample2(x: torch.Tensor) -> torch.Tensor:

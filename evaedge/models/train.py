@@ -39,6 +39,8 @@ class TrainOptions:
     data: tuple[str, ...] = ()
     time_limit_s: float = 0.0  # > 0: stop after this much training time; the schedule follows it
     init: str | None = None  # fine-tune: start from this checkpoint's weights (fresh optimizer)
+    init_encoder: str | None = None  # transfer: the encoder's weights from this checkpoint (any preset)
+    freeze_encoder: bool = False  # train the SMR levels and upsampler only
     ssl_data: tuple[str, ...] = ()  # self-supervised recordings (selfsup_train.py)
     ssl_weight: float = 1.0
     ssl_batch: int = 0  # real windows per step; 0: batch
@@ -134,12 +136,18 @@ class Trainer:
         self.rank, self.world = _dist_info()
         torch.manual_seed(opts.seed)
         self.model = EvaFlow(config)
-        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=opts.lr)
+        if opts.freeze_encoder:
+            self.model.encoder.requires_grad_(False)
+        self.optimizer = torch.optim.Adam([p for p in self.model.parameters() if p.requires_grad],
+                                          lr=opts.lr)
         self.step, self.elapsed_s, self.history = 0, 0.0, []
         if opts.resume and os.path.exists(opts.out):
             self._resume()
-        elif opts.init:
-            self._init_from(opts.init)
+        else:
+            if opts.init:
+                self._init_from(opts.init)
+            if opts.init_encoder:
+                self._init_encoder_from(opts.init_encoder)
         self.net = self.model
         if self.world > 1:
             self.net = torch.nn.parallel.DistributedDataParallel(self.model)
@@ -158,6 +166,18 @@ class Trainer:
         """Weights of another checkpoint of the same architecture; step, optimizer and schedule
         start afresh (a fine-tuning run)."""
         self._load_weights(path, "--init")
+
+    def _init_encoder_from(self, path: str):
+        """The encoder of another checkpoint (e.g. a larger preset's with the same encoder widths):
+        a model whose SMR levels learn on features that already carry motion."""
+        weights = read_checkpoint(path)["model"]
+        encoder = {k[len("encoder."):]: v for k, v in weights.items() if k.startswith("encoder.")}
+        own = self.model.encoder.state_dict()
+        if encoder.keys() != own.keys() or any(encoder[k].shape != own[k].shape for k in own):
+            raise EvaedgeError(f"{path}: --init-encoder checkpoint's encoder has other widths or "
+                               f"blocks than preset {self.model.config.name!r}'s "
+                               f"(enc_channels {self.model.config.enc_channels})")
+        self.model.encoder.load_state_dict(encoder, strict=True)
 
     def _resume(self):
         data = self._load_weights(self.opts.out, "--resume")
@@ -181,7 +201,7 @@ class Trainer:
             loss = flow_loss(pred, gt, valid, self.train.gt_bins, self.opts.all_bins_loss)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(self.model.parameters(), 1.0)
+        torch.nn.utils.clip_grad_norm_([p for p in self.model.parameters() if p.requires_grad], 1.0)
         self.optimizer.step()
         self.step += 1
         return float(loss.detach())
@@ -201,6 +221,8 @@ class Trainer:
                     "crop": list(self.opts.crop), "batch": self.opts.batch * self.world,
                     "lr": self.opts.lr, "history": self.history,
                     **({"init": self.opts.init} if self.opts.init else {}),
+                    **({"init_encoder": self.opts.init_encoder} if self.opts.init_encoder else {}),
+                    **({"freeze_encoder": True} if self.opts.freeze_encoder else {}),
                     **({"self_supervised": list(self.opts.ssl_data), "ssl_weight": self.opts.ssl_weight}
                        if self.opts.ssl_data else {})}
             train_state = {"optimizer": self.optimizer.state_dict(), "step": self.step,

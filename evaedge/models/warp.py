@@ -1,7 +1,7 @@
 """Backward feature warp: out(x) = f(x + flow(x)), bilinear, zero outside the image.
 
 Two forms with the same numbers: `grid_sample` (one ONNX GridSample node, slow in onnxruntime on
-CPU) and `gather` (floor indices + four GatherElements + weights: plain fast ONNX ops). Pixel
+CPU) and `gather` (floor indices, one GatherElements for the four corners, weights: plain fast ONNX ops). Pixel
 centres sit at integer coordinates (align_corners=True), so both agree to float rounding.
 """
 
@@ -31,26 +31,32 @@ def warp_grid_sample(feat: torch.Tensor, flow: torch.Tensor) -> torch.Tensor:
     return F.grid_sample(feat, grid, mode="bilinear", padding_mode="zeros", align_corners=True)
 
 
+_CORNER_DX = (0.0, 1.0, 0.0, 1.0)  # the four bilinear corners (x0 + dx, y0 + dy)
+_CORNER_DY = (0.0, 0.0, 1.0, 1.0)
+
+
 def warp_gather(feat: torch.Tensor, flow: torch.Tensor) -> torch.Tensor:
-    """[B,C,H,W], [B,2,H,W] -> [B,C,H,W] by gathering the four bilinear corners."""
+    """[B,C,H,W], [B,2,H,W] -> [B,C,H,W] by gathering the four bilinear corners.
+
+    All four corners in one GatherElements over [B,C,4·H·W] (then weights, a sum over the corners):
+    ~15 ONNX nodes instead of ~40 for a loop over the corners, and at this model size onnxruntime's
+    per-node cost, not arithmetic, is most of a step (docs/edge.md)."""
     b, c, h, w = feat.shape
     px, py = _pixel_grid(flow)
-    x0 = torch.floor(px)
-    y0 = torch.floor(py)
-    wx1 = px - x0
-    wy1 = py - y0
-    flat = feat.reshape(b, c, h * w)
-    out = torch.zeros_like(flat)
-    for dx, dy in ((0, 0), (1, 0), (0, 1), (1, 1)):
-        cx = x0 + dx
-        cy = y0 + dy
-        weight = (wx1 if dx else 1.0 - wx1) * (wy1 if dy else 1.0 - wy1)
-        inside = (cx >= 0) & (cx <= w - 1) & (cy >= 0) & (cy <= h - 1)
-        weight = weight * inside.to(feat.dtype)  # zeros padding: outside corners contribute 0
-        idx = (cy.clamp(0, h - 1) * w + cx.clamp(0, w - 1)).to(torch.int64)
-        idx = idx.reshape(b, 1, h * w).expand(b, c, h * w)
-        out = out + torch.gather(flat, 2, idx) * weight.reshape(b, 1, h * w)
-    return out.reshape(b, c, h, w)
+    x0 = torch.floor(px).unsqueeze(1)  # [B,1,H,W]
+    y0 = torch.floor(py).unsqueeze(1)
+    dx = torch.tensor(_CORNER_DX, dtype=feat.dtype, device=feat.device).view(1, 4, 1, 1)
+    dy = torch.tensor(_CORNER_DY, dtype=feat.dtype, device=feat.device).view(1, 4, 1, 1)
+    cx, cy = x0 + dx, y0 + dy  # [B,4,H,W]
+    # (1 - d) + (2d - 1)·w is exactly 1 - w for d = 0 and w for d = 1
+    wx = (1.0 - dx) + (2.0 * dx - 1.0) * (px.unsqueeze(1) - x0)
+    wy = (1.0 - dy) + (2.0 * dy - 1.0) * (py.unsqueeze(1) - y0)
+    inside = (cx >= 0) & (cx <= w - 1) & (cy >= 0) & (cy <= h - 1)
+    weight = wx * wy * inside.to(feat.dtype)  # zeros padding: outside corners contribute 0
+    idx = (cy.clamp(0, h - 1) * w + cx.clamp(0, w - 1)).to(torch.int64)
+    idx = idx.reshape(b, 1, 4 * h * w).expand(b, c, 4 * h * w)
+    corners = torch.gather(feat.reshape(b, c, h * w), 2, idx).reshape(b, c, 4, h * w)
+    return (corners * weight.reshape(b, 1, 4, h * w)).sum(dim=2).reshape(b, c, h, w)
 
 
 class Warp(nn.Module):
