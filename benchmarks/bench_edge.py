@@ -19,14 +19,17 @@ from __future__ import annotations
 
 import argparse
 import json
+import time
 from pathlib import Path
 
-import numpy as np
+from machine import cpu_line, pin_blas_threads  # benchmarks/machine.py
 
-from machine import cpu_line  # benchmarks/machine.py
-from evaedge.runtime import Runtime
-from evaedge.runtime.profile import matmul_gmacs
-from evaedge.runtime.timing import percentiles_ms
+pin_blas_threads(default=2)  # numpy's matmul gets the steps' thread count
+
+import numpy as np  # noqa: E402
+from evaedge.runtime import Runtime  # noqa: E402
+from evaedge.runtime.profile import matmul_gmacs  # noqa: E402
+from evaedge.runtime.timing import percentiles_ms  # noqa: E402
 
 ASSETS = Path(__file__).resolve().parents[1] / "evaedge" / "assets"
 TAU_US = 5000
@@ -41,7 +44,10 @@ def parse_args():
     ap.add_argument("--steps", type=int, default=30, help="timed steps per variant per round")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--warmup", type=int, default=5)
-    ap.add_argument("--threads", type=int, default=None, help="intra-op threads (default: physical cores)")
+    ap.add_argument("--threads", type=int, default=2, help="intra-op threads (and numpy's BLAS threads)")
+    ap.add_argument("--clock", choices=("wall", "cpu"), default="wall",
+                    help="cpu: this thread's CPU time (steps and matmul; use with --threads 1 on a "
+                    "shared machine, where wall-clock p99 measures the neighbours)")
     ap.add_argument("--json", default=None, help="write every figure here")
     ap.add_argument("--md", default=None, help="write the markdown table here")
     return ap.parse_args()
@@ -73,20 +79,18 @@ def sizes_for(rt: Runtime, sizes: list[str]) -> list[tuple[int, int]]:
     return [tuple(map(int, s.lower().split("x"))) for s in sizes]
 
 
-def timed_steps(rt: Runtime, height: int, width: int, steps: int, warmup: int) -> list[float]:
+def timed_steps(rt: Runtime, height: int, width: int, steps: int, warmup: int, clock) -> list[float]:
     """Step times (s) of a rollout on random bins, resets every bins_per_window − 1 steps."""
-    from time import perf_counter
-
     rng = np.random.default_rng(0)
     bins = rng.standard_normal((8, height, width)).astype(np.float32)
     state = rt.initial_state(height, width)
     period = rt.contract.bins_per_window - 1
     times = []
     for k in range(warmup + steps):
-        t = perf_counter()
+        t = clock()
         _, state = rt.step(bins[k % len(bins)], state, reset=k % period == 0)
         if k >= warmup:
-            times.append(perf_counter() - t)
+            times.append(clock() - t)
     return times
 
 
@@ -109,13 +113,14 @@ def main() -> None:
             else:
                 variants.append((spec, precision, Runtime(found, threads=args.threads)))
     samples = {}  # (spec, precision, size) -> step seconds
+    clock = time.thread_time if args.clock == "cpu" else time.perf_counter
     matmul = 0.0
     for _ in range(args.rounds):
-        matmul = max(matmul, matmul_gmacs(0.4))
+        matmul = max(matmul, matmul_gmacs(0.4, clock=clock))
         for spec, precision, rt in variants:
             for h, w in sizes_for(rt, args.sizes):
                 samples.setdefault((spec, precision, f"{h}x{w}"), []).extend(
-                    timed_steps(rt, h, w, args.steps, args.warmup))
+                    timed_steps(rt, h, w, args.steps, args.warmup, clock))
     rows = []
     for (spec, precision, size), times in samples.items():
         st = percentiles_ms(times)
@@ -124,7 +129,7 @@ def main() -> None:
                          bins_per_s=bins_per_s, realtime_factor=bins_per_s * TAU_US / 1e6,
                          p99_matmul_gmacs=st["p99"] / 1e3 * matmul, n=st["n"]))
     cpu = cpu_line()
-    table = markdown(rows, matmul, cpu, variants[0][2].threads if variants else 0)
+    table = markdown(rows, matmul, cpu, variants[0][2].threads if variants else 0, args.clock)
     print(table)
     for line in skipped:
         print(f"skipped: {line}")
@@ -135,13 +140,14 @@ def main() -> None:
                                                    skipped=skipped), indent=2))
 
 
-def markdown(rows, matmul: float, cpu: str, threads: int) -> str:
+def markdown(rows, matmul: float, cpu: str, threads: int, clock: str = "wall") -> str:
     out = ["| model | precision | input | step p50 ms | step p99 ms | p99 in G matmul-MACs | bins/s | "
            "real-time factor (τ = 5 ms) |", "|---|---|---|---:|---:|---:|---:|---:|"]
     for r in rows:
         out.append(f"| {r['model']} | {r['precision']} | {r['size']} | {r['p50_ms']:.1f} | {r['p99_ms']:.1f} | "
                    f"{r['p99_matmul_gmacs']:.2f} | {r['bins_per_s']:.0f} | {r['realtime_factor']:.2f}x |")
-    out.append(f"\nfloat32 matmul {matmul:.1f} GMAC/s in the same process; {threads} threads; {cpu}")
+    out.append(f"\nfloat32 matmul {matmul:.1f} GMAC/s in the same process; {threads} threads; "
+               f"{'CPU time of the calling thread' if clock == 'cpu' else 'wall clock'}; {cpu}")
     return "\n".join(out)
 
 

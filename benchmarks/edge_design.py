@@ -28,19 +28,9 @@ import sys
 from pathlib import Path
 
 
-def _threads_from_argv(default: int = 2) -> str:
-    """--threads, read before numpy loads, so its BLAS pool gets the same thread count."""
-    argv = sys.argv[1:]
-    for i, arg in enumerate(argv):
-        if arg.startswith("--threads="):
-            return arg.split("=", 1)[1]
-        if arg == "--threads" and i + 1 < len(argv):
-            return argv[i + 1]
-    return str(default)
+from machine import cpu_line, pin_blas_threads  # noqa: E402  (benchmarks/machine.py)
 
-
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ[_var] = _threads_from_argv()
+pin_blas_threads()
 
 import numpy as np  # noqa: E402
 
@@ -107,19 +97,6 @@ def parse_args():
     return ap.parse_args()
 
 
-def cpu_line() -> str:
-    """CPU model and the SIMD flags that matter for these kernels (/proc/cpuinfo)."""
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return platform.processor() or "unknown CPU"
-    model = re.search(r"model name\s*:\s*(.*)", text)
-    flags = re.search(r"flags\s*:\s*(.*)", text)
-    simd = sorted(f for f in (flags.group(1).split() if flags else [])
-                  if f.startswith(("avx2", "avx512", "amx", "fma")))
-    return f"{model.group(1) if model else '?'}; {os.cpu_count()} CPUs; {' '.join(simd)}"
-
-
 def build(base: str, changes: dict):
     import torch
 
@@ -135,19 +112,11 @@ def export(name: str, model, workdir: Path, height: int, width: int):
     return export_model(model, workdir / f"{name}.onnx", height=height, width=width)
 
 
-def matmul_rate(clock: str, seconds: float = 0.6, n: int = 512) -> float:
+def matmul_rate(clock: str, seconds: float = 0.6) -> float:
     """Best float32 matmul rate (GMAC/s) in this process, timed on `clock`."""
-    now = time.perf_counter if clock == "wall" else time.thread_time
-    rng = np.random.default_rng(0)
-    a, b = (rng.standard_normal((n, n), dtype=np.float32) for _ in range(2))
-    out = np.empty((n, n), np.float32)
-    np.matmul(a, b, out=out)
-    best, end = float("inf"), time.perf_counter() + seconds
-    while time.perf_counter() < end:
-        t = now()
-        np.matmul(a, b, out=out)
-        best = min(best, now() - t)
-    return n ** 3 / max(best, 1e-9) / 1e9
+    from evaedge.runtime.profile import matmul_gmacs
+
+    return matmul_gmacs(seconds, sizes=512, clock=time.perf_counter if clock == "wall" else time.thread_time)
 
 
 def time_all(paths: dict, threads: int, height: int, width: int, warmup: int, steps: int, clock: str):
@@ -208,7 +177,7 @@ def main():
         p50, p99 = np.percentile(t, [50, 99])
         rows[name].update(p50_ms=float(p50), p99_ms=float(p99), p99_gmac_equiv=float(p99 * rate / 1e3),
                           meets=bool(p99 <= budget_ms))
-    print(f"\nCPU: {cpu_line()}; load average {os.getloadavg()[0]:.1f} (shared machine)")
+    print(f"\nCPU: {cpu_line()} (shared machine)")
     print(f"{args.size}, {args.threads} threads, {args.clock} clock, {args.steps} steps each, interleaved; matmul "
           f"{', '.join(f'{r:.0f}' for r in rates)} GMAC/s (best {rate:.0f}) -> budget "
           f"{BUDGET_GMACS} G matmul-MACs = {budget_ms:.2f} ms")

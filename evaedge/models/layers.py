@@ -107,16 +107,18 @@ class FlowHead(nn.Module):
 
 
 def local_correlation(ref: torch.Tensor, feat: torch.Tensor, radius: int) -> torch.Tensor:
-    """[B,C,h,w] ×2 -> [B,(2r+1)²,h,w]: mean over channels of ref(x)·feat(x+d), |d| <= r.
+    """[B,C,h,w] ×2 -> [B,(2r+1)²,h,w]: mean over channels of ref(x)·feat(x+d), |d| <= r, zeros
+    outside.
 
-    A cheap explicit motion cue, in few plain ONNX ops: the (2r+1)² shifted copies of feat as one
-    [B,(2r+1)²,C,h,w] stack, one product with ref, one mean (onnxruntime's per-node cost is most of
-    a small model's step: a product and a mean per shift were ~27 nodes a level)."""
-    h, w = ref.shape[-2:]
-    padded = F.pad(feat, (radius, radius, radius, radius))
+    A cheap explicit motion cue in few plain ONNX ops: the (2r+1)² shifted copies of feat (slices
+    of the padded map, one Concat), one product with ref, one mean. onnxruntime's per-node cost is
+    much of a small model's step: a product and a mean per shift were ~27 nodes a level, and a
+    one-hot depthwise conv for the shifts measured slower than the slices."""
+    b, c, h, w = feat.shape
     size = 2 * radius + 1
-    shifted = torch.stack([padded[:, :, dy:dy + h, dx:dx + w] for dy in range(size) for dx in range(size)],
-                          dim=1)
+    padded = F.pad(feat, (radius, radius, radius, radius))
+    shifted = torch.cat([padded[:, :, dy:dy + h, dx:dx + w] for dy in range(size) for dx in range(size)],
+                        dim=1).reshape(b, size * size, c, h, w)
     return (shifted * ref.unsqueeze(1)).mean(dim=2)
 
 

@@ -42,18 +42,20 @@ def warp_gather(feat: torch.Tensor, flow: torch.Tensor) -> torch.Tensor:
     ~15 ONNX nodes instead of ~40 for a loop over the corners, and at this model size onnxruntime's
     per-node cost, not arithmetic, is most of a step (docs/edge.md)."""
     b, c, h, w = feat.shape
-    px, py = _pixel_grid(flow)
-    x0 = torch.floor(px).unsqueeze(1)  # [B,1,H,W]
-    y0 = torch.floor(py).unsqueeze(1)
+    ys = torch.arange(h, dtype=flow.dtype, device=flow.device).view(1, 1, h, 1)
+    xs = torch.arange(w, dtype=flow.dtype, device=flow.device).view(1, 1, 1, w)
+    px, py = xs + flow[:, 0:1], ys + flow[:, 1:2]  # [B,1,H,W] sample positions
+    x0, y0 = torch.floor(px), torch.floor(py)
     dx = torch.tensor(_CORNER_DX, dtype=feat.dtype, device=feat.device).view(1, 4, 1, 1)
     dy = torch.tensor(_CORNER_DY, dtype=feat.dtype, device=feat.device).view(1, 4, 1, 1)
     cx, cy = x0 + dx, y0 + dy  # [B,4,H,W]
     # (1 - d) + (2d - 1)·w is exactly 1 - w for d = 0 and w for d = 1
-    wx = (1.0 - dx) + (2.0 * dx - 1.0) * (px.unsqueeze(1) - x0)
-    wy = (1.0 - dy) + (2.0 * dy - 1.0) * (py.unsqueeze(1) - y0)
-    inside = (cx >= 0) & (cx <= w - 1) & (cy >= 0) & (cy <= h - 1)
+    wx = (1.0 - dx) + (2.0 * dx - 1.0) * (px - x0)
+    wy = (1.0 - dy) + (2.0 * dy - 1.0) * (py - y0)
+    cxc, cyc = cx.clamp(0, w - 1), cy.clamp(0, h - 1)
+    inside = (cxc == cx) & (cyc == cy)  # a corner that clamping moves lies outside the image
     weight = wx * wy * inside.to(feat.dtype)  # zeros padding: outside corners contribute 0
-    idx = (cy.clamp(0, h - 1) * w + cx.clamp(0, w - 1)).to(torch.int64)
+    idx = (cyc * w + cxc).to(torch.int64)
     idx = idx.reshape(b, 1, 4 * h * w).expand(b, c, 4 * h * w)
     corners = torch.gather(feat.reshape(b, c, h * w), 2, idx).reshape(b, c, 4, h * w)
     return (corners * weight.reshape(b, 1, 4, h * w)).sum(dim=2).reshape(b, c, h, w)

@@ -21,16 +21,18 @@ from .timing import StageTimer, percentiles_ms  # noqa: F401  (re-exported: olde
 STAGES = ("read", "uvg", "rectify", "inference", "write")
 
 
-def matmul_gmacs(seconds: float = 0.6, sizes=(512, 1024)) -> float:
+def matmul_gmacs(seconds: float = 0.6, sizes=(512, 1024), clock=perf_counter) -> float:
     """Best float32 matmul rate of this process (GMAC/s) over a few sizes: n×n @ n×n is n³ MACs.
 
-    Best-of timing, so a busy machine lowers it less than it lowers a mean."""
+    Best-of timing, so a busy machine lowers it less than it lowers a mean. clock: perf_counter
+    (wall) or time.thread_time (this thread's CPU time: with one BLAS thread, robust to a shared
+    machine)."""
     if isinstance(sizes, int):
         sizes = (sizes,)
-    return max(_matmul_rate(n, seconds / len(sizes)) for n in sizes)
+    return max(_matmul_rate(n, seconds / len(sizes), clock) for n in sizes)
 
 
-def _matmul_rate(n: int, seconds: float) -> float:
+def _matmul_rate(n: int, seconds: float, clock=perf_counter) -> float:
     rng = np.random.default_rng(0)
     a = rng.standard_normal((n, n), dtype=np.float32)
     b = rng.standard_normal((n, n), dtype=np.float32)
@@ -38,9 +40,9 @@ def _matmul_rate(n: int, seconds: float) -> float:
     np.matmul(a, b, out=out)  # warm-up (thread pool, caches)
     best, end = float("inf"), perf_counter() + seconds
     while perf_counter() < end:
-        t = perf_counter()
+        t = clock()
         np.matmul(a, b, out=out)
-        best = min(best, perf_counter() - t)
+        best = min(best, clock() - t)
     return n ** 3 / best / 1e9
 
 
