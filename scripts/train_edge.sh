@@ -1,24 +1,28 @@
 #!/usr/bin/env bash
 # Reproduce models/evaflow-edge-synth.pt (preset `edge`, docs/edge.md) and evaedge/assets/edge.onnx.
-# Data: the synth recordings of scripts/train_default.sh (stage 1 + randomised), made by it into
-# DATA (default out/default), plus any other train_* dirs there (the shared run also had `shake`
-# recordings); validation on val_mixed_900. One training, one torch thread (the shipped model was
-# trained on a shared 2-core machine beside other work), on a fixed time budget: the LR schedule
-# follows the clock.
+# Data: the stage-1 synth recordings of scripts/train_default.sh (mixed/curved/linear/rotation,
+# 240×320, τ = 5 ms, 11 bins), made by it into DATA (default out/default); validation on
+# val_mixed_900. The edge preset shares the default model's encoder widths: training starts from
+# the default model's encoder (--init-encoder; every other weight fresh, the encoder trained too),
+# on a fixed time budget (the LR schedule follows the clock), as the shipped model was.
 # Usage: scripts/train_edge.sh [DATA] [WORK]
-#   (TIME_LIMIT, default 1920s: what the shipped model had; THREADS, default 1)
+#   (TIME_LIMIT, default 4500s: what the shipped model had; THREADS, default 2)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${1:-out/default}
 WORK=${2:-out/edge}
-TIME_LIMIT=${TIME_LIMIT:-1920s}
-THREADS=${THREADS:-1}
+TIME_LIMIT=${TIME_LIMIT:-4500s}
+THREADS=${THREADS:-2}
 mkdir -p "$WORK"
 [ -d "$DATA/val_mixed_900" ] || { echo "no $DATA/val_mixed_900: run scripts/train_default.sh first" >&2; exit 1; }
-# shellcheck disable=SC2046
-evaedge train $(ls -d "$DATA"/train_*) --preset edge --steps 100000 --threads "$THREADS" --batch 4 \
+# stage-1 recordings only: the shake, randomised and slow ones of the default's later stages
+# kept the loss flat from scratch (docs/edge.md)
+TRAIN_DIRS=$(ls -d "$DATA"/train_* | grep -E "train_(mixed|curved|linear|rotation)_")
+# shellcheck disable=SC2086
+evaedge train $TRAIN_DIRS --preset edge --steps 100000 --threads "$THREADS" --batch 4 \
   --crop 96x128 --lr 5e-4 --all-bins-loss --ckpt-every 250 --val "$DATA/val_mixed_900" \
-  --time-limit "$TIME_LIMIT" --out "$WORK/edge-train.pt" --resume
+  --init-encoder models/evaflow-small-synth.pt --time-limit "$TIME_LIMIT" \
+  --out "$WORK/edge-train.pt" --resume
 python -c "import sys; from evaedge.models.checkpoint import strip_checkpoint; strip_checkpoint(*sys.argv[1:])" \
   "$WORK/edge-train.pt" models/evaflow-edge-synth.pt
 evaedge export models/evaflow-edge-synth.pt --dynamic -o evaedge/assets/edge.onnx

@@ -136,3 +136,19 @@ def test_embedded_edge_model_runs_by_name():
     assert runtime.contract.preset == "edge" and runtime.contract.height is None  # dynamic H/W
     feeds = {s: np.zeros(runtime.contract.state_shape(s, 64, 96), np.float32) for s in runtime.state_names}
     assert len(feeds) == 7  # ref32/16/8, h32/16/8, flow32: no 1/4 level
+
+
+def test_fine_correlation_adds_ref4_last_and_checks_its_stride():
+    """fine_corr=4: bin 0's stride-4 features ride in the state (last), and the finest level's GRU
+    takes 9·(8/4)² = 36 more input channels; a stride that is not half the finest level's fails."""
+    edge = get_preset("edge")
+    assert edge.fine_corr == 4
+    model = EvaFlow(edge)
+    assert model.state_spec()[-1] == ("ref4", "1,24,H/4,W/4")
+    plain = EvaFlow(edge.replace(fine_corr=0))
+    assert "ref4" not in dict(plain.state_spec())
+    widths = [lvl.gru.convq[0].in_channels - lvl.gru.pad for lvl in model.levels]
+    plain_widths = [lvl.gru.convq[0].in_channels - lvl.gru.pad for lvl in plain.levels]
+    assert widths[:2] == plain_widths[:2] and widths[2] == plain_widths[2] + 36
+    with pytest.raises(EvaedgeError, match="fine_corr must be half the finest level's stride"):
+        edge.replace(fine_corr=8)

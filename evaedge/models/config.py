@@ -39,6 +39,8 @@ class ModelConfig:
     upsample: str = "convex"
     mask_channels: int = 64
     corr_radius: int = 0  # > 0: add a local correlation of warped and reference features (r)
+    fine_corr: int = 0  # 4: a 3×3 correlation of bin 0's and this bin's stride-4 features, folded
+    # into the finest level's GRU input by space-to-depth (state ref4): sub-cell motion at 1/8
     warp: str = "gather"
     separable: bool = False
     resample: str = "resize"
@@ -59,6 +61,9 @@ class ModelConfig:
               and all(a == 2 * b for a, b in zip(self.levels, self.levels[1:])))
         if not ok:
             raise EvaedgeError(f"config: levels must halve from a stride in {STRIDES}, got {self.levels}")
+        if self.fine_corr and (self.fine_corr not in STRIDES or 2 * self.fine_corr != self.levels[-1]):
+            raise EvaedgeError(f"config: fine_corr must be half the finest level's stride "
+                               f"({self.levels[-1] // 2}) or 0, not {self.fine_corr}")
         if len(self.hidden) != len(self.levels) or len(self.head) != len(self.levels):
             raise EvaedgeError("config: hidden and head need one width per level")
         if self.bins < 2:
@@ -97,10 +102,12 @@ PRESETS: dict[str, ModelConfig] = {
     # (onnxruntime's blocked depthwise kernel), bilinear ×8 from 1/8, no local correlation.
     # Its encoder is `small`'s (same widths): trained with --init-encoder from the default model,
     # the SMR levels learn on features that already carry motion (from scratch, at these widths
-    # or narrower, the loss stayed flat for 1,000+ steps); the 3×3 local correlation stays too.
+    # or narrower, the loss stayed flat for 1,000+ steps); the 3×3 local correlation stays too,
+    # and a fine one at stride 4 (fine_corr) gives the 1/8 level the sub-cell motion of small flows
+    # (a few px per window: without it the model's flow was anti-correlated with the truth).
     "edge": ModelConfig(name="edge", enc_channels=(16, 24, 32, 40, 48), enc_blocks=(0, 0, 1, 0, 0),
                         levels=(32, 16, 8), hidden=(32, 32, 32), head=(32, 32, 32), upsample="bilinear",
-                        mask_channels=32, corr_radius=1, separable=True,
+                        mask_channels=32, corr_radius=1, fine_corr=4, separable=True,
                         bins=11, tau_us=5000, height=240, width=320),
     # For tests: tiny and fast at 64×96.
     "tiny": ModelConfig(name="tiny", enc_channels=(4, 8, 8, 8, 8), enc_blocks=(0, 0, 0, 0, 0),

@@ -4,7 +4,8 @@ State (named tensors, carried from bin to bin within a window), for levels (32, 
   ref32, ref16, ref8  reference features of the window's first bin (bin 0), per level
   h32, h16, h8        ConvGRU hidden state per level
   flow32              F(t0 -> t_j) at the coarsest level (in its pixel units): the next bin's prior
-(a config with levels (32, 16, 8, 4) adds ref4 and h4). Reset (DESIGN.md contract): the flow is
+(a config with levels (32, 16, 8, 4) adds ref4 and h4; one with fine_corr = 4 adds ref4 last: bin 0's
+stride-4 features, for the fine correlation cue). Reset (DESIGN.md contract): the flow is
 always computed from the incoming state; with reset = 1 the outgoing state starts a new window at
 this bin (refs := this bin's features, hidden, flow := 0). That is arithmetic blending, so one
 traced graph serves both cases.
@@ -13,6 +14,7 @@ traced graph serves both cases.
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from ..contract import DEFAULT_SIZE_MULTIPLE
@@ -24,10 +26,14 @@ from .resample import ShuffleBilinear
 from .warp import Warp
 
 
-def state_names(levels=LEVELS) -> tuple[str, ...]:
-    """("ref32", "ref16", "ref8", "h32", "h16", "h8", "flow32") for the paper's levels."""
+FINE_RADIUS = 1  # the fine correlation's shifts: 3×3 at stride 4, ±4 px
+
+
+def state_names(levels=LEVELS, fine: int = 0) -> tuple[str, ...]:
+    """("ref32", "ref16", "ref8", "h32", "h16", "h8", "flow32") for the paper's levels (+ "ref4"
+    last with a fine correlation at stride 4)."""
     return (tuple(f"ref{s}" for s in levels) + tuple(f"h{s}" for s in levels)
-            + (f"flow{levels[0]}",))
+            + (f"flow{levels[0]}",) + ((f"ref{fine}",) if fine else ()))
 
 
 STATE_NAMES = state_names()
@@ -37,22 +43,25 @@ class SMRLevel(nn.Module):
     """One level: warp bin features by the prior flow, ConvGRU, FlowHead residual (eq. 3)."""
 
     def __init__(self, feat: int, hidden: int, head: int, coarser_hidden: int, warp: str,
-                 corr_radius: int = 0, separable: bool = False):
+                 corr_radius: int = 0, separable: bool = False, extra: int = 0):
         super().__init__()
         self.warp = Warp(warp)
         self.corr_radius = corr_radius
         corr = (2 * corr_radius + 1) ** 2 if corr_radius else 0
-        self.gru = ConvGRU(hidden, 2 * feat + 2 + coarser_hidden + corr, separable)
+        self.gru = ConvGRU(hidden, 2 * feat + 2 + coarser_hidden + corr + extra, separable)
         self.head = FlowHead(hidden, head, separable)
 
-    def forward(self, feat, ref, flow, h, h_coarser=None):
-        """feat, ref [B,C,h,w]; prior flow [B,2,h,w] in this level's pixels -> (flow, hidden)."""
+    def forward(self, feat, ref, flow, h, h_coarser=None, extra=None):
+        """feat, ref [B,C,h,w]; prior flow [B,2,h,w] in this level's pixels -> (flow, hidden);
+        extra: more GRU input (the fine correlation cue) or None."""
         warped = self.warp(feat, flow)
         parts = [warped, ref, flow]
         if self.corr_radius:
             parts.append(local_correlation(ref, warped, self.corr_radius))
         if h_coarser is not None:
             parts.append(h_coarser)
+        if extra is not None:
+            parts.append(extra)
         h = self.gru(h, torch.cat(parts, dim=1))
         return flow + self.head(h), h
 
@@ -67,9 +76,12 @@ class EvaFlow(nn.Module):
         levels = config.levels
         feats = [config.enc_channels[STRIDES.index(s)] for s in levels]
         self.encoder = Encoder(config.enc_channels, config.enc_blocks)
+        fine = config.fine_corr
+        fine_channels = (2 * FINE_RADIUS + 1) ** 2 * (levels[-1] // fine) ** 2 if fine else 0
         self.levels = nn.ModuleList(
             SMRLevel(feats[i], config.hidden[i], config.head[i], config.hidden[i - 1] if i else 0,
-                     config.warp, config.corr_radius, config.separable) for i in range(len(levels)))
+                     config.warp, config.corr_radius, config.separable,
+                     fine_channels if i == len(levels) - 1 else 0) for i in range(len(levels)))
         finest = levels[-1]
         if config.upsample == "convex":
             self.upsample = ConvexUpsampler(config.hidden[-1], config.mask_channels, finest)
@@ -77,11 +89,12 @@ class EvaFlow(nn.Module):
             self.upsample = BilinearUpsampler(finest, config.resample)
         # bilinear ×2 between levels: Resize, or the same numbers as a conv + DepthToSpace
         self.upsample2 = ShuffleBilinear(2) if config.resample == "shuffle" else upsample2
-        self.state_names = state_names(levels)
+        self.state_names = state_names(levels, fine)
         self._init_weights()
         self._shape = {**{f"ref{s}": (c, s) for s, c in zip(levels, feats)},
                        **{f"h{s}": (c, s) for s, c in zip(levels, config.hidden)},
-                       f"flow{levels[0]}": (2, levels[0])}
+                       f"flow{levels[0]}": (2, levels[0]),
+                       **({f"ref{fine}": (config.enc_channels[STRIDES.index(fine)], fine)} if fine else {})}
 
     def _init_weights(self):
         """He init (keeps feature scale through the bias-only, norm-free encoder), zero bias; the
@@ -114,29 +127,49 @@ class EvaFlow(nn.Module):
         """One UVG bin [B,1,H,W] -> flow F(t0 -> t_j) [B,2,H,W] (pixels) and the outgoing state."""
         if not (torch.jit.is_tracing() or torch.onnx.is_in_onnx_export()):
             _check_size(bin.shape[-2], bin.shape[-1])
-        feats = self._pyramid(self.encoder(bin))
+        stage_feats = self.encoder(bin)
+        feats = self._pyramid(stage_feats)
         n = len(feats)
         refs, hiddens, coarse_flow = state[:n], state[n:2 * n], state[2 * n]
-        flow, new_hiddens, new_coarse_flow = self._smr(feats, refs, hiddens, coarse_flow)
+        fine_feat = self._fine_feat(stage_feats)
+        cue = self._fine_cue(state[2 * n + 1], fine_feat) if fine_feat is not None else None
+        flow, new_hiddens, new_coarse_flow = self._smr(feats, refs, hiddens, coarse_flow, cue)
         r = reset.reshape(-1, 1, 1, 1).to(bin.dtype)
         keep = 1.0 - r
         out = [r * f + keep * ref for f, ref in zip(feats, refs)]
         out += [keep * h for h in new_hiddens]
         out.append(keep * new_coarse_flow)
+        if fine_feat is not None:
+            out.append(r * fine_feat + keep * state[2 * n + 1])
         return flow, out
+
+    def _fine_feat(self, stage_feats):
+        """The encoder's stride-`fine_corr` features, or None without a fine correlation."""
+        fine = self.config.fine_corr
+        return stage_feats[STRIDES.index(fine)] if fine else None
+
+    def _fine_cue(self, ref, feat):
+        """Correlation of bin 0's and this bin's stride-4 features (3×3 shifts, not warped: it
+        reads the residual sub-cell motion the stride-8 level cannot see), space-to-depth to the
+        finest level: [B, 9·(8/4)², H/8, W/8]."""
+        factor = self.config.levels[-1] // self.config.fine_corr
+        return F.pixel_unshuffle(local_correlation(ref, feat, FINE_RADIUS), factor)
 
     def _pyramid(self, stage_feats):
         """Encoder stage outputs -> the SMR levels' features, coarse first."""
         return [stage_feats[STRIDES.index(s)] for s in self.config.levels]
 
-    def _smr(self, feats, refs, hiddens, coarse_flow):
-        """Coarse-to-fine SMR -> (full-res flow, hiddens, flow at the coarsest level)."""
+    def _smr(self, feats, refs, hiddens, coarse_flow, fine_cue=None):
+        """Coarse-to-fine SMR -> (full-res flow, hiddens, flow at the coarsest level); fine_cue
+        joins the finest level's GRU input."""
         flow, h_coarser, new_hiddens, flow_coarsest = coarse_flow, None, [], None
+        last = len(self.levels) - 1
         for i, level in enumerate(self.levels):
             if i:
                 flow = 2.0 * self.upsample2(flow)
                 h_coarser = self.upsample2(h_coarser)
-            flow, h = level(feats[i], refs[i], flow, hiddens[i], h_coarser)
+            flow, h = level(feats[i], refs[i], flow, hiddens[i], h_coarser,
+                            fine_cue if i == last else None)
             h_coarser = h
             new_hiddens.append(h)
             if i == 0:
@@ -151,16 +184,19 @@ class EvaFlow(nn.Module):
         """
         b, n, height, width = bins.shape
         _check_size(height, width)
-        feats = self._pyramid(self.encoder(bins.reshape(b * n, 1, height, width)))
-        pyramid = [f.reshape(b, n, *f.shape[1:]) for f in feats]
+        stage_feats = self.encoder(bins.reshape(b * n, 1, height, width))
+        pyramid = [f.reshape(b, n, *f.shape[1:]) for f in self._pyramid(stage_feats)]
         refs = [f[:, 0] for f in pyramid]
+        fine = self._fine_feat(stage_feats)
+        fine = fine.reshape(b, n, *fine.shape[1:]) if fine is not None else None
         state = self.initial_state(b, height, width, bins.device, bins.dtype)
         k = len(pyramid)
         hiddens, coarse_flow = state[k:2 * k], state[2 * k]
         flows = [bins.new_zeros(b, 2, height, width)]
         for j in range(1, n):
+            cue = self._fine_cue(fine[:, 0], fine[:, j]) if fine is not None else None
             flow, hiddens, coarse_flow = self._smr([f[:, j] for f in pyramid], refs, hiddens,
-                                                   coarse_flow)
+                                                   coarse_flow, cue)
             flows.append(flow)
         return torch.stack(flows, dim=1)
 
