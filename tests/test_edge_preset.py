@@ -144,7 +144,7 @@ def test_fine_correlation_adds_ref4_last_and_checks_its_stride():
     edge = get_preset("edge")
     assert edge.fine_corr == 4
     model = EvaFlow(edge)
-    assert model.state_spec()[-1] == ("ref4", "1,24,H/4,W/4")
+    assert model.state_spec()[-1] == ("ref4", "1,8,H/4,W/4")  # projected to fine_channels
     plain = EvaFlow(edge.replace(fine_corr=0))
     assert "ref4" not in dict(plain.state_spec())
     widths = [lvl.gru.convq[0].in_channels - lvl.gru.pad for lvl in model.levels]

@@ -41,6 +41,7 @@ class ModelConfig:
     corr_radius: int = 0  # > 0: add a local correlation of warped and reference features (r)
     fine_corr: int = 0  # 4: a 3×3 correlation of bin 0's and this bin's stride-4 features, folded
     # into the finest level's GRU input by space-to-depth (state ref4): sub-cell motion at 1/8
+    fine_channels: int = 8  # ... of those features projected (1×1 conv) to this many channels
     warp: str = "gather"
     separable: bool = False
     resample: str = "resize"

@@ -29,6 +29,16 @@ from .warp import Warp
 FINE_RADIUS = 1  # the fine correlation's shifts: 3×3 at stride 4, ±4 px
 
 
+def space_to_depth_weight(channels: int, factor: int) -> torch.Tensor:
+    """One-hot conv weight [C·f², C, f, f] for which conv2d(x, w, stride=f) == pixel_unshuffle(x, f)."""
+    weight = torch.zeros(channels * factor * factor, channels, factor, factor)
+    for c in range(channels):
+        for i in range(factor):
+            for j in range(factor):
+                weight[(c * factor + i) * factor + j, c, i, j] = 1.0
+    return weight
+
+
 def state_names(levels=LEVELS, fine: int = 0) -> tuple[str, ...]:
     """("ref32", "ref16", "ref8", "h32", "h16", "h8", "flow32") for the paper's levels (+ "ref4"
     last with a fine correlation at stride 4)."""
@@ -89,12 +99,16 @@ class EvaFlow(nn.Module):
             self.upsample = BilinearUpsampler(finest, config.resample)
         # bilinear ×2 between levels: Resize, or the same numbers as a conv + DepthToSpace
         self.upsample2 = ShuffleBilinear(2) if config.resample == "shuffle" else upsample2
+        if fine:  # the stride-4 features projected to fine_channels: a cheap cue, a small state
+            self.fine_proj = nn.Conv2d(config.enc_channels[STRIDES.index(fine)], config.fine_channels, 1)
+            self.register_buffer("fine_s2d", space_to_depth_weight((2 * FINE_RADIUS + 1) ** 2,
+                                                                   levels[-1] // fine), persistent=False)
         self.state_names = state_names(levels, fine)
         self._init_weights()
         self._shape = {**{f"ref{s}": (c, s) for s, c in zip(levels, feats)},
                        **{f"h{s}": (c, s) for s, c in zip(levels, config.hidden)},
                        f"flow{levels[0]}": (2, levels[0]),
-                       **({f"ref{fine}": (config.enc_channels[STRIDES.index(fine)], fine)} if fine else {})}
+                       **({f"ref{fine}": (config.fine_channels, fine)} if fine else {})}
 
     def _init_weights(self):
         """He init (keeps feature scale through the bias-only, norm-free encoder), zero bias; the
@@ -144,16 +158,18 @@ class EvaFlow(nn.Module):
         return flow, out
 
     def _fine_feat(self, stage_feats):
-        """The encoder's stride-`fine_corr` features, or None without a fine correlation."""
+        """The encoder's stride-`fine_corr` features projected to fine_channels, or None without
+        a fine correlation."""
         fine = self.config.fine_corr
-        return stage_feats[STRIDES.index(fine)] if fine else None
+        return self.fine_proj(stage_feats[STRIDES.index(fine)]) if fine else None
 
     def _fine_cue(self, ref, feat):
         """Correlation of bin 0's and this bin's stride-4 features (3×3 shifts, not warped: it
         reads the residual sub-cell motion the stride-8 level cannot see), space-to-depth to the
-        finest level: [B, 9·(8/4)², H/8, W/8]."""
+        finest level: [B, 9·(8/4)², H/8, W/8]. The space-to-depth is a one-hot strided conv
+        (exact: one tap of weight 1): onnxruntime's 6-D Transpose for pixel_unshuffle was slower."""
         factor = self.config.levels[-1] // self.config.fine_corr
-        return F.pixel_unshuffle(local_correlation(ref, feat, FINE_RADIUS), factor)
+        return F.conv2d(local_correlation(ref, feat, FINE_RADIUS), self.fine_s2d, stride=factor)
 
     def _pyramid(self, stage_feats):
         """Encoder stage outputs -> the SMR levels' features, coarse first."""
