@@ -296,3 +296,17 @@ def test_checkpoint_with_pickled_code_is_refused(tmp_path, capsys):
     with pytest.raises(EvaedgeError, match="not an evaedge checkpoint"):
         load_checkpoint(path)
     assert "pickled code ran" not in capsys.readouterr().out
+
+
+def test_bilinear_upsampler_matmul_form_equals_interpolate():
+    """The ×8 bilinear flow upsampling as two interpolation matmuls: F.interpolate's numbers
+    (align_corners=False, borders clamped), for odd sizes and a single row too."""
+    import torch.nn.functional as F
+
+    from evaedge.models.layers import BilinearUpsampler
+
+    torch.manual_seed(5)
+    for shape in [(1, 2, 9, 11), (2, 2, 1, 3), (1, 2, 4, 4)]:
+        flow = torch.randn(*shape) * 3
+        want = 8 * F.interpolate(flow, scale_factor=8.0, mode="bilinear", align_corners=False)
+        assert torch.allclose(BilinearUpsampler(8)(flow, None), want, atol=2e-5), shape

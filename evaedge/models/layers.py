@@ -169,5 +169,20 @@ class BilinearUpsampler(nn.Module):
     def forward(self, flow, h):
         if self.shuffle is not None:
             return self.factor * self.shuffle(flow)
-        return self.factor * F.interpolate(flow, scale_factor=float(self.factor), mode="bilinear",
-                                           align_corners=False)
+        # F.interpolate's numbers as two small matmuls (rows, then columns): onnxruntime's
+        # Resize to full resolution was the costliest node of the edge step (1.5 of ~14 ms)
+        rows = bilinear_matrix(flow.shape[-2], self.factor, flow)
+        cols = bilinear_matrix(flow.shape[-1], self.factor, flow)
+        return self.factor * torch.matmul(torch.matmul(rows, flow), cols.transpose(0, 1))
+
+
+def bilinear_matrix(size: int, factor: int, like: torch.Tensor) -> torch.Tensor:
+    """[size·factor, size]: row i holds the weights of F.interpolate(scale_factor=factor,
+    mode="bilinear", align_corners=False) along one axis (source (i + ½)/factor − ½, clamped)."""
+    out = torch.arange(size * factor, dtype=like.dtype, device=like.device)
+    src = ((out + 0.5) * (1.0 / factor) - 0.5).clamp(min=0.0)
+    x0 = torch.floor(src)
+    frac = (src - x0).unsqueeze(1)
+    x1 = (x0 + 1.0).clamp(max=size - 1)
+    cols = torch.arange(size, dtype=like.dtype, device=like.device).unsqueeze(0)
+    return (1.0 - frac) * (cols == x0.unsqueeze(1)).to(like.dtype) + frac * (cols == x1.unsqueeze(1)).to(like.dtype)
