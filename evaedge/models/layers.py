@@ -123,8 +123,17 @@ def local_correlation(ref: torch.Tensor, feat: torch.Tensor, radius: int) -> tor
 
 
 def upsample2(x: torch.Tensor) -> torch.Tensor:
-    """Bilinear ×2 (one ONNX Resize)."""
-    return F.interpolate(x, scale_factor=2.0, mode="bilinear", align_corners=False)
+    """Bilinear ×2 (F.interpolate's numbers, align_corners=False) as two interpolation matmuls."""
+    return bilinear_upsample(x, 2)
+
+
+def bilinear_upsample(x: torch.Tensor, factor: int) -> torch.Tensor:
+    """Bilinear ×factor of [B,C,h,w] as rows-then-columns matmuls with bilinear_matrix: the same
+    numbers as F.interpolate (to float rounding), and faster in onnxruntime than its Resize (the
+    full-resolution Resize was the edge step's costliest node: 1.5 of ~14 ms)."""
+    rows = bilinear_matrix(x.shape[-2], factor, x)
+    cols = bilinear_matrix(x.shape[-1], factor, x)
+    return torch.matmul(torch.matmul(rows, x), cols.transpose(0, 1))
 
 
 class ConvexUpsampler(nn.Module):
@@ -169,11 +178,7 @@ class BilinearUpsampler(nn.Module):
     def forward(self, flow, h):
         if self.shuffle is not None:
             return self.factor * self.shuffle(flow)
-        # F.interpolate's numbers as two small matmuls (rows, then columns): onnxruntime's
-        # Resize to full resolution was the costliest node of the edge step (1.5 of ~14 ms)
-        rows = bilinear_matrix(flow.shape[-2], self.factor, flow)
-        cols = bilinear_matrix(flow.shape[-1], self.factor, flow)
-        return self.factor * torch.matmul(torch.matmul(rows, flow), cols.transpose(0, 1))
+        return self.factor * bilinear_upsample(flow, self.factor)
 
 
 def bilinear_matrix(size: int, factor: int, like: torch.Tensor) -> torch.Tensor:
