@@ -135,7 +135,8 @@ def test_embedded_edge_model_runs_by_name():
     runtime = Runtime(path, threads=1)
     assert runtime.contract.preset == "edge" and runtime.contract.height is None  # dynamic H/W
     feeds = {s: np.zeros(runtime.contract.state_shape(s, 64, 96), np.float32) for s in runtime.state_names}
-    assert len(feeds) == 7  # ref32/16/8, h32/16/8, flow32: no 1/4 level
+    # ref32/16/8, h32/16/8, flow32 and the fine cue's ref4 (8 channels): no 1/4 SMR level
+    assert list(feeds) == ["ref32", "ref16", "ref8", "h32", "h16", "h8", "flow32", "ref4"]
 
 
 def test_fine_correlation_adds_ref4_last_and_checks_its_stride():
