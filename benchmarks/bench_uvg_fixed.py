@@ -15,6 +15,9 @@ Measured (--bins 100 --repeat 5, 2-core Xeon 2.0 GHz shared with other jobs, loa
 runs, passes/bin): 346x260 silent numpy 28-30, c 5.5-5.7; 1 Mev/s numpy 58-73, c 21-25;
 640x480 silent numpy 5.3-6, c 1.0-1.2; 1 Mev/s numpy 21-25, c 9.5-10 (c before its sparse
 emission: 60-67, 61-68, 49-52, 41-44).
+Quiet machine (nothing else running, load 1.2, --bins 100 --repeat 5, passes/bin): 346x260 silent
+numpy 31.7, c 5.6; 1 Mev/s numpy 82.6, c 29.7; 640x480 silent numpy 7.2, c 1.4; 1 Mev/s numpy 24.1,
+c 9.8 (the goal is not met at 346x260 and 1 Mev/s).
 """
 
 from __future__ import annotations

@@ -204,7 +204,9 @@ def test_graph_macs_agree_with_pytorch(tiny_onnx, tiny_onnx_dynamic, tiny_flow_m
     assert abs(fixed.conv_macs / count_macs(tiny_flow_model, 64, 96) - 1) <= 0.02
     dynamic = count_graph_macs(tiny_onnx_dynamic, 128, 160)
     assert abs(dynamic.conv_macs / count_macs(tiny_flow_model, 128, 160) - 1) <= 0.02
-    assert dynamic.count("Resize") == fixed.count("Resize") > 0
+    # bilinear upsampling is interpolation matmuls (layers.bilinear_upsample), sized from H/W in both
+    assert fixed.count("Resize") == dynamic.count("Resize") == 0
+    assert 0 < fixed.matmul_macs < dynamic.matmul_macs  # 64x96 vs 128x160: the matmuls grow with H/W
 
 
 @pytest.mark.parametrize("preset", ["small", "dsec"])
