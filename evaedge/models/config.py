@@ -100,7 +100,7 @@ PRESETS: dict[str, ModelConfig] = {
                          bins=11, tau_us=5000, height=240, width=320),
     # For a two-core CPU at τ = 5 ms (benchmarks/edge_design.py, docs/edge.md): three levels (no 1/4),
     # ConvGRU/FlowHead 3×3 convs depthwise-separable with GRU inputs padded to a multiple of 16
-    # (onnxruntime's blocked depthwise kernel), bilinear ×8 from 1/8, no local correlation.
+    # (onnxruntime's blocked depthwise kernel), bilinear ×8 from 1/8.
     # Its encoder is `small`'s (same widths): trained with --init-encoder from the default model,
     # the SMR levels learn on features that already carry motion (from scratch, at these widths
     # or narrower, the loss stayed flat for 1,000+ steps); the 3×3 local correlation stays too,

@@ -31,12 +31,8 @@ FINE_RADIUS = 1  # the fine correlation's shifts: 3×3 at stride 4, ±4 px
 
 def space_to_depth_weight(channels: int, factor: int) -> torch.Tensor:
     """One-hot conv weight [C·f², C, f, f] for which conv2d(x, w, stride=f) == pixel_unshuffle(x, f)."""
-    weight = torch.zeros(channels * factor * factor, channels, factor, factor)
-    for c in range(channels):
-        for i in range(factor):
-            for j in range(factor):
-                weight[(c * factor + i) * factor + j, c, i, j] = 1.0
-    return weight
+    n = channels * factor * factor  # output (c·f + i)·f + j takes input c at (i, j): the flat index
+    return torch.eye(n).reshape(n, channels, factor, factor)
 
 
 def state_names(levels=LEVELS, fine: int = 0) -> tuple[str, ...]:
@@ -97,7 +93,7 @@ class EvaFlow(nn.Module):
             self.upsample = ConvexUpsampler(config.hidden[-1], config.mask_channels, finest)
         else:
             self.upsample = BilinearUpsampler(finest, config.resample)
-        # bilinear ×2 between levels: Resize, or the same numbers as a conv + DepthToSpace
+        # bilinear ×2 between levels: interpolation matmuls, or the same numbers as a conv + DepthToSpace
         self.upsample2 = ShuffleBilinear(2) if config.resample == "shuffle" else upsample2
         if fine:  # the stride-4 features projected to fine_channels: a cheap cue, a small state
             self.fine_proj = nn.Conv2d(config.enc_channels[STRIDES.index(fine)], config.fine_channels, 1)

@@ -138,8 +138,8 @@ class Trainer:
         self.model = EvaFlow(config)
         if opts.freeze_encoder:
             self.model.encoder.requires_grad_(False)
-        self.optimizer = torch.optim.Adam([p for p in self.model.parameters() if p.requires_grad],
-                                          lr=opts.lr)
+        self._trained = [p for p in self.model.parameters() if p.requires_grad]
+        self.optimizer = torch.optim.Adam(self._trained, lr=opts.lr)
         self.step, self.elapsed_s, self.history = 0, 0.0, []
         if opts.resume and os.path.exists(opts.out):
             self._resume()
@@ -201,7 +201,7 @@ class Trainer:
             loss = flow_loss(pred, gt, valid, self.train.gt_bins, self.opts.all_bins_loss)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        torch.nn.utils.clip_grad_norm_([p for p in self.model.parameters() if p.requires_grad], 1.0)
+        torch.nn.utils.clip_grad_norm_(self._trained, 1.0)
         self.optimizer.step()
         self.step += 1
         return float(loss.detach())

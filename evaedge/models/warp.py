@@ -13,11 +13,11 @@ from torch import nn
 
 
 def _pixel_grid(flow: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Sample positions x + u, y + v for flow [B,2,H,W] -> two [B,H,W] tensors."""
+    """Sample positions x + u, y + v for flow [B,2,H,W] -> two [B,1,H,W] tensors."""
     _, _, h, w = flow.shape
-    ys = torch.arange(h, dtype=flow.dtype, device=flow.device).view(1, h, 1)
-    xs = torch.arange(w, dtype=flow.dtype, device=flow.device).view(1, 1, w)
-    return xs + flow[:, 0], ys + flow[:, 1]
+    ys = torch.arange(h, dtype=flow.dtype, device=flow.device).view(1, 1, h, 1)
+    xs = torch.arange(w, dtype=flow.dtype, device=flow.device).view(1, 1, 1, w)
+    return xs + flow[:, 0:1], ys + flow[:, 1:2]
 
 
 def warp_grid_sample(feat: torch.Tensor, flow: torch.Tensor) -> torch.Tensor:
@@ -27,7 +27,7 @@ def warp_grid_sample(feat: torch.Tensor, flow: torch.Tensor) -> torch.Tensor:
     # align_corners=True maps -1..1 onto pixel centres 0..W-1 (max(…,1) guards a 1-pixel axis)
     gx = px * (2.0 / max(w - 1, 1)) - 1.0
     gy = py * (2.0 / max(h - 1, 1)) - 1.0
-    grid = torch.stack((gx, gy), dim=-1)
+    grid = torch.cat((gx, gy), dim=1).permute(0, 2, 3, 1)  # [B,H,W,2]
     return F.grid_sample(feat, grid, mode="bilinear", padding_mode="zeros", align_corners=True)
 
 
@@ -42,9 +42,7 @@ def warp_gather(feat: torch.Tensor, flow: torch.Tensor) -> torch.Tensor:
     ~15 ONNX nodes instead of ~40 for a loop over the corners, and at this model size onnxruntime's
     per-node cost, not arithmetic, is most of a step (docs/edge.md)."""
     b, c, h, w = feat.shape
-    ys = torch.arange(h, dtype=flow.dtype, device=flow.device).view(1, 1, h, 1)
-    xs = torch.arange(w, dtype=flow.dtype, device=flow.device).view(1, 1, 1, w)
-    px, py = xs + flow[:, 0:1], ys + flow[:, 1:2]  # [B,1,H,W] sample positions
+    px, py = _pixel_grid(flow)
     x0, y0 = torch.floor(px), torch.floor(py)
     dx = torch.tensor(_CORNER_DX, dtype=feat.dtype, device=feat.device).view(1, 4, 1, 1)
     dy = torch.tensor(_CORNER_DY, dtype=feat.dtype, device=feat.device).view(1, 4, 1, 1)
