@@ -42,6 +42,10 @@ class _EventsStruct(C.Structure):
                 ("count", C.c_size_t)]
 
 
+class _EventsSummary(C.Structure):
+    _fields_ = [("t_min_us", C.c_int64), ("outside", C.c_int32), ("sorted", C.c_int32)]
+
+
 class _Frame(C.Structure):
     _fields_ = [("ready", C.c_int32), ("bin_in_window", C.c_int32), ("bin_index", C.c_int64),
                 ("t_us", C.c_int64), ("window_start_us", C.c_int64), ("step_ns", C.c_int64),
@@ -107,6 +111,8 @@ _SIGNATURES = {
     "evaedge_runtime_create": (C.c_int, [C.c_char_p, C.POINTER(_RuntimeConfig), C.POINTER(_P)]),
     "evaedge_runtime_destroy": (None, [_P]),
     "evaedge_runtime_info": (C.c_int, [_P, C.POINTER(_ModelInfo)]),
+    "evaedge_events_summarize": (C.c_int, [C.POINTER(_EventsStruct), C.c_int32, C.c_int32,
+                                           C.POINTER(_EventsSummary)]),
     "evaedge_uvg_create": (C.c_int, [C.POINTER(_UvgConfig), C.POINTER(_P)]),
     "evaedge_uvg_destroy": (None, [_P]),
     "evaedge_uvg_set_zeroed_bins": (C.c_int, [_P, C.c_int]),
@@ -191,6 +197,17 @@ class _EventArrays:
         self.n = int(self.t.shape[0])
         self._base = tuple(map(_address, (self.x, self.y, self.t, self.p))) if self.n else None
 
+    def summary(self, height: int, width: int) -> _EventsSummary:
+        """Whether some event is off a height x width sensor, the earliest time, whether the times
+        are sorted: one C pass over the arrays."""
+        out = _EventsSummary()
+        _check(load_library().evaedge_events_summarize(C.byref(self.at(0)), width, height, C.byref(out)))
+        return out
+
+    def take(self, order: np.ndarray) -> "_EventArrays":
+        """The events in this order (indices)."""
+        return _EventArrays(self.x[order], self.y[order], self.t[order], self.p[order])
+
     def at(self, offset: int) -> _EventsStruct:
         if not self._base:
             return _EventsStruct(None, None, None, None, 0)
@@ -228,9 +245,9 @@ class _Producer(_Handle):
     _rest_after_last = True  # call again with no events left after a result (the stream may
     # still give one); the UVG builder gives none then
 
-    def _push(self, call, x, y, t_us, p) -> list:
+    def _push(self, call, ev: "_EventArrays") -> list:
         """Push a whole chunk: call again with the rest after every produced result."""
-        ev, out, offset = _EventArrays(x, y, t_us, p), [], 0
+        out, offset = [], 0
         used = C.c_size_t()
         used_ref = C.byref(used)
         while True:
@@ -309,7 +326,7 @@ class CFlowStream(_Producer):
         return CFrame(f.t_us, f.window_start_us, self._flow.copy(), f.bin_in_window, f.step_ns, f.ort_ns)
 
     def push(self, x, y, t_us, p) -> list[CFrame]:
-        return self._push(self._lib.evaedge_stream_push, x, y, t_us, p)
+        return self._push(self._lib.evaedge_stream_push, _EventArrays(x, y, t_us, p))
 
     def accept(self, x, y, t_us, p) -> None:
         """evaedge_stream_accept: the chunk is kept alive here until `next()` has taken it all."""
@@ -399,7 +416,11 @@ class CUVGStream(_Producer):
         return self._frame.t_us, out
 
     def push(self, x, y, t_us, p) -> list[tuple[int, np.ndarray]]:
-        return self._push(self._lib.evaedge_uvg_push, x, y, t_us, p)
+        return self.push_arrays(_EventArrays(x, y, t_us, p))
+
+    def push_arrays(self, ev: _EventArrays) -> list[tuple[int, np.ndarray]]:
+        """push() of events already in C's types (uvg_native checks them on the way)."""
+        return self._push(self._lib.evaedge_uvg_push, ev)
 
     def advance_to(self, t_us: int):
         return self._drain(self._lib.evaedge_uvg_advance_to, C.c_int64(int(t_us)))

@@ -62,7 +62,12 @@ def spatial_check(x, y, height: int, width: int) -> None:
         return
     if int(x.max()) >= width or int(y.max()) >= height or (  # unsigned ones cannot be negative
             x.dtype.kind == "i" and int(x.min()) < 0) or (y.dtype.kind == "i" and int(y.min()) < 0):
-        raise ValueError(f"event coordinates outside the {width}x{height} sensor")
+        raise off_sensor(height, width)
+
+
+def off_sensor(height: int, width: int) -> ValueError:
+    """The error for a chunk with integer coordinates off the sensor."""
+    return ValueError(f"event coordinates outside the {width}x{height} sensor")
 
 
 def _spatial_terms(x, y, height: int, width: int, check: bool = True):

@@ -20,7 +20,7 @@ import os
 import numpy as np
 
 from .errors import EvaedgeError
-from .uvg import UVGStream, checked_events, first_bin_at_or_after
+from .uvg import UVGStream, check_late_events, checked_events, first_bin_at_or_after, off_sensor
 
 BUILDERS = ("auto", "c", "numpy")
 _native_ok: bool | None = None  # auto: did the library load (asked once per process)
@@ -85,10 +85,30 @@ class NativeUVGStream:
         self._drop_before = max(self._drop_before, first_bin_at_or_after(t_us, self.t0_us, self.tau_us))
 
     def push(self, x, y, t_us, p) -> list[tuple[int, np.ndarray]]:
-        if np.asarray(x).dtype.kind not in "iu" or np.asarray(y).dtype.kind not in "iu":
+        events = self._checked(x, y, t_us, p)
+        return [] if events is None else self._kept(self._c.push_arrays(events))
+
+    def _checked(self, x, y, t_us, p):
+        """checked_events' checks and sort, on the arrays handed to C, or None for no events.
+        uint16 coordinates (what the readers give) are checked by one C pass (evaedge_events_
+        summarize: ~5 µs for 5,000 events, where numpy's four passes and calls took ~35 µs)."""
+        from .cruntime import _EventArrays
+
+        x, y = np.asarray(x), np.asarray(y)
+        if x.dtype.kind not in "iu" or y.dtype.kind not in "iu":
             raise ValueError("the C UVG builder takes integer coordinates (use UVGStream for float ones)")
-        events = checked_events(self, x, y, t_us, p)
-        return [] if events is None else self._kept(self._c.push(*events))
+        if x.dtype != np.uint16 or y.dtype != np.uint16:  # the conversion could wrap: numpy checks
+            events = checked_events(self, x, y, t_us, p)
+            return None if events is None else _EventArrays(*events)
+        ev = _EventArrays(x, y, t_us, p)
+        if ev.n == 0:
+            return None
+        summary = ev.summary(self.height, self.width)
+        if summary.outside:
+            raise off_sensor(self.height, self.width)
+        if self._next and summary.t_min_us < self.next_bin_t_us:
+            check_late_events(ev.t, self._next, self.next_bin_t_us, self.t0_us, self.tau_us)
+        return ev if summary.sorted else ev.take(np.argsort(ev.t, kind="stable"))
 
     def advance_to(self, t_us: int) -> list[tuple[int, np.ndarray]]:
         return self._kept(self._c.advance_to(int(t_us)))

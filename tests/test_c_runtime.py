@@ -485,6 +485,16 @@ def test_uvg_set_zeroed_bins_argument(cr):
     assert _status(e) == "EVAEDGE_ERR_ARGUMENT"
 
 
+def test_events_summarize_arguments(cr):
+    lib = cr.load_library()
+    for events, out in ((None, cr._EventsSummary()), (cr._EventsStruct(None, None, None, None, 3), None),
+                        (cr._EventsStruct(None, None, None, None, 3), cr._EventsSummary())):
+        with pytest.raises(cr.CRuntimeError) as e:
+            cr._check(lib.evaedge_events_summarize(events and cr.C.byref(events), 8, 8,
+                                                   out and cr.C.byref(out)))
+        assert _status(e) == "EVAEDGE_ERR_ARGUMENT"
+
+
 def test_stream_sparse_bins_with_padding_match_python(cr, c_toy_models):
     """The C stream emits sparse bins into its padded model input (a row stride): 50x70 padded to
     64x96, few events per bin and a silent stretch; flows as FlowStream's on numpy's bins."""

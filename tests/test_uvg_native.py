@@ -76,14 +76,35 @@ def test_drop_until_skips_the_same_bins(native):
         np.testing.assert_array_equal(v, u)
 
 
-def test_same_errors_as_numpy(native):
+@pytest.mark.parametrize("dtype", [np.int64, np.uint16])  # uint16: checked by one C pass
+def test_same_errors_as_numpy(native, dtype):
+    def xy(v):
+        return np.array(v, dtype)
+
     for cls in (UVGStream, native.NativeUVGStream):
         s = cls(0, 1000, 8, 8)
-        s.push([1], [1], [2500], [1])  # emits bins 0 and 1
+        s.push(xy([1]), xy([1]), [2500], [1])  # emits bins 0 and 1
         with pytest.raises(ValueError, match="arrived after bin 1 was emitted"):
-            s.push([1], [1], [1500], [1])
+            s.push(xy([1, 2]), xy([1, 1]), [3000, 1500], [1, 1])
         with pytest.raises(ValueError, match="outside the 8x8 sensor"):
-            s.push([8], [1], [3000], [1])
+            s.push(xy([1, 8]), xy([1, 1]), [3000, 3001], [1, 1])
+        with pytest.raises(ValueError, match="outside the 8x8 sensor"):
+            s.push(xy([1]), xy([8]), [3000], [1])
+
+
+def test_events_summary(native):
+    from evaedge.cruntime import _EventArrays
+
+    def summary(x, y, t, h=8, w=8):
+        s = _EventArrays(np.array(x, np.uint16), np.array(y, np.uint16), t, np.ones(len(t), np.uint8))
+        s = s.summary(h, w)
+        return s.outside, s.sorted, s.t_min_us
+
+    assert summary([], [], []) == (0, 1, 0)
+    assert summary([7, 0], [7, 0], [5, 5]) == (0, 1, 5)  # equal times are in order
+    assert summary([7, 0, 3], [0, 7, 2], [9, 4, 6]) == (0, 0, 4)
+    assert summary([0, 8], [0, 0], [-3, 2]) == (1, 1, -3)
+    assert summary([0] * 40 + [1], [0] * 40 + [9], list(range(41)), h=9)[0] == 1  # past a SIMD width
 
 
 def test_unsorted_push_is_sorted_like_numpy(native):

@@ -6,6 +6,11 @@ execution (the parallel executor gained nothing on this chain-shaped graph), ORT
 NCHWc conv layout: 57 vs 68 ms at EXTENDED), and no spinning between steps: spinning was faster on
 an idle machine but up to 1.5x slower while other processes shared the two cores, and it burns the
 cores between bins that the UVG builder and the writer need.
+
+A dynamic-size model is run by a session specialised to each input size it meets (onnxruntime's
+free-dimension overrides fix H, W, H/8, ...): its shape arithmetic then folds to constants (the
+embedded edge graph: 703 -> 284 nodes, step 12.6 -> 11.7 ms p50 at 288x352, one thread), with the
+same numbers (max difference 0.0 on the embedded models).
 """
 
 from __future__ import annotations
@@ -54,12 +59,16 @@ def session_options(threads: int, spin: bool = False) -> ort.SessionOptions:
     return opts
 
 
-def _open_session(path: str, threads: int, spin: bool) -> ort.InferenceSession:
+def _open_session(path: str, threads: int, spin: bool,
+                  dims: dict[str, int] | None = None) -> ort.InferenceSession:
+    """A session on `path`; `dims` fixes the graph's named symbolic dimensions."""
     if not os.path.isfile(path):
         raise EvaedgeError(f"{path}: no such model file")
+    opts = session_options(threads, spin)
+    for name, value in (dims or {}).items():
+        opts.add_free_dimension_override_by_name(name, value)
     try:
-        return ort.InferenceSession(path, session_options(threads, spin),
-                                    providers=["CPUExecutionProvider"])
+        return ort.InferenceSession(path, opts, providers=["CPUExecutionProvider"])
     except Exception as exc:  # onnxruntime's error classes derive from Exception only
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise EvaedgeError(f"{path}: not a loadable ONNX model ({first[:200]})") from None
@@ -70,14 +79,18 @@ class Runtime:
 
     `spin=True` lets the worker threads busy-wait between steps: faster on an otherwise idle
     machine (256x320 dsec: 41 vs 55 ms here), slower on a shared one, and it burns the cores
-    between bins; off by default."""
+    between bins; off by default.
+
+    `specialize=True` (the default) runs a dynamic-size model by one session per input size,
+    its symbolic dimensions fixed (see the module's notes); `self.session` is the generic one."""
 
     def __init__(self, model_path: str | os.PathLike, threads: int | None = None,
-                 spin: bool = False):
+                 spin: bool = False, specialize: bool = True):
         self.path = os.fspath(model_path)
         self.threads = int(threads) if threads else physical_cores()
         if self.threads < 1:
             raise ValueError("threads must be >= 1")
+        self.spin, self.specialize = spin, specialize
         self.session = _open_session(self.path, self.threads, spin)
         meta = self.session.get_modelmeta().custom_metadata_map
         self.contract: Contract = Contract.from_metadata(meta, self.path)
@@ -85,6 +98,7 @@ class Runtime:
         _check_graph(self.session, self.contract, self.path)
         self._outputs = [OUTPUT_FLOW] + [state_output_name(s) for s in self.state_names]
         self._shapes: dict[tuple[int, int], dict[str, tuple]] = {}
+        self._sized: dict[tuple[int, int], ort.InferenceSession] = {}
 
     def input_size(self, height: int | None = None, width: int | None = None) -> tuple[int, int]:
         """The model input size (H, W); a dynamic model needs a size that is a multiple of 32."""
@@ -120,8 +134,30 @@ class Runtime:
 
     def step_feeds(self, feeds: dict[str, np.ndarray]):
         """`step` on inputs already checked by `feeds` -> (flow float32 [2,H,W], new state)."""
-        outs = self.session.run(self._outputs, feeds)
+        outs = self.session_for(feeds[INPUT_BIN].shape[2:]).run(self._outputs, feeds)
         return outs[0][0], dict(zip(self.state_names, outs[1:]))
+
+    def session_for(self, size: tuple[int, int]) -> ort.InferenceSession:
+        """The session that runs bins of `size` (H, W): the generic one for a fixed-size model
+        (or specialize=False), else one made for that size on first use (a fraction of a second)."""
+        if not (self.contract.dynamic and self.specialize):
+            return self.session
+        size = tuple(size)
+        if size not in self._sized:
+            self._sized[size] = _open_session(self.path, self.threads, self.spin,
+                                              self._symbolic_dims(size))
+        return self._sized[size]
+
+    def _symbolic_dims(self, size: tuple[int, int]) -> dict[str, int]:
+        """Each symbolic dimension name of the graph's inputs -> its value at input size `size`."""
+        shapes = {INPUT_BIN: (1, 1, *size), INPUT_RESET: (1,)}
+        shapes.update({state_input_name(s): shape for s, shape in self.state_shapes(*size).items()})
+        dims = {}
+        for arg in self.session.get_inputs():
+            for dim, value in zip(arg.shape, shapes[arg.name]):
+                if isinstance(dim, str) and dim:
+                    dims[dim] = int(value)
+        return dims
 
     def feeds(self, bin: np.ndarray, state: State, reset: bool | float = False) -> dict[str, np.ndarray]:
         """The checked onnxruntime inputs of one `step` (int8 calibration records them)."""

@@ -137,6 +137,17 @@ typedef struct evaedge_events {
   size_t count;
 } evaedge_events;
 
+/** One pass over a chunk's arrays: what a caller checks before pushing it (evaedge.uvg_native
+ *  uses it instead of four numpy passes). For count == 0, outside is 0, sorted 1, t_min_us 0. */
+typedef struct evaedge_events_summary {
+  int64_t t_min_us; /**< the earliest time */
+  int32_t outside;  /**< 1: some event has x >= width or y >= height */
+  int32_t sorted;   /**< 1: t_us is non-decreasing (time steps beyond 2^62 us are not told apart) */
+} evaedge_events_summary;
+
+EVAEDGE_API evaedge_status evaedge_events_summarize(const evaedge_events *events, int32_t width,
+                                                    int32_t height, evaedge_events_summary *out);
+
 /** What a push/advance/flush/step call produced. When ready is 0, nothing else is meaningful. */
 typedef struct evaedge_frame {
   int32_t ready;           /**< 1: a frame was produced and the caller's buffer is filled */
