@@ -61,7 +61,13 @@ struct evaedge_runtime {
   const char **input_names;  /* bin, reset, <s>_in ... (contract order) */
   const char **output_names; /* flow, <s>_out ... */
   size_t n_inputs, n_outputs;
+  evaedge_runtime_config config; /* the session options, for the sized sessions of streams */
 };
+
+/* A session on rt's dynamic-size model with its symbolic dimensions fixed at input size h x w
+ * (onnxruntime's free-dimension overrides): its shape arithmetic folds to constants, the same
+ * numbers a little faster (evaedge.runtime.session does the same). */
+evaedge_status ee_sized_session(const evaedge_runtime *rt, int32_t h, int32_t w, OrtSession **out);
 
 const OrtApi *ee_ort_api(void); /* NULL (with the error set) if the library is too old */
 

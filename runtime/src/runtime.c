@@ -82,6 +82,63 @@ static evaedge_status open_session(evaedge_runtime *rt, const evaedge_runtime_co
   return st;
 }
 
+/* The concrete size of dimension k of input `name` at input size h x w (-1: not known). */
+static int64_t input_dim(const evaedge_runtime *rt, const char *name, size_t k, int32_t h, int32_t w) {
+  const int64_t image[4] = {1, 1, h, w};
+  if (!strcmp(name, "bin")) return k < 4 ? image[k] : -1;
+  if (!strcmp(name, "reset")) return 1;
+  for (int i = 0; i < rt->contract.n_states; i++) {
+    const ee_state *st = &rt->contract.states[i];
+    if (!strcmp(name, st->in_name)) return (int)k < st->rank ? ee_dim_resolve(&st->dims[k], h, w) : -1;
+  }
+  return -1;
+}
+
+/* Each symbolic dimension of input i (its dim_param, e.g. "H/8") fixed at its size at h x w. */
+static evaedge_status override_input_dims(const evaedge_runtime *rt, OrtSessionOptions *o, size_t i,
+                                          OrtAllocator *alloc, int32_t h, int32_t w) {
+  const OrtApi *ort = rt->ort;
+  char *name = NULL;
+  OrtTypeInfo *info = NULL;
+  const OrtTensorTypeAndShapeInfo *t = NULL;
+  const char *params[EE_MAX_RANK] = {0};
+  size_t rank = 0;
+  OrtStatus *s = ort->SessionGetInputName(rt->session, i, alloc, &name);
+  if (!s) s = ort->SessionGetInputTypeInfo(rt->session, i, &info);
+  if (!s) s = ort->CastTypeInfoToTensorInfo(info, &t);
+  if (!s && t) s = ort->GetDimensionsCount(t, &rank);
+  if (!s && t && rank <= EE_MAX_RANK) s = ort->GetSymbolicDimensions(t, params, rank);
+  for (size_t k = 0; !s && t && rank <= EE_MAX_RANK && k < rank; k++) {
+    const int64_t v = input_dim(rt, name, k, h, w);
+    if (params[k] && *params[k] && v > 0) s = ort->AddFreeDimensionOverrideByName(o, params[k], v);
+  }
+  if (info) ort->ReleaseTypeInfo(info);
+  if (name) {
+    OrtStatus *fs = ort->AllocatorFree(alloc, name);
+    if (fs) ort->ReleaseStatus(fs);
+  }
+  return s ? ee_ort_fail(ort, s, EVAEDGE_ERR_ORT, "fixing the model's dimensions") : EVAEDGE_OK;
+}
+
+evaedge_status ee_sized_session(const evaedge_runtime *rt, int32_t h, int32_t w, OrtSession **out) {
+  const OrtApi *ort = rt->ort;
+  OrtSessionOptions *opts = NULL;
+  OrtAllocator *alloc = NULL;
+  size_t count = 0;
+  *out = NULL;
+  ORT_TRY(ort->GetAllocatorWithDefaultOptions(&alloc), "allocator");
+  ORT_TRY(ort->SessionGetInputCount(rt->session, &count), "graph I/O");
+  ORT_TRY(ort->CreateSessionOptions(&opts), "session options");
+  evaedge_status st = fill_options(ort, opts, &rt->config);
+  for (size_t i = 0; i < count && !st; i++) st = override_input_dims(rt, opts, i, alloc, h, w);
+  if (!st) {
+    OrtStatus *s = ort->CreateSession(g_env, rt->path, opts, out);
+    if (s) st = ee_ort_fail(ort, s, EVAEDGE_ERR_ORT, "the model at a fixed size");
+  }
+  ort->ReleaseSessionOptions(opts);
+  return st;
+}
+
 /* --- the contract from ModelMetadataLookupCustomMetadataMap -------------------------------- */
 typedef struct meta_ctx {
   const OrtApi *ort;
@@ -284,6 +341,7 @@ EVAEDGE_API evaedge_status evaedge_runtime_create(const char *model_path, const 
     return ee_fail(EVAEDGE_ERR_MEMORY, "out of memory");
   }
   rt->ort = ort;
+  if (config) rt->config = *config;
   if ((st = runtime_init(rt, config))) {
     evaedge_runtime_destroy(rt);
     return st;

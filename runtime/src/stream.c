@@ -13,6 +13,7 @@
 
 struct evaedge_stream {
   const evaedge_runtime *rt;
+  OrtSession *session;   /* a dynamic model's session at this stream's size (rt's: a fixed one) */
   int32_t h, w;   /* sensor */
   int32_t mh, mw; /* model input (padded) */
   int64_t tau_us, window_us;
@@ -181,6 +182,7 @@ EVAEDGE_API evaedge_status evaedge_stream_create(const evaedge_runtime *rt, cons
     st = ee_uvg_init(&s->uvg, s->t0_us, s->tau_us, s->h, s->w, norm);
   }
   if (!st) st = make_io(s);
+  if (!st && !rt->contract.height) st = ee_sized_session(rt, s->mh, s->mw, &s->session);
   if (st) {
     evaedge_stream_destroy(s);
     return st;
@@ -205,6 +207,7 @@ EVAEDGE_API void evaedge_stream_destroy(evaedge_stream *s) {
   if (s->bin_val) ort->ReleaseValue(s->bin_val);
   if (s->reset_val) ort->ReleaseValue(s->reset_val);
   if (s->flow_val) ort->ReleaseValue(s->flow_val);
+  if (s->session) ort->ReleaseSession(s->session);
   free(s->bin);
   free(s->flow);
   ee_uvg_free(&s->uvg);
@@ -222,7 +225,7 @@ static evaedge_status run_model(evaedge_stream *s, int reset, float *flow, evaed
   const evaedge_runtime *rt = s->rt;
   s->reset = reset ? 1.0f : 0.0f;
   int64_t t = ee_now_ns();
-  OrtStatus *st = rt->ort->Run(rt->session, NULL, rt->input_names, s->inputs[s->cur], rt->n_inputs,
+  OrtStatus *st = rt->ort->Run(s->session ? s->session : rt->session, NULL, rt->input_names, s->inputs[s->cur], rt->n_inputs,
                                rt->output_names, rt->n_outputs, s->outputs[s->cur]);
   frame->ort_ns = ee_now_ns() - t;
   if (st) return ee_ort_fail(rt->ort, st, EVAEDGE_ERR_ORT, "model step");
