@@ -85,8 +85,9 @@ EVAEDGE_API evaedge_status evaedge_uvg_flush(evaedge_uvg *g, evaedge_frame *fram
   return st;
 }
 
-/* Branch-free OR-reductions that the compiler vectorises (SSE2 included): a push's prologue in one
- * pass, ~1 ns an event. The earliest time is t[0] when the times are sorted (the usual case). */
+/* Reductions the compiler vectorises with SSE2 alone (16-bit max, 64-bit subtract and OR): a
+ * push's prologue in one pass, ~1 ns an event. The earliest time is t[0] when the times are sorted
+ * (the usual case). */
 EVAEDGE_API evaedge_status evaedge_events_summarize(const evaedge_events *ev, int32_t width, int32_t height,
                                                     evaedge_events_summary *out) {
   if (!out) return ee_fail(EVAEDGE_ERR_ARGUMENT, "evaedge_events_summarize: out is NULL");
@@ -98,16 +99,18 @@ EVAEDGE_API evaedge_status evaedge_events_summarize(const evaedge_events *ev, in
   if (!n) return EVAEDGE_OK;
   const uint16_t *restrict x = ev->x, *restrict y = ev->y;
   const int64_t *restrict t = ev->t_us;
-  const uint32_t w = width > 0 ? (uint32_t)width : 0, h = height > 0 ? (uint32_t)height : 0;
-  uint32_t outside = 0;
-  for (size_t k = 0; k < n; k++) outside |= ((uint32_t)x[k] >= w) | ((uint32_t)y[k] >= h);
-  uint64_t backwards = 0; /* the sign bit of t[k] - t[k-1] */
-  for (size_t k = 1; k < n; k++) backwards |= ((uint64_t)t[k] - (uint64_t)t[k - 1]) >> 63;
+  uint16_t xmax = 0, ymax = 0;
+  for (size_t k = 0; k < n; k++) {
+    xmax = x[k] > xmax ? x[k] : xmax;
+    ymax = y[k] > ymax ? y[k] : ymax;
+  }
+  uint64_t steps = 0; /* OR of t[k] - t[k-1]: its sign bit is set when one is negative */
+  for (size_t k = 1; k < n; k++) steps |= (uint64_t)t[k] - (uint64_t)t[k - 1];
   int64_t tmin = t[0];
-  if (backwards)
+  if (steps >> 63)
     for (size_t k = 1; k < n; k++) tmin = t[k] < tmin ? t[k] : tmin;
   out->t_min_us = tmin;
-  out->outside = outside != 0;
-  out->sorted = !backwards;
+  out->outside = (int64_t)xmax >= (int64_t)width || (int64_t)ymax >= (int64_t)height;
+  out->sorted = !(steps >> 63);
   return EVAEDGE_OK;
 }
