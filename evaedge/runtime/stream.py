@@ -87,6 +87,7 @@ class FlowStream:
         self.model_height, self.model_width = _model_size(runtime, self.height, self.width)
         self.padded = (self.model_height, self.model_width) != (self.height, self.width)
         self._pad = np.zeros((self.model_height, self.model_width), np.float32) if self.padded else None
+        runtime.session_for((self.model_height, self.model_width))  # made now: not in the first step
         self.backwards = backwards
         self.uvg_builder = resolve_builder(uvg_builder)  # "c" or "numpy": same bins (uvg_native)
         self.timer = timer_or_null(timer)
