@@ -139,6 +139,31 @@ def test_embedded_edge_model_runs_by_name():
     assert list(feeds) == ["ref32", "ref16", "ref8", "h32", "h16", "h8", "flow32", "ref4"]
 
 
+def test_sized_sessions_give_the_generic_sessions_numbers():
+    """The runtime fixes a dynamic model's symbolic dimensions per input size (shape arithmetic
+    folds: fewer nodes); the flows and states must stay those of the generic session."""
+    pytest.importorskip("onnxruntime")
+    import numpy as np
+
+    from evaedge.runtime import Runtime, resolve_model_path
+
+    path = resolve_model_path("edge")
+    sized, generic = Runtime(path, threads=1), Runtime(path, threads=1, specialize=False)
+    rng = np.random.default_rng(0)
+    for h, w in ((64, 96), (96, 64)):
+        states = [r.initial_state(h, w) for r in (sized, generic)]
+        for j in range(4):
+            b = (rng.standard_normal((h, w)) * (rng.random((h, w)) < 0.2)).astype(np.float32)
+            fa, states[0] = sized.step(b, states[0], reset=j == 0)
+            fb, states[1] = generic.step(b, states[1], reset=j == 0)
+            np.testing.assert_array_equal(fa, fb)
+            for name in sized.state_names:
+                np.testing.assert_array_equal(states[0][name], states[1][name])
+    assert set(sized._sized) == {(64, 96), (96, 64)} and not generic._sized
+    assert sized.session_for((64, 96)) is sized.session_for((64, 96)) is not sized.session
+    assert generic.session_for((64, 96)) is generic.session
+
+
 def test_fine_correlation_adds_ref4_last_and_checks_its_stride():
     """fine_corr=4: bin 0's stride-4 features ride in the state (last), and the finest level's GRU
     takes 9·(8/4)² = 36 more input channels; a stride that is not half the finest level's fails."""
