@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import EvaedgeError
+from .uvg import check_lengths
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_LIBRARY = REPO_ROOT / "runtime" / "build" / "libevaedge.so"
@@ -194,6 +195,7 @@ class _EventArrays:
         self.t = np.ascontiguousarray(t_us, np.int64)
         p = np.asarray(p)  # uint8 goes as it is (the C side reads any p > 0 as ON, like uvg.py)
         self.p = np.ascontiguousarray(p if p.dtype == np.uint8 else p > 0, np.uint8)
+        check_lengths(self.x, self.y, self.t, self.p)
         self.n = int(self.t.shape[0])
         self._base = tuple(map(_address, (self.x, self.y, self.t, self.p))) if self.n else None
 

@@ -65,6 +65,14 @@ def spatial_check(x, y, height: int, width: int) -> None:
         raise off_sensor(height, width)
 
 
+def check_lengths(x: np.ndarray, y: np.ndarray, t_us: np.ndarray, p: np.ndarray) -> None:
+    """A chunk's four arrays must be 1-D and of one length (C reads them by the length of t)."""
+    shapes = [a.shape for a in (x, y, t_us, p)]
+    if any(len(s) != 1 for s in shapes) or len({s[0] for s in shapes}) != 1:
+        raise ValueError(f"x, y, t_us and p must be 1-D arrays of one length, got shapes "
+                         f"{', '.join(str(list(s)) for s in shapes)}")
+
+
 def off_sensor(height: int, width: int) -> ValueError:
     """The error for a chunk with integer coordinates off the sensor."""
     return ValueError(f"event coordinates outside the {width}x{height} sensor")
@@ -271,6 +279,7 @@ def checked_events(stream, x, y, t_us, p):
     if t_us.size == 0:
         return None
     x, y, p = np.asarray(x), np.asarray(y), np.asarray(p)
+    check_lengths(x, y, t_us, p)
     spatial_check(x, y, stream.height, stream.width)
     check_late_events(t_us, stream._next, stream.next_bin_t_us, stream.t0_us, stream.tau_us)
     if t_us.size > 1 and (t_us[1:] < t_us[:-1]).any():

@@ -95,6 +95,8 @@ class NativeUVGStream:
         from .cruntime import _EventArrays
 
         x, y = np.asarray(x), np.asarray(y)
+        if x.size == y.size == np.size(t_us) == np.size(p) == 0:
+            return None  # an empty push, whatever its dtypes (e.g. empty lists)
         if x.dtype.kind not in "iu" or y.dtype.kind not in "iu":
             raise ValueError("the C UVG builder takes integer coordinates (use UVGStream for float ones)")
         if x.dtype != np.uint16 or y.dtype != np.uint16:  # the conversion could wrap: numpy checks

@@ -148,3 +148,17 @@ def test_flowstream_flows_equal_with_either_builder(native, toy_onnx):
     for a, b in zip(frames["numpy"], frames["c"]):
         assert (a.t_us, a.window_start_us, a.bin_index) == (b.t_us, b.window_start_us, b.bin_index)
         np.testing.assert_array_equal(b.flow, a.flow)
+
+
+def test_mismatched_arrays_are_refused_and_empty_pushes_accepted(native):
+    """C reads every array by the length of t: arrays of other lengths must never reach it."""
+    from evaedge.cruntime import CUVGStream
+
+    for cls in (UVGStream, native.NativeUVGStream, CUVGStream):
+        s = cls(0, 1000, 8, 8)
+        with pytest.raises(ValueError, match="1-D arrays of one length"):
+            s.push(np.array([1], np.uint16), np.array([1, 2, 3], np.uint16), [10, 20, 3000], [1, 1, 1])
+        with pytest.raises(ValueError, match="1-D arrays of one length"):
+            s.push(np.ones((2, 2), np.uint16), np.ones((2, 2), np.uint16), [1, 2, 3, 4], [1, 1, 1, 1])
+        assert s.push([], [], [], []) == []
+        assert len(s.push([1], [1], [2500], [1])) == 2  # still usable: bins 0 and 1
