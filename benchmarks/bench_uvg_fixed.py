@@ -18,6 +18,9 @@ emission: 60-67, 61-68, 49-52, 41-44).
 Quiet machine (nothing else running, load 1.2, --bins 100 --repeat 5, passes/bin): 346x260 silent
 numpy 31.7, c 5.6; 1 Mev/s numpy 82.6, c 29.7; 640x480 silent numpy 7.2, c 1.4; 1 Mev/s numpy 24.1,
 c 9.8 (the goal is not met at 346x260 and 1 Mev/s).
+With the C-side event checks (evaedge_events_summarize; this round, loads 1.2-2.6): 346x260 1 Mev/s
+c 16.6-21.6 (--builders c: 18.0, 18.1, 18.2, 19.5, 21.6, 16.6), 24.0-25.9 when the numpy builder's
+runs interleave (cold caches); silent 3.7-5.2; 640x480 0.9-1.3 silent, 7.0-11.0 at 1 Mev/s.
 """
 
 from __future__ import annotations

@@ -1,12 +1,12 @@
 #!/usr/bin/env bash
 # Reproduce models/evaflow-edge-synth.pt (preset `edge`, docs/edge.md) and evaedge/assets/edge.onnx.
-# Data: the stage-1 synth recordings of scripts/train_default.sh (mixed/curved/linear/rotation,
+# Data: the stage-1, randomised (rand_201-204) and slow (slow_301-308) synth recordings of scripts/train_default.sh (mixed/curved/linear/rotation,
 # 240×320, τ = 5 ms, 11 bins), made by it into DATA (default out/default); validation on
 # val_mixed_900. The edge preset shares the default model's encoder widths: training starts from
 # the default model's encoder (--init-encoder; every other weight fresh, the encoder trained too),
 # on a fixed time budget (the LR schedule follows the clock), as the shipped model was.
 # Usage: scripts/train_edge.sh [DATA] [WORK]
-#   (TIME_LIMIT, default 4500s: what the shipped model had; THREADS, default 2)
+#   (TIME_LIMIT, leg 1, default 4500s; LEG2_TIME_LIMIT 5700s, LEG3_TIME_LIMIT 1200s; THREADS, leg 1, default 2)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${1:-out/default}
@@ -18,12 +18,24 @@ mkdir -p "$WORK"
 # stage-1 recordings only: the shake, randomised and slow ones of the default's later stages
 # kept the loss flat from scratch (docs/edge.md)
 TRAIN_DIRS=$(ls -d "$DATA"/train_* | grep -E "train_(mixed|curved|linear|rotation)_")
+COMMON="--preset edge --steps 100000 --batch 4 --crop 96x128 --all-bins-loss --ckpt-every 250
+  --val $DATA/val_mixed_900"
+# leg 1: stage-1 recordings, from the default model's encoder
 # shellcheck disable=SC2086
-evaedge train $TRAIN_DIRS --preset edge --steps 100000 --threads "$THREADS" --batch 4 \
-  --crop 96x128 --lr 5e-4 --all-bins-loss --ckpt-every 250 --val "$DATA/val_mixed_900" \
+evaedge train $TRAIN_DIRS $COMMON --threads "$THREADS" --lr 5e-4 \
   --init-encoder models/evaflow-small-synth.pt --time-limit "$TIME_LIMIT" \
   --out "$WORK/edge-train.pt" --resume
+# leg 2: + the randomised recordings (one thread trained faster than two here)
+RAND_DIRS=$(ls -d "$DATA"/train_rand_20[1-4])
+# shellcheck disable=SC2086
+evaedge train $TRAIN_DIRS $RAND_DIRS $COMMON --threads 1 --lr 3e-4 --init "$WORK/edge-train.pt" \
+  --time-limit "${LEG2_TIME_LIMIT:-5700s}" --out "$WORK/edge-leg2.pt" --resume
+# leg 3: + still-camera recordings (slow objects): less invented flow on still backgrounds
+SLOW_DIRS=$(ls -d "$DATA"/train_slow_30[1-8])
+# shellcheck disable=SC2086
+evaedge train $TRAIN_DIRS $RAND_DIRS $SLOW_DIRS $COMMON --threads 1 --lr 1.5e-4 \
+  --init "$WORK/edge-leg2.pt" --time-limit "${LEG3_TIME_LIMIT:-1200s}" --out "$WORK/edge-leg3.pt" --resume
 python -c "import sys; from evaedge.models.checkpoint import strip_checkpoint; strip_checkpoint(*sys.argv[1:])" \
-  "$WORK/edge-train.pt" models/evaflow-edge-synth.pt
+  "$WORK/edge-leg3.pt" models/evaflow-edge-synth.pt
 evaedge export models/evaflow-edge-synth.pt --dynamic -o evaedge/assets/edge.onnx
 python benchmarks/eval_default_model.py models/evaflow-edge-synth.pt --sets mixed_1000 --work "$WORK/eval"
