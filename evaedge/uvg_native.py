@@ -102,9 +102,7 @@ class NativeUVGStream:
         if x.dtype != np.uint16 or y.dtype != np.uint16:  # the conversion could wrap: numpy checks
             events = checked_events(self, x, y, t_us, p)
             return None if events is None else _EventArrays(*events)
-        ev = _EventArrays(x, y, t_us, p)
-        if ev.n == 0:
-            return None
+        ev = _EventArrays(x, y, t_us, p)  # not empty: an empty push returned above
         summary = ev.summary(self.height, self.width)
         if summary.outside:
             raise off_sensor(self.height, self.width)

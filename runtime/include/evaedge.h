@@ -142,7 +142,7 @@ typedef struct evaedge_events {
 typedef struct evaedge_events_summary {
   int64_t t_min_us; /**< the earliest time */
   int32_t outside;  /**< 1: some event has x >= width or y >= height */
-  int32_t sorted;   /**< 1: t_us is non-decreasing (time steps beyond 2^62 us are not told apart) */
+  int32_t sorted;   /**< 1: t_us is non-decreasing (a backward step of 2^63 us or more is not seen) */
 } evaedge_events_summary;
 
 EVAEDGE_API evaedge_status evaedge_events_summarize(const evaedge_events *events, int32_t width,

@@ -225,7 +225,8 @@ static evaedge_status run_model(evaedge_stream *s, int reset, float *flow, evaed
   const evaedge_runtime *rt = s->rt;
   s->reset = reset ? 1.0f : 0.0f;
   int64_t t = ee_now_ns();
-  OrtStatus *st = rt->ort->Run(s->session ? s->session : rt->session, NULL, rt->input_names, s->inputs[s->cur], rt->n_inputs,
+  OrtSession *session = s->session ? s->session : rt->session;
+  OrtStatus *st = rt->ort->Run(session, NULL, rt->input_names, s->inputs[s->cur], rt->n_inputs,
                                rt->output_names, rt->n_outputs, s->outputs[s->cur]);
   frame->ort_ns = ee_now_ns() - t;
   if (st) return ee_ort_fail(rt->ort, st, EVAEDGE_ERR_ORT, "model step");
