@@ -5,7 +5,10 @@ For each model (an embedded one by name: `default`, `edge`, ...; or any .onnx) a
 (states fed back, reset at window ends), bins/s, the real-time factor at τ = 5 ms, and the p99 step
 expressed in G matmul-MACs (p99 seconds × the float32 numpy matmul rate of the same process: the
 issue's budget for `edge` is 0.55 G at 288x352). Variants are interleaved round by round (the
-machine is shared); the matmul rate is the best of one measurement per round.
+machine is shared). Each round measures the matmul rate first (best of 0.4 s), so the ratio pairs
+a round's p99 with the rate of the same minutes: the table gives the median over rounds of that
+paired ratio, and beside it the pooled one (p99 of every round's steps together × the best rate of
+any round: the pessimistic figure, where one noisy minute sets the p99).
 
     nice -n 10 python benchmarks/bench_edge.py                           # default (+ edge if embedded)
     python benchmarks/bench_edge.py --models default edge my.onnx --precisions fp32 int8 --md table.md
@@ -112,22 +115,17 @@ def main() -> None:
                                f"(make one with `evaedge export --precision {precision}`)")
             else:
                 variants.append((spec, precision, Runtime(found, threads=args.threads)))
-    samples = {}  # (spec, precision, size) -> step seconds
+    rounds = {}  # (spec, precision, size) -> [(step seconds of a round, that round's matmul GMAC/s)]
     clock = time.thread_time if args.clock == "cpu" else time.perf_counter
-    matmul = 0.0
+    rates = []
     for _ in range(args.rounds):
-        matmul = max(matmul, matmul_gmacs(0.4, clock=clock))
+        rates.append(matmul_gmacs(0.4, clock=clock))
         for spec, precision, rt in variants:
             for h, w in sizes_for(rt, args.sizes):
-                samples.setdefault((spec, precision, f"{h}x{w}"), []).extend(
-                    timed_steps(rt, h, w, args.steps, args.warmup, clock))
-    rows = []
-    for (spec, precision, size), times in samples.items():
-        st = percentiles_ms(times)
-        bins_per_s = 1e3 / st["mean"]
-        rows.append(dict(model=spec, precision=precision, size=size, p50_ms=st["p50"], p99_ms=st["p99"],
-                         bins_per_s=bins_per_s, realtime_factor=bins_per_s * TAU_US / 1e6,
-                         p99_matmul_gmacs=st["p99"] / 1e3 * matmul, n=st["n"]))
+                rounds.setdefault((spec, precision, f"{h}x{w}"), []).append(
+                    (timed_steps(rt, h, w, args.steps, args.warmup, clock), rates[-1]))
+    matmul = max(rates, default=0.0)
+    rows = [row(key, per_round, matmul) for key, per_round in rounds.items()]
     cpu = cpu_line()
     table = markdown(rows, matmul, cpu, variants[0][2].threads if variants else 0, args.clock)
     print(table)
@@ -140,14 +138,29 @@ def main() -> None:
                                                    skipped=skipped), indent=2))
 
 
+def row(key, per_round, matmul: float) -> dict:
+    """One table row from a variant's rounds [(step seconds, the round's matmul GMAC/s)]."""
+    spec, precision, size = key
+    st = percentiles_ms([t for times, _ in per_round for t in times])
+    paired = [percentiles_ms(times)["p99"] / 1e3 * rate for times, rate in per_round]
+    bins_per_s = 1e3 / st["mean"]
+    return dict(model=spec, precision=precision, size=size, p50_ms=st["p50"], p99_ms=st["p99"],
+                bins_per_s=bins_per_s, realtime_factor=bins_per_s * TAU_US / 1e6,
+                p99_matmul_gmacs=float(np.median(paired)), p99_matmul_gmacs_rounds=paired,
+                p99_matmul_gmacs_pooled=st["p99"] / 1e3 * matmul, n=st["n"])
+
+
 def markdown(rows, matmul: float, cpu: str, threads: int, clock: str = "wall") -> str:
-    out = ["| model | precision | input | step p50 ms | step p99 ms | p99 in G matmul-MACs | bins/s | "
-           "real-time factor (τ = 5 ms) |", "|---|---|---|---:|---:|---:|---:|---:|"]
+    out = ["| model | precision | input | step p50 ms | step p99 ms | p99 in G matmul-MACs "
+           "(median of rounds) | pooled | bins/s | real-time factor (τ = 5 ms) |",
+           "|---|---|---|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
         out.append(f"| {r['model']} | {r['precision']} | {r['size']} | {r['p50_ms']:.1f} | {r['p99_ms']:.1f} | "
-                   f"{r['p99_matmul_gmacs']:.2f} | {r['bins_per_s']:.0f} | {r['realtime_factor']:.2f}x |")
-    out.append(f"\nfloat32 matmul {matmul:.1f} GMAC/s in the same process; {threads} threads; "
-               f"{'CPU time of the calling thread' if clock == 'cpu' else 'wall clock'}; {cpu}")
+                   f"{r['p99_matmul_gmacs']:.2f} | {r['p99_matmul_gmacs_pooled']:.2f} | "
+                   f"{r['bins_per_s']:.0f} | {r['realtime_factor']:.2f}x |")
+    out.append(f"\nfloat32 matmul {matmul:.1f} GMAC/s in the same process (best round); {threads} threads; "
+               f"{'CPU time of the calling thread' if clock == 'cpu' else 'wall clock'}; step p50/p99 "
+               f"pooled over rounds; {cpu}")
     return "\n".join(out)
 
 

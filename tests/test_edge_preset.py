@@ -44,6 +44,8 @@ def test_separable_gru_pads_its_input_to_a_block_of_16_channels():
     assert gru.convzr[0].in_channels == 128 and gru.convzr[0].groups == 128
     h, x = torch.randn(1, 32, 4, 6), torch.randn(1, 91, 4, 6)
     assert gru(h, x).shape == h.shape
+    # the input in parts (what SMRLevel hands it): the same numbers, bit for bit
+    assert torch.equal(gru(h, [x[:, :60], x[:, 60:]]), gru(h, x))
     assert ConvGRU(32, 96, separable=True).pad == 0
     assert ConvGRU(32, 91).pad == 0 and isinstance(ConvGRU(32, 91).convzr, torch.nn.Conv2d)
 

@@ -64,7 +64,9 @@ def _plain_onnx(path):
     graph = helper.make_graph([helper.make_node("Relu", ["x"], ["y"])], "g",
                               [helper.make_tensor_value_info("x", TensorProto.FLOAT, [1])],
                               [helper.make_tensor_value_info("y", TensorProto.FLOAT, [1])])
-    onnx.save(helper.make_model(graph), str(path))
+    # an explicit released opset: make_model stamps the onnx package's newest, which onnxruntime
+    # may not load yet (onnx 1.24 stamps 29, onnxruntime 1.32 takes <= 28)
+    onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)]), str(path))
     return path
 
 

@@ -68,7 +68,7 @@ class SMRLevel(nn.Module):
             parts.append(h_coarser)
         if extra is not None:
             parts.append(extra)
-        h = self.gru(h, torch.cat(parts, dim=1))
+        h = self.gru(h, parts)
         return flow + self.head(h), h
 
 

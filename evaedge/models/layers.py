@@ -83,14 +83,16 @@ class ConvGRU(nn.Module):
         self.convzr = conv3x3(hidden + inputs + self.pad, 2 * hidden, separable=separable)
         self.convq = conv3x3(hidden + inputs + self.pad, hidden, separable=separable)
 
-    def _cat(self, h, x):
-        hx = torch.cat((h, x), dim=1)
-        return F.pad(hx, (0, 0, 0, 0, 0, self.pad)) if self.pad else hx
-
     def forward(self, h, x):
-        zr = torch.sigmoid(self.convzr(self._cat(h, x)))
+        """x: the input [B,inputs,h,w], or its parts in channel order (a list): then the zero
+        channels pad only the last part, once for both convs (the same tensors as padding [h, x]
+        twice; the whole-width Pads were ~5% of the edge step)."""
+        parts = list(x) if isinstance(x, (list, tuple)) else [x]
+        if self.pad:
+            parts[-1] = F.pad(parts[-1], (0, 0, 0, 0, 0, self.pad))
+        zr = torch.sigmoid(self.convzr(torch.cat([h] + parts, dim=1)))
         z, r = zr[:, :self.hidden], zr[:, self.hidden:]
-        q = torch.tanh(self.convq(self._cat(r * h, x)))
+        q = torch.tanh(self.convq(torch.cat([r * h] + parts, dim=1)))
         return h + z * (q - h)
 
 
