@@ -18,7 +18,11 @@ queueing. When stepping the oldest ready bin would bring its flow later than `la
 after the bin completed (default τ + 2 × the median recent step; one step more for the first frame
 of a window, which waits for the step that began the window), the older ready bins are dropped
 (counted in `dropped_bins`) and a new window starts at the newest (reset=1, as at a stream's first
-bin; a late bin alone starts one too, so no late frame comes out). No bin inside a window is ever
+bin; a late bin alone starts one too, so no late frame comes out). Two refinements keep the first
+frame of a new window fresh: with no window open, a push that completes several bins starts the
+window at its newest once the oldest is τ stale (a window's first bin gives no frame); and when the
+model has been stepping for τ or more since the push arrived, its late bins are all dropped, newest
+included (the camera has delivered newer ones since), and the next push starts the window. No bin inside a window is ever
 skipped, so every frame is exactly the flow from its window_start_us to its t_us. The caller must
 hand over everything that has arrived in one push (drain the camera queue): the stream can only
 drop to the newest bin it has been given. `clock` (t_us -> perf_counter seconds when the sensor
@@ -184,7 +188,10 @@ class FlowStream:
         frames = []
         pending = deque(ready)
         while pending:
-            if self.live and self._behind(pending[0][0], arrival):
+            if self.live and self._late(pending[0][0], arrival):
+                if self._newer_waiting(arrival):
+                    self._drop_all(pending)  # the next push starts a window at its newest bin
+                    break
                 self._drop_to_newest(pending)  # alone, a late bin still starts a new window
             t_j, b = pending.popleft()
             frame = self._step(int(t_j), self._rectified(b))
@@ -209,16 +216,37 @@ class FlowStream:
             # model slower than the budget would restart windows forever and never emit a frame
         return perf_counter() - self._completed_s(int(t_j), arrival) + step_s > budget_s
 
+    def _late(self, t_j: int, arrival: float) -> bool:
+        """Live mode: should the ready bins before the newest go? Stepping bin t_j would be too late
+        (`_behind`), or no window is open and t_j completed τ or more ago: a window's first bin
+        gives no frame, so starting the window at the newest bin brings its first frame sooner."""
+        if self._behind(t_j, arrival):
+            return True
+        stale_s = perf_counter() - self._completed_s(int(t_j), arrival)
+        return self._window_start_us is None and stale_s >= self.tau_us / 1e6
+
+    def _newer_waiting(self, arrival: float) -> bool:
+        """τ or more has passed since this push arrived (the model has been stepping): the camera
+        has delivered newer bins than the push holds, so a window started at its newest would be
+        stale before it began."""
+        return perf_counter() - arrival >= self.tau_us / 1e6
+
     def _drop_stale(self, t_last_us: int, arrival: float) -> None:
         """Live mode, before a push: if it completes several bins and we are behind, only the newest
         is built (the others are never normalised or stepped) and a new window starts there."""
         uvg, tau = self._uvg, self.tau_us
         oldest_t = uvg.next_bin_t_us
         newest_t = uvg.t0_us + ((t_last_us - uvg.t0_us) // tau - 1) * tau  # t_j + τ <= last event
-        if newest_t > oldest_t and self._behind(oldest_t, arrival):
+        if newest_t > oldest_t and self._late(oldest_t, arrival):
             self.dropped_bins += (newest_t - oldest_t) // tau
             uvg.drop_until(newest_t)
             self._window_start_us = None
+
+    def _drop_all(self, pending: deque) -> None:
+        """Skip every ready bin and end the window (the next push starts one at its newest bin)."""
+        self.dropped_bins += len(pending)
+        pending.clear()
+        self._window_start_us = None
 
     def _drop_to_newest(self, pending: deque) -> None:
         """Skip to the newest ready bin and start a new window there (a window never skips bins)."""

@@ -39,7 +39,8 @@ struct evaedge_stream {
   int64_t budget_ns;          /* live: 0 = tau + 2 x median step */
   int64_t (*clock_ns)(int64_t t_us, void *user);
   void *clock_user;
-  int64_t arrival_ns;         /* live, no clock: when the current push call came */
+  int64_t arrival_ns;         /* live: when the current chunk came (its first push/advance_to call) */
+  int chunk_open;             /* the last call returned a frame: the next call continues its chunk */
   int64_t step_ns[LIVE_HISTORY];
   int n_steps;
   int64_t drop_until_us;      /* live: bins centred before this are dropped */
@@ -280,20 +281,34 @@ static int64_t median_step_ns(const evaedge_stream *s) {
   return n % 2 ? v[n / 2] : (v[n / 2 - 1] + v[n / 2]) / 2;
 }
 
+/* When the next bin was complete (its support closed): the clock's time, or the chunk's arrival. */
+static int64_t live_done_ns(const evaedge_stream *s) {
+  return s->clock_ns ? s->clock_ns(s->uvg.t_next_us + s->tau_us, s->clock_user) : s->arrival_ns;
+}
+
 /* Would stepping the next bin now give its flow later than the budget after the bin completed? */
 static int live_behind(const evaedge_stream *s) {
   const int64_t step = median_step_ns(s);
   int64_t budget = s->budget_ns ? s->budget_ns : s->tau_us * 1000 + 2 * step;
   if (s->in_window && s->next_index == 1) budget += step; /* a window's first frame may wait one step */
-  const int64_t done = s->clock_ns ? s->clock_ns(s->uvg.t_next_us + s->tau_us, s->clock_user) : s->arrival_ns;
-  return ee_now_ns() - done + step > budget;
+  return ee_now_ns() - live_done_ns(s) + step > budget;
 }
 
-/* The newest bin that events up to t_last_us complete (at least the next one): drop the older ones. */
+/* FlowStream._late: behind, or no window open and the next bin tau stale (a window's first bin
+ * gives no frame: the newest should start it). */
+static int live_late(const evaedge_stream *s) {
+  if (live_behind(s)) return 1;
+  return !s->in_window && ee_now_ns() - live_done_ns(s) >= s->tau_us * 1000;
+}
+
+/* The newest bin that events up to t_last_us complete (at least the next one): drop the older ones,
+ * or, when the model has been stepping tau or more since the chunk came (FlowStream._newer_waiting:
+ * the camera holds newer bins), that one too. */
 static void live_drop_until(evaedge_stream *s, int64_t t_last_us) {
   const int64_t more = (t_last_us - s->uvg.t_next_us) / s->tau_us - 1;
-  s->drop_until_us = s->uvg.t_next_us + (more > 0 ? more : 0) * s->tau_us;
-  s->in_window = 0; /* the newest bin starts a new window */
+  const int all = ee_now_ns() - s->arrival_ns >= s->tau_us * 1000;
+  s->drop_until_us = s->uvg.t_next_us + ((more > 0 ? more : 0) + all) * s->tau_us;
+  s->in_window = 0; /* the newest bin (or the next chunk's) starts a new window */
 }
 
 /* The last event time of ev[i..] before a time jump (where the segment ends). */
@@ -307,7 +322,7 @@ static int64_t last_before_jump(const evaedge_stream *s, const evaedge_events *e
  * those the rest of ev (from event i) completes, or, without ev, those time t_us completes. */
 static evaedge_status take_bin(evaedge_stream *s, const evaedge_events *ev, size_t i, int64_t t_us,
                                evaedge_frame *frame, float *flow) {
-  if (s->live && s->uvg.t_next_us >= s->drop_until_us && live_behind(s))
+  if (s->live && s->uvg.t_next_us >= s->drop_until_us && live_late(s))
     live_drop_until(s, ev ? last_before_jump(s, ev, i) : t_us);
   if (s->live && s->uvg.t_next_us < s->drop_until_us) {
     ee_uvg_emit(&s->uvg, s->bin, (size_t)s->mw); /* cleared, never stepped */
@@ -382,7 +397,7 @@ EVAEDGE_API evaedge_status evaedge_stream_push(evaedge_stream *s, const evaedge_
   if (!st) st = ee_check_events(ev, "evaedge_stream_push");
   if (!st && !consumed) st = ee_fail(EVAEDGE_ERR_ARGUMENT, "evaedge_stream_push: consumed is NULL");
   if (st) return st;
-  s->arrival_ns = ee_now_ns();
+  if (!s->chunk_open) s->arrival_ns = ee_now_ns();
   size_t i = 0;
   while (!st && !frame->ready) {
     if (s->ending) {
@@ -399,6 +414,7 @@ EVAEDGE_API evaedge_status evaedge_stream_push(evaedge_stream *s, const evaedge_
     else if (complete) st = take_bin(s, ev, i, 0, frame, flow);
   }
   *consumed = i;
+  s->chunk_open = !st && frame->ready;
   return st;
 }
 
@@ -407,9 +423,10 @@ EVAEDGE_API evaedge_status evaedge_stream_advance_to(evaedge_stream *s, int64_t 
   evaedge_status st = check_call(s, frame, flow, flow_len, "evaedge_stream_advance_to");
   if (st) return st;
   if (s->ending) return finish_ending(s, frame, flow, 0, 0);
-  s->arrival_ns = ee_now_ns();
+  if (!s->chunk_open) s->arrival_ns = ee_now_ns();
   while (!st && !frame->ready && s->active && s->uvg.t_next_us + s->tau_us <= t_us)
     st = take_bin(s, NULL, 0, t_us, frame, flow);
+  s->chunk_open = !st && frame->ready;
   return st;
 }
 
@@ -423,6 +440,7 @@ EVAEDGE_API evaedge_status evaedge_stream_reset(evaedge_stream *s, const int64_t
   if (!s) return ee_fail(EVAEDGE_ERR_ARGUMENT, "evaedge_stream_reset: stream is NULL");
   end_segment(s);
   s->accepted.count = 0;
+  s->chunk_open = 0;
   s->has_t0 = t0_us != NULL;
   s->t0_us = t0_us ? *t0_us : 0;
   return EVAEDGE_OK;
