@@ -739,3 +739,31 @@ def test_live_mode_drops_the_same_bins_as_python(cr, toy_onnx):
         c.close()
     assert [f.window_start_us for f in c_frames][4:6] == [55_000, 55_000]  # the window from bin 11
     _compare_frames(py_frames, c_frames)
+
+
+def test_live_mode_starts_a_window_at_the_newest_stale_bin_as_python(cr, toy_onnx):
+    """No window open and the push's oldest bin τ stale (not late for the budget): C, like
+    FlowStream, starts the window at the push's newest bin; then on-time bins are all stepped."""
+    import time
+
+    from fixtures.events import make_random_events
+
+    h, w = 32, 64
+    ev = make_random_events(6000, (w, h), seed=5, t0_us=0, duration_us=120_000)
+
+    def clock(t_us):  # everything was delivered 10 ms ago (2 tau)
+        return time.perf_counter() - 0.010
+
+    py = FlowStream(Runtime(toy_onnx, threads=1), 0, h, w, live=True, latency_budget_s=1.0, clock=clock)
+    with cr.CRuntime(toy_onnx, threads=1) as rt:
+        c = cr.CFlowStream(rt, 0, h, w, live=True, latency_budget_s=1.0, clock=clock)
+        py_frames, c_frames = [], []
+        for t0, t1 in [(-5000, 30_000), (30_000, 62_000)]:
+            part = ev.time_slice(t0, t1)
+            py_frames += py.push(part.x, part.y, part.t_us, part.p)
+            c_frames += c.push(part.x, part.y, part.t_us, part.p)
+        assert py.dropped_bins == c.dropped_bins == 4  # bins 0..3: bin 4 starts the window
+        c.close()
+    assert [f.t_us for f in c_frames] == [5000 * k for k in range(5, 12)]
+    assert c_frames[0].window_start_us == 20_000
+    _compare_frames(py_frames, c_frames)

@@ -86,6 +86,38 @@ def test_late_push_drops_to_the_newest_bin_and_starts_a_window_there(toy):
                                        [f.flow for f in emitted], bins, 0)
 
 
+def test_a_new_window_starts_at_a_fresh_bin(toy):
+    """A window's first bin gives no frame, so it must be fresh: once the model has stepped for τ
+    since a push came, that push's late bins all go (newest too), and the next push, τ stale,
+    starts the window at its newest bin rather than its oldest."""
+    ev = make_random_events(6000, (W, H), seed=3, t0_us=0, duration_us=120_000)
+    lag_s = [0.0]  # how long ago the sensor delivered what is being pushed
+    stream = FlowStream(SlowRuntime(toy, 0.010), 0, H, W, live=True, latency_budget_s=0.025,
+                        clock=lambda t_us: time.perf_counter() - lag_s[0])
+
+    def push(t0_us, t1_us, lag):
+        lag_s[0] = lag
+        part = ev.time_slice(t0_us, t1_us)
+        return stream.push(part.x, part.y, part.t_us, part.p)
+
+    # 10 ms steps; late: lag + step > 25 ms (one step more for a window's first frame)
+    first = push(-TAU, 30_000, 0.0)  # bins 0..4 on time: all stepped, a window from bin 4 chained
+    assert [f.t_us for f in first] == [5000, 10_000, 15_000, 20_000] and stream.dropped_bins == 0
+    second = push(30_000, 62_000, 0.016)  # bins 5..11: 5 stepped, then 6..11 late after 10 ms: all go
+    assert [(f.t_us, f.window_start_us) for f in second] == [(25_000, 20_000)]
+    assert stream.dropped_bins == 6
+    third = push(62_000, 90_000, 0.006)  # bins 12..16, no window open, bin 12 τ stale: 16 starts one
+    assert third == [] and stream.dropped_bins == 10
+    fourth = push(90_000, 120_000, 0.006)  # bins 17..22 in that window, on time for it
+    assert [f.t_us for f in fourth] == [5000 * k for k in range(17, 23)]
+    assert fourth[0].window_start_us == 80_000
+    assert stream.bins_stepped + stream.dropped_bins == 23
+    bins = unified_voxel_grid(ev.x, ev.y, ev.t_us, ev.p, t0_us=0, tau_us=TAU, bins=24, height=H, width=W)
+    emitted = first + second + fourth
+    _assert_frames_match_their_windows([f.t_us for f in emitted], [f.window_start_us for f in emitted],
+                                       [f.flow for f in emitted], bins, 0)
+
+
 @pytest.fixture(scope="module")
 def random_rec(tmp_path_factory):
     path = tmp_path_factory.mktemp("live") / "events.h5"
