@@ -178,8 +178,13 @@ def _stream_live(run: _Run, chunk_us: int, replay: ReplayClock) -> None:
     while delivered_us < result.t_end_us:
         delivered_us = min(replay.wait_for_next_packet(delivered_us), result.t_end_us)
         events = feed.take_until(delivered_us)
+        pushed_s = perf_counter()
         frames = stream.push(events.x, events.y, events.t_us, events.p) if len(events) else []
-        _emit(run, frames + stream.advance_to(delivered_us))
+        if perf_counter() - pushed_s < stream.tau_us / 1e6:
+            # (after a longer push, whatever was delivered meanwhile goes in first, next round: a
+            # bin that advance_to would complete now is already stale, a poor start of a window)
+            frames += stream.advance_to(delivered_us)
+        _emit(run, frames)
         run.progress(delivered_us, t_begin)
     _finish(run, t_begin)
 
