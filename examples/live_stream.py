@@ -92,8 +92,10 @@ def main() -> None:
             continue
         # 2. push everything that has arrived at once; 3. time moves on even without events
         events = EventArray.concatenate([p for _, p, _ in packets], width, height)
+        pushed_s = time.perf_counter()
         out = stream.push(events.x, events.y, events.t_us, events.p) if len(events) else []
-        out += stream.advance_to(packets[-1][0])
+        if time.perf_counter() - pushed_s < stream.tau_us / 1e6:  # else packets came meanwhile:
+            out += stream.advance_to(packets[-1][0])  # push them first (a fresher window start)
         for frame in out:  # 4. a frame every τ: flow from frame.window_start_us to frame.t_us
             frames += 1
             latencies.append(frame.latency_s)
