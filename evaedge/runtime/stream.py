@@ -49,6 +49,7 @@ if TYPE_CHECKING:  # session.Runtime.stream() builds a FlowStream: a runtime imp
 
 
 STEP_HISTORY = 16  # live mode: steps in the running median that predicts the next step's time
+WARM_UP_STEPS = 2  # live mode: untimed steps at construction (FlowStream._warm_up)
 
 
 @dataclass
@@ -97,6 +98,8 @@ class FlowStream:
         self.timer = timer_or_null(timer)
         self.live, self.latency_budget_s, self.clock = live, latency_budget_s, clock
         self._recent_steps_s: deque[float] = deque(maxlen=STEP_HISTORY)
+        if live:
+            self._warm_up()
         self.bins_stepped = 0
         self.dropped_bins = 0
         self.frames_emitted = 0
@@ -285,6 +288,15 @@ class FlowStream:
             b = normalize_bin(b)
         self.timer.add("rectify", perf_counter() - t)
         return b
+
+    def _warm_up(self) -> None:
+        """Live mode: WARM_UP_STEPS untimed steps on an empty bin now, so that the first window
+        does not pay onnxruntime's first runs (their allocations: the default model's first two
+        steps took 1.2-1.3x its median here, and a window's first frame waits for two steps)."""
+        size = (self.model_height, self.model_width)
+        state, empty = self.runtime.initial_state(*size), np.zeros(size, np.float32)
+        for _ in range(WARM_UP_STEPS):
+            _, state = self.runtime.step(empty, state, True)
 
     def _model_bin(self, b: np.ndarray) -> np.ndarray:
         if self._pad is None:

@@ -168,6 +168,22 @@ static evaedge_status make_io(evaedge_stream *s) {
   return st;
 }
 
+/* Live mode: WARM_UP_RUNS untimed runs on the empty bin and zero state (FlowStream._warm_up), so
+ * that the first window does not pay onnxruntime's first runs. They write the other side's state
+ * buffers only, which the first step (reset = 1) overwrites: the stream is as created. */
+#define WARM_UP_RUNS 2
+static evaedge_status warm_up(evaedge_stream *s) {
+  const evaedge_runtime *rt = s->rt;
+  OrtSession *session = s->session ? s->session : rt->session;
+  s->reset = 1.0f;
+  for (int k = 0; k < WARM_UP_RUNS; k++) {
+    OrtStatus *st = rt->ort->Run(session, NULL, rt->input_names, s->inputs[s->cur], rt->n_inputs,
+                                 rt->output_names, rt->n_outputs, s->outputs[s->cur]);
+    if (st) return ee_ort_fail(rt->ort, st, EVAEDGE_ERR_ORT, "live mode warm-up step");
+  }
+  return EVAEDGE_OK;
+}
+
 EVAEDGE_API evaedge_status evaedge_stream_create(const evaedge_runtime *rt, const evaedge_stream_config *cfg,
                                                  evaedge_stream **out) {
   if (!out) return ee_fail(EVAEDGE_ERR_ARGUMENT, "evaedge_stream_create: out is NULL");
@@ -189,6 +205,10 @@ EVAEDGE_API evaedge_status evaedge_stream_create(const evaedge_runtime *rt, cons
     return st;
   }
   s->gap.max_gap_us = s->window_us;
+  if (s->live && (st = warm_up(s))) {
+    evaedge_stream_destroy(s);
+    return st;
+  }
   *out = s;
   return EVAEDGE_OK;
 }
