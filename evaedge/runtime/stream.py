@@ -22,8 +22,9 @@ bin; a late bin alone starts one too, so no late frame comes out). Two refinemen
 frame of a new window fresh: with no window open, a push that completes several bins starts the
 window at its newest once the oldest is τ stale (a window's first bin gives no frame); and when the
 model has been stepping for τ or more since the push arrived, its late bins are all dropped, newest
-included (the camera has delivered newer ones since), and the next push starts the window. No bin inside a window is ever
-skipped, so every frame is exactly the flow from its window_start_us to its t_us. The caller must
+included (the camera has delivered newer ones since), and the next push starts the window. No bin
+inside a window is ever skipped, so every frame is exactly the flow from its window_start_us to its
+t_us. The caller must
 hand over everything that has arrived in one push (drain the camera queue): the stream can only
 drop to the newest bin it has been given. `clock` (t_us -> perf_counter seconds when the sensor
 delivered that instant) dates each bin's completion; without it a bin completes at the push() that
