@@ -685,6 +685,32 @@ def test_example_runs_on_tiny_model(cr, tmp_path, tiny_onnx, synth_recording):
     assert not (tmp_path / "flows.bin.tmp").exists()
 
 
+def test_example_realtime_replay_stays_live_and_exact(cr, tmp_path, toy_onnx):
+    """run_events --realtime: the dump replayed at its own speed into a live stream; every frame is
+    the toy's flow over exactly its window's bins (whatever was dropped), and the live line is
+    printed."""
+    from evaedge.events.bindump import write_bindump
+    from evaedge.uvg import unified_voxel_grid
+    from fixtures.events import make_random_events
+    from fixtures.toy_onnx import TOY_TAU_US, assert_toy_frames_match_their_windows
+
+    ev = make_random_events(6000, (64, 32), seed=7, t0_us=0, duration_us=300_000)
+    dump, out = tmp_path / "events.bin", tmp_path / "flows.bin"
+    write_bindump(dump, ev)
+    done = _run_example(toy_onnx, dump, "-o", out, "--t0-us", 0, "--realtime", "--quiet")
+    assert done.returncode == 0, done.stderr
+    live = [line for line in done.stdout.splitlines() if line.startswith("live completion_to_flow_ms")]
+    assert len(live) == 1, done.stdout
+    fields = dict(f.split("=") for f in live[0].split()[2:])
+    assert 0 <= float(fields["p50"]) <= float(fields["p99"]) <= float(fields["max"])
+    flows = cr.read_flow_dump(out)
+    n_bins = 300_000 // TOY_TAU_US + 1
+    assert flows.flow.shape[0] + int(fields["dropped_bins"]) <= n_bins
+    bins = unified_voxel_grid(ev.x, ev.y, ev.t_us, ev.p, t0_us=0, tau_us=TOY_TAU_US, bins=n_bins,
+                              height=32, width=64)
+    assert_toy_frames_match_their_windows(flows.t_us, flows.window_start_us, flows.flow, bins, 0)
+
+
 def test_example_errors(cr, tmp_path, c_toy_models):
     bad = tmp_path / "bad.bin"
     bad.write_bytes(b"NOTADUMP" + bytes(16))

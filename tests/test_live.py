@@ -22,7 +22,7 @@ from evaedge.runtime.pipeline import run_recording
 from evaedge.runtime.timing import StageTimer
 from evaedge.uvg import unified_voxel_grid
 from fixtures.events import make_random_events
-from fixtures.toy_onnx import TOY_BINS, TOY_TAU_US
+from fixtures.toy_onnx import TOY_TAU_US, assert_toy_frames_match_their_windows
 
 H, W = 32, 64
 TAU = TOY_TAU_US
@@ -32,19 +32,6 @@ TAU = TOY_TAU_US
 @pytest.fixture(scope="module")
 def toy(toy_onnx):
     return Runtime(toy_onnx, threads=1)
-
-
-def _assert_frames_match_their_windows(t_us, window_start_us, flows, bins, t0_us):
-    """Each frame is the toy's flow over exactly the bins of its window, none skipped."""
-    assert len(t_us) > 0
-    for t, start, flow in zip(t_us, window_start_us, flows):
-        j, w = (int(t) - t0_us) // TAU, (int(start) - t0_us) // TAU
-        assert 1 <= j - w <= TOY_BINS - 1
-        acc = bins[w].copy()
-        for i in range(w + 1, j + 1):
-            acc = (acc + bins[i]).astype(np.float32)
-        np.testing.assert_array_equal(flow[1], np.full((H, W), j - w, np.float32))
-        np.testing.assert_array_equal(flow[0], acc)
 
 
 def test_live_stream_on_time_is_the_ordinary_stream(toy):
@@ -82,7 +69,7 @@ def test_late_push_drops_to_the_newest_bin_and_starts_a_window_there(toy):
     assert stream.bins_stepped + stream.dropped_bins == 23  # bins 0..22 closed by the last event
     bins = unified_voxel_grid(ev.x, ev.y, ev.t_us, ev.p, t0_us=0, tau_us=TAU, bins=24, height=H, width=W)
     emitted = frames + frames_after
-    _assert_frames_match_their_windows([f.t_us for f in emitted], [f.window_start_us for f in emitted],
+    assert_toy_frames_match_their_windows([f.t_us for f in emitted], [f.window_start_us for f in emitted],
                                        [f.flow for f in emitted], bins, 0)
 
 
@@ -114,7 +101,7 @@ def test_a_new_window_starts_at_a_fresh_bin(toy):
     assert stream.bins_stepped + stream.dropped_bins == 23
     bins = unified_voxel_grid(ev.x, ev.y, ev.t_us, ev.p, t0_us=0, tau_us=TAU, bins=24, height=H, width=W)
     emitted = first + second + fourth
-    _assert_frames_match_their_windows([f.t_us for f in emitted], [f.window_start_us for f in emitted],
+    assert_toy_frames_match_their_windows([f.t_us for f in emitted], [f.window_start_us for f in emitted],
                                        [f.flow for f in emitted], bins, 0)
 
 
@@ -146,7 +133,7 @@ def test_realtime_run_with_a_slow_model_stays_live(toy, random_rec, tmp_path):
     n_bins = offline.bins + 2
     bins = unified_voxel_grid(ev.x, ev.y, ev.t_us, ev.p, t0_us=result.t0_us, tau_us=TAU, bins=n_bins,
                               height=H, width=W)
-    _assert_frames_match_their_windows(flows.t_us, flows.window_start_us, flows.flow, bins,
+    assert_toy_frames_match_their_windows(flows.t_us, flows.window_start_us, flows.flow, bins,
                                        result.t0_us)
 
 

@@ -3,7 +3,12 @@
  * prints each bin's latency and writes the flows.
  *
  *   run_events MODEL.onnx EVENTS.bin [-o FLOWS.bin] [--chunk N] [--threads K] [--tau-us T]
- *              [--bins N] [--t0-us T] [--quiet]
+ *              [--bins N] [--t0-us T] [--realtime] [--quiet]
+ *
+ * --realtime replays the dump at its own speed, as a camera delivers it (1 ms packets, delivered
+ * when they end; whatever is due when the model comes back goes in as one chunk), with the stream
+ * in live mode and that delivery time as its clock_ns, and prints the latency from each bin's
+ * completion to its flow and the bins dropped to stay live (as `evaedge run --realtime`).
  *
  * EVENTS.bin, the dump `evaedge convert IN OUT.bin --to bin` writes (evaedge/events/bindump.py),
  * little-endian: b"EVEDGEB1", uint32 width, uint32 height, uint64 count, then count records of
@@ -31,7 +36,7 @@
 typedef struct options {
   const char *model, *events, *out;
   size_t chunk;
-  int threads, quiet, has_t0;
+  int threads, quiet, has_t0, realtime;
   int64_t tau_us, t0_us;
   int bins;
 } options;
@@ -51,9 +56,15 @@ typedef struct app {
   float *flow;
   size_t flow_len;
   int64_t *step_ns; /* per frame, for the summary */
+  int64_t *latency_ns; /* --realtime: per frame, from the bin's completion to its flow */
   size_t frames, cap;
   int64_t ort_ns_sum;
+  int64_t tau_us;             /* the stream's bin spacing */
+  int64_t base_us, wall0_ns;  /* --realtime: stream time base_us was delivered at wall0_ns */
 } app;
+
+#define PACKET_US 1000 /* --realtime: the camera's packets */
+static int64_t delivered_ns(int64_t t_us, void *user);
 
 static uint64_t le(const unsigned char *b, int n) {
   uint64_t v = 0;
@@ -78,7 +89,7 @@ static int api_error(const char *what, evaedge_status st) {
 
 static int usage(void) {
   fprintf(stderr, "usage: run_events MODEL.onnx EVENTS.bin [-o FLOWS.bin] [--chunk N] [--threads K] "
-                  "[--tau-us T] [--bins N] [--t0-us T] [--quiet]\n");
+                  "[--tau-us T] [--bins N] [--t0-us T] [--realtime] [--quiet]\n");
   return 2;
 }
 
@@ -89,6 +100,7 @@ static int parse(int argc, char **argv, options *o) {
   for (int i = 1; i < argc; i++) {
     const char *a = argv[i], *v = i + 1 < argc ? argv[i + 1] : NULL;
     if (!strcmp(a, "--quiet")) { o->quiet = 1; continue; }
+    if (!strcmp(a, "--realtime")) { o->realtime = 1; continue; }
     if (a[0] != '-') {
       if (positional == 0) o->model = a;
       else if (positional == 1) o->events = a;
@@ -189,16 +201,20 @@ static int on_frame(app *a, const evaedge_frame *f) {
   if (a->frames == a->cap) {
     size_t cap = a->cap ? 2 * a->cap : 1024;
     int64_t *grown = realloc(a->step_ns, cap * sizeof *grown);
-    if (!grown) return fprintf(stderr, "run_events: out of memory\n"), 1;
-    a->step_ns = grown, a->cap = cap;
+    if (grown) a->step_ns = grown;
+    int64_t *lat = grown ? realloc(a->latency_ns, cap * sizeof *lat) : NULL;
+    if (!lat) return fprintf(stderr, "run_events: out of memory\n"), 1;
+    a->latency_ns = lat, a->cap = cap;
   }
+  a->latency_ns[a->frames] = a->o.realtime ? now_ns() - delivered_ns(f->t_us + a->tau_us, a) : 0;
   a->step_ns[a->frames++] = f->step_ns;
   a->ort_ns_sum += f->ort_ns;
   return a->out ? write_frame(a, f) : 0;
 }
 
-static int push_chunk(app *a, size_t n) {
-  evaedge_events ev = {a->x, a->y, a->t, a->p, n};
+/* Events [lo, hi) of the buffer as one chunk: accept it, then take every frame it gives. */
+static int push_chunk(app *a, size_t lo, size_t hi) {
+  evaedge_events ev = {a->x + lo, a->y + lo, a->t + lo, a->p + lo, hi - lo};
   evaedge_status st = evaedge_stream_accept(a->stream, &ev);
   if (st) return api_error("evaedge_stream_accept", st);
   evaedge_frame f;
@@ -207,12 +223,71 @@ static int push_chunk(app *a, size_t n) {
   return st == EVAEDGE_NO_FRAME ? 0 : api_error("evaedge_stream_next", st);
 }
 
+static int flush_all(app *a);
+
+/* --- --realtime: the replay clock ----------------------------------------------------------- */
+/* CLOCK_MONOTONIC ns at which stream time t_us reached us: the end of the packet holding it. */
+static int64_t delivered_ns(int64_t t_us, void *user) {
+  const app *a = user;
+  const int64_t d = t_us - a->base_us;
+  const int64_t edge = (d > 0 ? (d + PACKET_US - 1) / PACKET_US : 0) * PACKET_US;
+  return a->wall0_ns + edge * 1000;
+}
+
+/* Sleeps until a packet beyond stream time `after` has been delivered; returns the delivered time. */
+static int64_t wait_for_packet(const app *a, int64_t after) {
+  int64_t now_us = a->base_us + (now_ns() - a->wall0_ns) / 1000 / PACKET_US * PACKET_US;
+  if (now_us > after) return now_us;
+  const int64_t next = after - (after - a->base_us) % PACKET_US + PACKET_US; /* the next packet edge */
+  const int64_t wait = delivered_ns(next, (void *)a) - now_ns();
+  if (wait > 0) nanosleep(&(struct timespec){wait / 1000000000, wait % 1000000000}, NULL);
+  return next;
+}
+
+static int advance(app *a, int64_t t_us) {
+  for (;;) { /* the bins that time alone completes (a quiet sensor) */
+    evaedge_frame f;
+    evaedge_status st = evaedge_stream_advance_to(a->stream, t_us, &f, a->flow, a->flow_len);
+    if (st) return api_error("evaedge_stream_advance_to", st);
+    if (!f.ready) return 0;
+    if (on_frame(a, &f)) return 1;
+  }
+}
+
+/* As a camera delivers: at each return from the model, everything due by the wall clock in one
+ * chunk (a chunk of the file at a time), then advance_to the delivered time, unless pushing took
+ * tau or more (then what came meanwhile goes in first: the bin advance_to would complete is stale). */
+static int stream_live(app *a) {
+  int failed = 0;
+  size_t n = read_chunk(a, &failed), i = 0;
+  if (n) a->base_us = (a->o.has_t0 ? a->o.t0_us : a->t[0]) - a->tau_us;
+  a->wall0_ns = now_ns();
+  int64_t delivered = a->base_us;
+  while (n) {
+    delivered = wait_for_packet(a, delivered);
+    const int64_t pushed = now_ns();
+    while (n && a->t[i] < delivered) {
+      size_t k = i;
+      while (k < n && a->t[k] < delivered) k++;
+      if (push_chunk(a, i, k)) return 1;
+      if ((i = k) == n) n = read_chunk(a, &failed), i = 0;
+    }
+    if (now_ns() - pushed < a->tau_us * 1000 && advance(a, delivered)) return 1;
+  }
+  if (failed) return fprintf(stderr, "run_events: %s: read failed\n", a->o.events), 1;
+  return flush_all(a);
+}
+
 static int stream_all(app *a) {
   int failed = 0;
   size_t n;
   while ((n = read_chunk(a, &failed)) > 0)
-    if (push_chunk(a, n)) return 1;
+    if (push_chunk(a, 0, n)) return 1;
   if (failed) return fprintf(stderr, "run_events: %s: read failed\n", a->o.events), 1;
+  return flush_all(a);
+}
+
+static int flush_all(app *a) {
   for (;;) { /* the bins still open at the end of the recording */
     evaedge_frame f;
     evaedge_status st = evaedge_stream_flush(a->stream, &f, a->flow, a->flow_len);
@@ -237,17 +312,26 @@ static void summary(app *a, int64_t wall_ns) {
   printf("latency_ms mean=%.3f p50=%.3f p90=%.3f max=%.3f ort_mean=%.3f\n", sum / a->frames * 1e-6,
          a->step_ns[a->frames / 2] * 1e-6, a->step_ns[a->frames * 9 / 10] * 1e-6, a->step_ns[a->frames - 1] * 1e-6,
          a->ort_ns_sum / (double)a->frames * 1e-6);
+  if (!a->o.realtime) return;
+  qsort(a->latency_ns, a->frames, sizeof *a->latency_ns, cmp_i64);
+  printf("live completion_to_flow_ms p50=%.3f p99=%.3f max=%.3f dropped_bins=%lld\n",
+         a->latency_ns[a->frames / 2] * 1e-6, a->latency_ns[a->frames * 99 / 100] * 1e-6,
+         a->latency_ns[a->frames - 1] * 1e-6, (long long)evaedge_stream_dropped_bins(a->stream));
 }
 
 static int setup(app *a) {
   evaedge_runtime_config rc = {a->o.threads, 0};
   evaedge_stream_config sc = {.has_t0 = a->o.has_t0, .t0_us = a->o.t0_us, .tau_us = a->o.tau_us,
-                              .bins_per_window = a->o.bins};
+                              .bins_per_window = a->o.bins, .live = a->o.realtime,
+                              .clock_ns = a->o.realtime ? delivered_ns : NULL, .clock_user = a};
+  evaedge_model_info info;
   size_t shape[3];
   evaedge_status st;
   if (open_events(a)) return 1;
   sc.height = (int32_t)a->height, sc.width = (int32_t)a->width;
   if ((st = evaedge_runtime_create(a->o.model, &rc, &a->rt))) return api_error("evaedge_runtime_create", st);
+  if ((st = evaedge_runtime_info(a->rt, &info))) return api_error("evaedge_runtime_info", st);
+  a->tau_us = a->o.tau_us ? a->o.tau_us : info.tau_us;
   if ((st = evaedge_stream_create(a->rt, &sc, &a->stream))) return api_error("evaedge_stream_create", st);
   if ((st = evaedge_stream_flow_shape(a->stream, shape))) return api_error("evaedge_stream_flow_shape", st);
   a->flow_len = shape[0] * shape[1] * shape[2];
@@ -262,7 +346,7 @@ static void cleanup(app *a) {
   evaedge_stream_destroy(a->stream); /* before its runtime */
   evaedge_runtime_destroy(a->rt);
   free(a->out_tmp), free(a->records), free(a->x), free(a->y), free(a->t), free(a->p), free(a->flow);
-  free(a->step_ns);
+  free(a->step_ns), free(a->latency_ns);
 }
 
 int main(int argc, char **argv) {
@@ -272,7 +356,7 @@ int main(int argc, char **argv) {
   if (*(unsigned char *)&probe != 1) return fprintf(stderr, "run_events: needs a little-endian host\n"), 1;
   int64_t t0 = now_ns();
   int rc = setup(&a);
-  if (!rc) rc = stream_all(&a);
+  if (!rc) rc = a.o.realtime ? stream_live(&a) : stream_all(&a);
   if (!rc && a.out) rc = finish_output(&a);
   if (!rc) summary(&a, now_ns() - t0);
   cleanup(&a);

@@ -223,12 +223,16 @@ typedef struct evaedge_stream_config {
   /** 1: live mode, as evaedge.runtime.FlowStream(live=True): when a completed bin would get its flow
    *  later than the latency budget after it completed, the bins completed by the rest of the chunk
    *  (up to a time jump) are dropped but the newest, where a new window starts; a window never
-   *  skips a bin. Hand over everything that has arrived in one chunk. */
+   *  skips a bin. A new window starts at a fresh bin: with no window open, at the chunk's newest
+   *  once the next bin is tau stale; once the model has stepped for tau since the chunk came, its
+   *  late bins all go, newest too, and the next chunk starts the window. Hand over everything that
+   *  has arrived in one chunk; a call that follows one which returned a frame continues the same
+   *  chunk. A live stream runs the model twice, untimed, when it is created (warm-up). */
   int32_t live;
   int64_t latency_budget_us; /**< live: 0 = tau + 2 x the median of the last 16 steps (+1 step for
                                   a window's first frame) */
   /** live: CLOCK_MONOTONIC ns at which the sensor delivered stream time t_us (a bin completes when
-   *  t_j + tau is delivered); NULL: a bin completes at the push call that completes it. */
+   *  t_j + tau is delivered); NULL: a bin completes when its chunk arrived. */
   int64_t (*clock_ns)(int64_t t_us, void *user);
   void *clock_user;
 } evaedge_stream_config;
