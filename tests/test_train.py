@@ -336,6 +336,14 @@ def test_cli_train(synth_dir, tmp_path):
     model = load_checkpoint(out)
     assert model.meta["step"] == 3 and model.meta["data"] == [str(synth_dir)]
     assert "val_epe" in model.meta["history"][-1]
+    # --keep-best: OUT.best.pt holds the step of the lowest validation EPE so far
+    kept = CliRunner().invoke(app, args + ["--keep-best", "--steps", "6"])
+    assert kept.exit_code == 0, kept.output
+    history = load_checkpoint(out).meta["history"]
+    best = min((r for r in history if "val_epe" in r), key=lambda r: (r["val_epe"], -r["step"]))
+    assert load_checkpoint(tmp_path / "cli.best.pt").meta["step"] == best["step"]
+    no_val = CliRunner().invoke(app, args[:-2] + ["--keep-best"])
+    assert no_val.exit_code == 2 and "--val" in no_val.output
     bad = CliRunner().invoke(app, args[:-2] + ["--crop", "60x96"])
     assert bad.exit_code == 2 and "multiples of 32" in re.sub(r"[\s│╭╮╰╯─]+", " ", bad.output)
     missing = CliRunner().invoke(app, ["train", str(tmp_path), "--preset", "tiny", "--steps", "1",

@@ -37,6 +37,8 @@ def train(
     val: Annotated[Optional[list[Path]], typer.Option(help="held-out data for validation EPE "
                                                       "(repeat the option for several)")] = None,
     ckpt_every: Annotated[int, typer.Option(min=1, help="checkpoint (and validate) every K steps")] = 500,
+    keep_best: Annotated[bool, typer.Option(help="also keep the checkpoint of the lowest validation "
+                                            "EPE so far as OUT.best.pt (needs --val)")] = False,
     resume: Annotated[bool, typer.Option(help="continue from --out if it exists")] = False,
     init: Annotated[Optional[Path], typer.Option(help="fine-tune: start from this checkpoint's "
                                                  "weights (same preset; fresh optimizer and "
@@ -65,6 +67,8 @@ def train(
 ) -> None:
     """Train EVA-Flow (L1 on the final flow, Adam, crop + flip); resumable; DDP under torchrun."""
     require_extra("train")
+    if keep_best and not val:
+        raise typer.BadParameter("--keep-best picks by the validation EPE: give --val too")
     check_output(out, [*data, *(val or []), init, init_encoder])
     from .training import run_training
 
@@ -75,6 +79,7 @@ def train(
                  all_bins_loss=all_bins_loss, seed=seed, threads=threads,
                  init=str(init) if init else None,
                  init_encoder=str(init_encoder) if init_encoder else None, freeze_encoder=freeze_encoder,
+                 keep_best=keep_best,
                  time_limit_s=duration_us(time_limit) / 1e6 if time_limit else 0.0,
                  ssl=_selfsup(self_supervised, ssl_weight, ssl_start, ssl_end))
 

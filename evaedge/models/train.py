@@ -33,6 +33,7 @@ class TrainOptions:
     all_bins_loss: bool = False
     ckpt_every: int = 500
     val_every: int = 0  # 0: at each checkpoint
+    keep_best: bool = False  # also keep the checkpoint of the lowest validation EPE (best_path)
     resume: bool = False
     seed: int = 0
     warmup: int = 100
@@ -228,7 +229,16 @@ class Trainer:
             train_state = {"optimizer": self.optimizer.state_dict(), "step": self.step,
                            "elapsed_s": self.elapsed_s, "history": self.history}
             save_checkpoint(self.opts.out, self.model, meta, train_state)
+            if self.opts.keep_best and self._lowest_val_epe(record):
+                save_checkpoint(best_path(self.opts.out), self.model, meta, train_state)
+                record["best"] = True
         return record
+
+    def _lowest_val_epe(self, record: dict) -> bool:
+        """Is this record's validation EPE the lowest of the run so far (resumed history too)?"""
+        if "val_epe" not in record:
+            return False
+        return record["val_epe"] <= min(r["val_epe"] for r in self.history if "val_epe" in r)
 
     def run(self, on_step=None):
         """Train to opts.steps. on_step(step, loss, samples_per_s) after each step (rank 0)."""
@@ -266,9 +276,15 @@ def _config_of(data: dict, path: str) -> ModelConfig | None:
     return ModelConfig.from_dict(config, source=path) if isinstance(config, dict) else None
 
 
+def best_path(out: str) -> str:
+    """--keep-best: where the checkpoint of the lowest validation EPE so far goes (OUT.best.pt)."""
+    root, ext = os.path.splitext(out)
+    return f"{root}.best{ext or '.pt'}"
+
+
 def _format_record(r: dict) -> str:
     parts = [f"step {r['step']}", f"loss {r['loss']:.4f}" if r["loss"] is not None else "",
-             f"val EPE {r['val_epe']:.3f}" if "val_epe" in r else "",
+             f"val EPE {r['val_epe']:.3f}" + (" (best)" if r.get("best") else "") if "val_epe" in r else "",
              f"held-out RFWL {r['val_rfwl']:.3f}" if "val_rfwl" in r else "", f"{r['elapsed_s']:.0f} s"]
     return "  ".join(p for p in parts if p)
 
