@@ -1,12 +1,13 @@
 #!/usr/bin/env bash
 # Reproduce models/evaflow-edge-synth.pt (preset `edge`, docs/edge.md) and evaedge/assets/edge.onnx.
-# Data: the stage-1, randomised (rand_201-204) and slow (slow_301-308) synth recordings of scripts/train_default.sh (mixed/curved/linear/rotation,
+# Data: the stage-1, randomised (rand_201-216) and slow (slow_301-308) synth recordings of scripts/train_default.sh (mixed/curved/linear/rotation,
 # 240×320, τ = 5 ms, 11 bins), made by it into DATA (default out/default); validation on
 # val_mixed_900. The edge preset shares the default model's encoder widths: training starts from
 # the default model's encoder (--init-encoder; every other weight fresh, the encoder trained too),
 # on a fixed time budget (the LR schedule follows the clock), as the shipped model was.
 # Usage: scripts/train_edge.sh [DATA] [WORK]
-#   (TIME_LIMIT, leg 1, default 4500s; LEG2_TIME_LIMIT 5700s, LEG3_TIME_LIMIT 1200s; THREADS, leg 1, default 2)
+#   (TIME_LIMIT, leg 1, default 4500s; LEG2_TIME_LIMIT 5700s, LEG3_TIME_LIMIT 1200s, LEG4_TIME_LIMIT
+#   5400s; THREADS, leg 1, default 2)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${1:-out/default}
@@ -35,7 +36,14 @@ SLOW_DIRS=$(ls -d "$DATA"/train_slow_30[1-8])
 # shellcheck disable=SC2086
 evaedge train $TRAIN_DIRS $RAND_DIRS $SLOW_DIRS $COMMON --threads 1 --lr 1.5e-4 \
   --init "$WORK/edge-leg2.pt" --time-limit "${LEG3_TIME_LIMIT:-1200s}" --out "$WORK/edge-leg3.pt" --resume
+# leg 4: + the randomised 205-216 (train_default.sh makes 201-220), lr 1e-4; the checkpoint of the
+# lowest validation EPE ships (--keep-best: edge-leg4.best.pt)
+RAND4_DIRS=$(ls -d "$DATA"/train_rand_2* | grep -E "train_rand_2(0[1-9]|1[0-6])$")
+# shellcheck disable=SC2086
+evaedge train $TRAIN_DIRS $RAND4_DIRS $SLOW_DIRS $COMMON --threads 1 --lr 1e-4 --keep-best \
+  --init "$WORK/edge-leg3.pt" --time-limit "${LEG4_TIME_LIMIT:-5400s}" --out "$WORK/edge-leg4.pt" --resume
 python -c "import sys; from evaedge.models.checkpoint import strip_checkpoint; strip_checkpoint(*sys.argv[1:])" \
-  "$WORK/edge-leg3.pt" models/evaflow-edge-synth.pt
+  "$WORK/edge-leg4.best.pt" models/evaflow-edge-synth.pt
 evaedge export models/evaflow-edge-synth.pt --dynamic -o evaedge/assets/edge.onnx
-python benchmarks/eval_default_model.py models/evaflow-edge-synth.pt --sets mixed_1000 --work "$WORK/eval"
+python benchmarks/eval_default_model.py models/evaflow-edge-synth.pt --sets mixed_1000 objects_slow_1005 \
+  shake_1006 --work "$WORK/eval"
