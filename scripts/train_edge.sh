@@ -36,14 +36,14 @@ SLOW_DIRS=$(ls -d "$DATA"/train_slow_30[1-8])
 # shellcheck disable=SC2086
 evaedge train $TRAIN_DIRS $RAND_DIRS $SLOW_DIRS $COMMON --threads 1 --lr 1.5e-4 \
   --init "$WORK/edge-leg2.pt" --time-limit "${LEG3_TIME_LIMIT:-1200s}" --out "$WORK/edge-leg3.pt" --resume
-# leg 4: + the randomised 205-216 (train_default.sh makes 201-220), lr 1e-4; the checkpoint of the
-# lowest validation EPE ships (--keep-best: edge-leg4.best.pt)
+# leg 4: + the randomised 205-216 (train_default.sh makes 201-220), lr 1e-4; its final checkpoint
+# ships (it beat --keep-best's pick by val_mixed_900 alone on three validation recordings: the card)
 RAND4_DIRS=$(ls -d "$DATA"/train_rand_2* | grep -E "train_rand_2(0[1-9]|1[0-6])$")
 # shellcheck disable=SC2086
-evaedge train $TRAIN_DIRS $RAND4_DIRS $SLOW_DIRS $COMMON --threads 1 --lr 1e-4 --keep-best \
+evaedge train $TRAIN_DIRS $RAND4_DIRS $SLOW_DIRS $COMMON --threads 1 --lr 1e-4 \
   --init "$WORK/edge-leg3.pt" --time-limit "${LEG4_TIME_LIMIT:-5400s}" --out "$WORK/edge-leg4.pt" --resume
 python -c "import sys; from evaedge.models.checkpoint import strip_checkpoint; strip_checkpoint(*sys.argv[1:])" \
-  "$WORK/edge-leg4.best.pt" models/evaflow-edge-synth.pt
+  "$WORK/edge-leg4.pt" models/evaflow-edge-synth.pt
 evaedge export models/evaflow-edge-synth.pt --dynamic -o evaedge/assets/edge.onnx
 python benchmarks/eval_default_model.py models/evaflow-edge-synth.pt --sets mixed_1000 objects_slow_1005 \
   shake_1006 --work "$WORK/eval"
