@@ -36,7 +36,7 @@ def export(
              "int8 weights, percentile ranges from moving- and still-camera UVG bins); the rest "
              "stays fp32. int8 does NOT pay on CPUs without VNNI: measured on a Xeon @ 2.00GHz "
              "(AVX-512, no VNNI), 1 thread: x1.14 for the default (small) preset (goal x1.35), x0.975 "
-             "(slower) for edge; on an AMD EPYC (AVX2): x1.02 default, x0.93 edge; final-bin EPE "
+             "(slower) for edge; on an AMD EPYC (AVX2): x1.02 default, x0.93-1.00 edge; final-bin EPE "
              "x0.996-0.999 of fp32 (default); see docs/int8.md. fp16 is not offered: it "
              "does not speed up x86 CPUs (onnxruntime inserts casts).")] = Precision.fp32,
     opset: Annotated[int, typer.Option(help="ONNX opset (>= 16).")] = 17,
