@@ -34,6 +34,12 @@ def toy(toy_onnx):
     return Runtime(toy_onnx, threads=1)
 
 
+def _assert_frames_exact(frames, bins) -> None:
+    """FlowStream frames (t0 = 0): each the toy's flow over exactly its window's bins."""
+    assert_toy_frames_match_their_windows([f.t_us for f in frames], [f.window_start_us for f in frames],
+                                          [f.flow for f in frames], bins, 0)
+
+
 def test_live_stream_on_time_is_the_ordinary_stream(toy):
     """Bins that come in on time are all stepped: the same frames as without live mode."""
     ev = make_random_events(4000, (W, H), seed=1, t0_us=0, duration_us=80_000)
@@ -69,8 +75,7 @@ def test_late_push_drops_to_the_newest_bin_and_starts_a_window_there(toy):
     assert stream.bins_stepped + stream.dropped_bins == 23  # bins 0..22 closed by the last event
     bins = unified_voxel_grid(ev.x, ev.y, ev.t_us, ev.p, t0_us=0, tau_us=TAU, bins=24, height=H, width=W)
     emitted = frames + frames_after
-    assert_toy_frames_match_their_windows([f.t_us for f in emitted], [f.window_start_us for f in emitted],
-                                       [f.flow for f in emitted], bins, 0)
+    _assert_frames_exact(emitted, bins)
 
 
 def test_a_new_window_starts_at_a_fresh_bin(toy):
@@ -101,8 +106,7 @@ def test_a_new_window_starts_at_a_fresh_bin(toy):
     assert stream.bins_stepped + stream.dropped_bins == 23
     bins = unified_voxel_grid(ev.x, ev.y, ev.t_us, ev.p, t0_us=0, tau_us=TAU, bins=24, height=H, width=W)
     emitted = first + second + fourth
-    assert_toy_frames_match_their_windows([f.t_us for f in emitted], [f.window_start_us for f in emitted],
-                                       [f.flow for f in emitted], bins, 0)
+    _assert_frames_exact(emitted, bins)
 
 
 @pytest.fixture(scope="module")
@@ -134,7 +138,7 @@ def test_realtime_run_with_a_slow_model_stays_live(toy, random_rec, tmp_path):
     bins = unified_voxel_grid(ev.x, ev.y, ev.t_us, ev.p, t0_us=result.t0_us, tau_us=TAU, bins=n_bins,
                               height=H, width=W)
     assert_toy_frames_match_their_windows(flows.t_us, flows.window_start_us, flows.flow, bins,
-                                       result.t0_us)
+                                          result.t0_us)
 
 
 def test_max_per_second_keeps_empty_seconds():
