@@ -1,5 +1,6 @@
 """flows.h5 filters: size and write time of Blosc/LZ4 (hdf5plugin) against h5py's built-in gzip and
-lzf, float32 and float16, on a flows file from `evaedge run` (one frame per chunk, as FlowWriter).
+lzf, float32 and float16, on a flows file from `evaedge run` (one frame per chunk, as FlowWriter),
+and FlowWriter's own gzip chunks (shuffled and deflated by ISA-L, written with write_direct_chunk).
 
     python benchmarks/flows_h5_filters.py FLOWS.h5 [--repeat 3]
 
@@ -26,9 +27,25 @@ FILTERS = {
     "gzip-1+shuffle": dict(compression="gzip", compression_opts=1, shuffle=True),
     "gzip-4+shuffle": dict(compression="gzip", compression_opts=4, shuffle=True),
 }
+FLOWWRITER = {"flowwriter": True}  # a marker: FlowWriter's gzip + shuffle chunks
+FILTERS["gzip-isal+shuffle (FlowWriter)"] = FLOWWRITER
+
+
+def write_flowwriter(path, flow, dtype) -> float:
+    """What `evaedge run` does: FlowWriter.append per frame (its t_us/window_start_us too)."""
+    from evaedge.flowio import FlowWriter
+
+    t0 = time.perf_counter()
+    k, _, h, w = flow.shape
+    with FlowWriter(path, h, w, {"tau_us": 1, "bins_per_window": 2}, dtype=dtype) as writer:
+        for i in range(k):
+            writer.append(flow[i], i + 1, 0)
+    return time.perf_counter() - t0
 
 
 def write(path, flow, dtype, opts) -> float:
+    if opts is FLOWWRITER:
+        return write_flowwriter(path, flow, dtype)
     t0 = time.perf_counter()
     with h5py.File(path, "w") as f:
         k, _, h, w = flow.shape
@@ -54,7 +71,7 @@ def main() -> None:
                 times = [write(path, flow, dtype, opts) for _ in range(args.repeat)]
                 mb = os.path.getsize(path) / 1e6
                 ms = statistics.median(times) / flow.shape[0] * 1e3
-                print(f"{dtype:8s} {name:18s} {mb / seconds:8.1f} MB/s-of-flow  {ms:6.2f} ms/frame")
+                print(f"{dtype:8s} {name:32s} {mb / seconds:8.1f} MB/s-of-flow  {ms:6.2f} ms/frame")
 
 
 if __name__ == "__main__":

@@ -5,8 +5,12 @@ window_start_us int64 [K]; ground truth adds valid bool [K,H,W]. Attributes: tau
 bins_per_window, store ("all": every bin's frame, "final": only each window's last) and, for model
 output, the model contract. Layout and a plain-h5py reading example: docs/flows-h5.md.
 
-Written with HDF5's built-in gzip (level 1) + byte shuffle, so any HDF5 reader opens it (h5py
+Written with HDF5's built-in gzip (deflate) + byte shuffle, so any HDF5 reader opens it (h5py
 without hdf5plugin, MATLAB, h5dump); older files written with Blosc still read here (hdf5plugin).
+The writer shuffles and deflates each frame itself and stores it as the chunk (write_direct_chunk):
+with ISA-L's deflate (the `isal` package) a 346×260 frame takes ~2 ms where HDF5's zlib level 1
+took ~15, for a 3 % larger file (benchmarks/flows_h5_filters.py); without isal, zlib level 1 gives
+the very bytes HDF5's own filters would.
 """
 
 from __future__ import annotations
@@ -20,6 +24,13 @@ import numpy as np
 
 from .errors import EvaedgeError
 from .fileio import atomic_output
+
+try:  # a standard zlib stream, ~6x faster than zlib's level 1 here
+    from isal import isal_zlib as _deflate
+    _DEFLATE_LEVEL = 2
+except ImportError:  # pragma: no cover - isal is a dependency; zlib keeps a bare install working
+    import zlib as _deflate
+    _DEFLATE_LEVEL = 1
 
 # gzip-1 + shuffle: built into every HDF5 (lzf is h5py-only, Blosc needs a plugin); on model flows
 # it is 4 % smaller than Blosc/LZ4 and slower to write (benchmarks/flows_h5_filters.py, docs/flows-h5.md)
@@ -81,12 +92,21 @@ class FlowWriter:
         k = self.count
         for dset in (self._flow, self._t, self._w) + ((self._valid,) if self._valid else ()):
             dset.resize(k + 1, axis=0)
-        self._flow[k] = flow
+        self._write_frame(k, flow)
         self._t[k] = t_us
         self._w[k] = window_start_us
         if self._valid is not None:
             self._valid[k] = valid
         self.count += 1
+
+    def _write_frame(self, k: int, flow: np.ndarray) -> None:
+        """Frame k as the dataset's filters (shuffle, then deflate) would store its chunk."""
+        frame = np.asarray(flow, self._flow.dtype)
+        if frame.shape != self._flow.shape[1:]:
+            raise EvaedgeError(f"{self.path}: a flow frame of shape {frame.shape}, the file holds "
+                               f"{self._flow.shape[1:]}")
+        shuffled = np.ascontiguousarray(frame.reshape(-1).view(np.uint8).reshape(-1, frame.itemsize).T)
+        self._flow.id.write_direct_chunk((k, 0, 0, 0), _deflate.compress(shuffled.data, _DEFLATE_LEVEL))
 
     def close(self, ok: bool = True) -> None:
         if self._file is None:

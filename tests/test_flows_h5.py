@@ -42,6 +42,39 @@ def test_flows_file_opens_with_plain_h5py(tmp_path):
     assert out.stdout.split() == ["gzip", "float32", "(4,", "2,", "24,", "32)", "4", "1000"]
 
 
+@pytest.mark.parametrize("dtype", ["float32", "float16"])
+def test_frames_deflated_by_the_writer_read_back_exactly(tmp_path, dtype, monkeypatch):
+    """The writer stores each chunk itself (shuffle + deflate, ISA-L's): h5py's own filters read
+    them back to the very values; with zlib level 1 the chunks are the bytes HDF5 itself writes."""
+    import zlib
+
+    from evaedge import flowio
+
+    rng = np.random.default_rng(1)
+    frames = rng.normal(scale=3, size=(3, 2, 12, 20)).astype(np.float32)
+    with FlowWriter(tmp_path / "isal.h5", 12, 20, _attrs(), dtype=dtype) as w:
+        for k, frame in enumerate(frames):
+            w.append(frame[:, :, ::-1], 1000 * (k + 1), 0)  # a non-contiguous view too
+    back = read_flow_file(tmp_path / "isal.h5")
+    np.testing.assert_array_equal(back.flow, frames[:, :, :, ::-1].astype(dtype))
+    monkeypatch.setattr(flowio, "_deflate", zlib)
+    monkeypatch.setattr(flowio, "_DEFLATE_LEVEL", 1)
+    with FlowWriter(tmp_path / "zlib.h5", 12, 20, _attrs(), dtype=dtype) as w:
+        w.append(frames[0], 1000, 0)
+    with h5py.File(tmp_path / "ref.h5", "w") as f:
+        f.create_dataset("flow", data=frames[:1].astype(dtype), chunks=(1, 2, 12, 20), **flowio._COMPRESSION)
+    with h5py.File(tmp_path / "zlib.h5") as a, h5py.File(tmp_path / "ref.h5") as b:
+        assert a["flow"].id.read_direct_chunk((0, 0, 0, 0)) == b["flow"].id.read_direct_chunk((0, 0, 0, 0))
+        assert a["flow"].compression == "gzip" and a["flow"].shuffle
+
+
+def test_a_frame_of_the_wrong_shape_is_refused(tmp_path):
+    with pytest.raises(EvaedgeError, match="shape"):
+        with FlowWriter(tmp_path / "f.h5", 8, 8, _attrs()) as w:
+            w.append(np.zeros((2, 8, 9), np.float32), 1000, 0)
+    assert not (tmp_path / "f.h5").exists()
+
+
 def test_store_final_keeps_window_ends_and_bad_modes_fail(tmp_path):
     path = tmp_path / "f.h5"
     flow = np.ones((2, 8, 8), np.float32)

@@ -159,3 +159,22 @@ def test_cli_realtime_stats_keys_and_profile(toy_onnx, random_rec, tmp_path):
     assert stats["bins_total"] >= 239 and 0 <= stats["dropped_bins"] < stats["bins_total"]
     assert stats["latency_ms"]["p50"] <= stats["latency_ms"]["p99"] <= stats["latency_ms"]["max"]
     assert "dropped" in res.output and "latency max per second" in res.output
+
+
+def test_the_run_summary_counts_the_dropped_bins_in_the_time_covered():
+    """A live run steps some bins and drops the rest: its line covers the whole recording, and
+    says how many bins were dropped (not the stepped bins alone as the time replayed)."""
+    from types import SimpleNamespace
+
+    from evaedge.commands.run import summary_lines
+    from evaedge.runtime.pipeline import RunResult
+
+    runtime = SimpleNamespace(contract=SimpleNamespace(tau_us=5000))
+    result = RunResult(t0_us=0, t_end_us=10 ** 6, tau_us=5000, bins_per_window=11, out_path="f.h5",
+                       sensor=(260, 346), model_input=(288, 352), frames=29, bins=55,
+                       dropped_bins=145, wall_s=1.05, realtime=True)
+    line = summary_lines(runtime, result, "rec")[2]
+    assert "1.00 s of events in 1.05 s (real-time factor 0.95x)" in line
+    assert "145 of 200 bins dropped" in line
+    result.dropped_bins, result.bins = 0, 200
+    assert "dropped" not in summary_lines(runtime, result, "rec")[2]

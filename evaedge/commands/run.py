@@ -150,10 +150,13 @@ def summary_lines(runtime, result, events) -> list[str]:
         f" (model trained with τ = {format_duration(c.tau_us)}: running at another τ)"
     lines.append(f"τ = {format_duration(result.tau_us)}{tau_note}, {result.bins_per_window} bins per "
                  f"window ({format_duration((result.bins_per_window - 1) * result.tau_us)})")
-    covered_s = result.bins * result.tau_us / 1e6
+    total_bins = result.bins + result.dropped_bins  # a live run steps some, drops the rest
+    covered_s = total_bins * result.tau_us / 1e6
     rtf = covered_s / result.wall_s if result.wall_s else 0.0
     lines.append(f"wrote {result.out_path}: {result.frames} frames, {result.windows} full windows, "
                  f"{covered_s:.2f} s of events in {result.wall_s:.2f} s (real-time factor {rtf:.2f}x)"
+                 + (f", live: {result.dropped_bins} of {total_bins} bins dropped (steps slower than τ)"
+                    if result.dropped_bins else "")
                  + (f", {result.resets - 1} time-jump resets" if result.resets > 1 else "")
                  + (f"; {result.stored} stored (window-final)" if result.stored != result.frames else ""))
     if result.pngs:
