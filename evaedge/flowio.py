@@ -16,7 +16,10 @@ the very bytes HDF5's own filters would.
 from __future__ import annotations
 
 import os
+import queue
+import threading
 from dataclasses import dataclass, field
+from time import perf_counter
 
 import hdf5plugin  # noqa: F401  (registers Blosc before h5py reads or writes a flows file)
 import h5py
@@ -54,15 +57,22 @@ class FlowFile:
         return ((self.t_us - self.window_start_us) // tau).astype(np.int64)
 
 
+_QUEUE_FRAMES = 4  # frames waiting for the writer thread: bounds memory (4 x 2.4 MB at 640x480)
+
+
 class FlowWriter:
     """Appends frames to a flows file under a temporary name; `close()` renames it into place.
 
     Used as a context manager: on an exception the temporary file is removed and nothing at `path`
-    changes.
+    changes. Frames are deflated and written by a thread of the writer's own, beside the caller's
+    next steps (ISA-L and zlib release the GIL while they compress): `append` copies the frame and
+    returns, waiting only when _QUEUE_FRAMES are already queued. An error on that thread is raised
+    by the next `append` or by `close`; `thread_s` holds its time per frame. `threaded=False`
+    writes each frame inside `append` instead.
     """
 
     def __init__(self, path, height: int, width: int, attrs: dict, with_valid: bool = False,
-                 store: str = "all", dtype: str = "float32"):
+                 store: str = "all", dtype: str = "float32", threaded: bool = True):
         self.path = os.fspath(path)
         self._final_bin = _final_bin(attrs, store, dtype, self.path)
         self._atomic = atomic_output(self.path)
@@ -84,39 +94,72 @@ class FlowWriter:
             self._file.attrs[key] = value
         self._file.attrs["store"] = store
         self.count = 0
+        self.thread_s: list[float] = []
+        self._error: BaseException | None = None
+        self._queue: queue.Queue = queue.Queue(_QUEUE_FRAMES)
+        self._thread = None
+        if threaded:
+            self._thread = threading.Thread(target=self._write_queued, name="evaedge-flows-writer",
+                                            daemon=True)
+            self._thread.start()
 
     def append(self, flow: np.ndarray, t_us: int, window_start_us: int,
                valid: np.ndarray | None = None) -> None:
         if self._final_bin and (t_us - window_start_us) != self._final_bin:
             return  # --store final: only each window's last bin
-        k = self.count
+        if self._error is not None:
+            raise self._error
+        frame = np.array(flow, self._flow.dtype)  # a copy: the caller may reuse its array
+        if frame.shape != self._flow.shape[1:]:
+            raise EvaedgeError(f"{self.path}: a flow frame of shape {frame.shape}, the file holds "
+                               f"{self._flow.shape[1:]}")
+        item = (self.count, frame, int(t_us), int(window_start_us),
+                None if self._valid is None else np.array(valid, bool))
+        if self._thread is None:
+            self._write(*item)
+        else:
+            self._queue.put(item)
+        self.count += 1
+
+    def _write_queued(self) -> None:
+        """The writer thread: frames in order until close() queues None; after an error it only
+        drains the queue (the error is the caller's to raise)."""
+        while (item := self._queue.get()) is not None:
+            if self._error is None:
+                t0 = perf_counter()
+                try:
+                    self._write(*item)
+                except BaseException as exc:  # raised again in the caller's thread
+                    self._error = exc
+                self.thread_s.append(perf_counter() - t0)
+
+    def _write(self, k: int, frame: np.ndarray, t_us: int, window_start_us: int, valid) -> None:
+        """Frame k, its chunk stored as the dataset's filters (shuffle, then deflate) would."""
+        shuffled = np.ascontiguousarray(frame.reshape(-1).view(np.uint8).reshape(-1, frame.itemsize).T)
+        chunk = _deflate.compress(shuffled.data, _DEFLATE_LEVEL)
         for dset in (self._flow, self._t, self._w) + ((self._valid,) if self._valid else ()):
             dset.resize(k + 1, axis=0)
-        self._write_frame(k, flow)
+        self._flow.id.write_direct_chunk((k, 0, 0, 0), chunk)
         self._t[k] = t_us
         self._w[k] = window_start_us
         if self._valid is not None:
             self._valid[k] = valid
-        self.count += 1
-
-    def _write_frame(self, k: int, flow: np.ndarray) -> None:
-        """Frame k as the dataset's filters (shuffle, then deflate) would store its chunk."""
-        frame = np.asarray(flow, self._flow.dtype)
-        if frame.shape != self._flow.shape[1:]:
-            raise EvaedgeError(f"{self.path}: a flow frame of shape {frame.shape}, the file holds "
-                               f"{self._flow.shape[1:]}")
-        shuffled = np.ascontiguousarray(frame.reshape(-1).view(np.uint8).reshape(-1, frame.itemsize).T)
-        self._flow.id.write_direct_chunk((k, 0, 0, 0), _deflate.compress(shuffled.data, _DEFLATE_LEVEL))
 
     def close(self, ok: bool = True) -> None:
         if self._file is None:
             return
+        if self._thread is not None:
+            self._queue.put(None)
+            self._thread.join()
+        error, self._error = self._error, None
         self._file.close()
         self._file = None
-        if ok:
+        if ok and error is None:
             self._atomic.__exit__(None, None, None)
-        else:
-            self._atomic.__exit__(RuntimeError, RuntimeError(), None)
+            return
+        self._atomic.__exit__(RuntimeError, RuntimeError(), None)
+        if ok:
+            raise error
 
     def __enter__(self):
         return self
@@ -136,14 +179,14 @@ def _final_bin(attrs: dict, store: str, dtype: str, path: str) -> int:
 
 
 def open_flow_writer(path, height: int, width: int, attrs: dict, store: str = "all",
-                     dtype: str = "float32"):
+                     dtype: str = "float32", threaded: bool = True):
     """The writer for `path`'s kind: a ROS 2 bag for `.mcap` (flowbag.FlowBagWriter, float32, every
     frame unless store="final"), else a flows.h5 FlowWriter."""
     if os.fspath(path).lower().endswith(".mcap"):
         from .flowbag import FlowBagWriter
         return FlowBagWriter(path, height, width, attrs, final_bin=_final_bin(attrs, store, "float32",
                                                                              os.fspath(path)))
-    return FlowWriter(path, height, width, attrs, store=store, dtype=dtype)
+    return FlowWriter(path, height, width, attrs, store=store, dtype=dtype, threaded=threaded)
 
 
 def write_flow_file(path, flow, t_us, window_start_us, attrs: dict, valid=None) -> None:

@@ -68,6 +68,41 @@ def test_frames_deflated_by_the_writer_read_back_exactly(tmp_path, dtype, monkey
         assert a["flow"].compression == "gzip" and a["flow"].shuffle
 
 
+def test_the_writer_thread_writes_what_inline_writing_does(tmp_path):
+    rng = np.random.default_rng(2)
+    frames = rng.normal(size=(9, 2, 10, 14)).astype(np.float32)
+    for name, threaded in (("thread.h5", True), ("inline.h5", False)):
+        with FlowWriter(tmp_path / name, 10, 14, _attrs(), threaded=threaded) as w:
+            for k, frame in enumerate(frames.copy()):
+                w.append(frame, 1000 * (k % 4 + 1), 4000 * (k // 4))
+                frame[:] = -1  # the caller reuses its array: the queued copy is unchanged
+    a, b = read_flow_file(tmp_path / "thread.h5"), read_flow_file(tmp_path / "inline.h5")
+    assert np.array_equal(a.flow, frames) and np.array_equal(b.flow, frames)
+    assert a.t_us.tolist() == b.t_us.tolist() and a.window_start_us.tolist() == b.window_start_us.tolist()
+
+
+def test_an_error_on_the_writer_thread_reaches_the_caller_and_nothing_is_left(tmp_path, monkeypatch):
+    from evaedge import flowio
+
+    class FullDisk:
+        @staticmethod
+        def compress(data, level):
+            raise OSError(28, "No space left on device")
+
+    path = tmp_path / "flows.h5"
+    path.write_bytes(b"an earlier run's flows")
+    monkeypatch.setattr(flowio, "_deflate", FullDisk)
+    w = FlowWriter(path, 4, 4, _attrs())
+    w.append(np.zeros((2, 4, 4), np.float32), 1000, 0)
+    with pytest.raises(OSError, match="No space left"):
+        for _ in range(3 * flowio._QUEUE_FRAMES):  # the error surfaces by a later append ...
+            w.append(np.zeros((2, 4, 4), np.float32), 1000, 0)
+        w.close()  # ... or by close
+    w.close(ok=False)
+    assert path.read_bytes() == b"an earlier run's flows"
+    assert list(tmp_path.iterdir()) == [path]  # no temporary file left
+
+
 def test_a_frame_of_the_wrong_shape_is_refused(tmp_path):
     with pytest.raises(EvaedgeError, match="shape"):
         with FlowWriter(tmp_path / "f.h5", 8, 8, _attrs()) as w:

@@ -115,7 +115,8 @@ def test_profile_command_json(toy_onnx):
     report = json.loads(result.stdout)
     assert report["input_size"] == "32x64" and report["threads"] == 1
     assert report["bins"] >= 8 and report["stages"]["inference"]["n"] == report["bins"]
-    assert set(report["stages"]) == {"read", "uvg", "inference", "write"}
+    assert set(report["stages"]) == {"read", "uvg", "inference", "write", "write thread"}
+    assert report["stages"]["write thread"]["n"] == report["stages"]["write"]["n"]  # every frame
     assert report["latency"]["p50"] >= report["stages"]["inference"]["p50"] * 0.5
     assert report["matmul_gmacs"] > 0 and report["macs_per_step"] == 2 * 32 * 64
 

@@ -72,12 +72,14 @@ def run_recording(runtime: Runtime, source, *, out_path=None, tau_us: int | None
                   on_progress=None, chunk_us: int = READ_CHUNK_US,
                   packet_us: int = PACKET_US, rectifier=None, realtime: bool = False,
                   store: str = "all", dtype: str = "float32", viz_scale_px: float | None = None,
-                  viz_arrow_step: int = 0) -> RunResult:
+                  viz_arrow_step: int = 0, writer_thread: bool = True) -> RunResult:
     """Stream `source` (an EventSource) through `runtime`; write flows to `out_path` if given
     (flows.h5, or a ROS 2 bag for `.mcap`; `store`/`dtype`: see flowio.FlowWriter).
     `rectifier` (events.rectify.Rectifier): flows in DSEC's rectified frame. `realtime`: replay at
     the recording's own speed with the stream in live mode (runtime/live.py). `viz_dir`: a PNG
-    folder, or a .mp4 / .gif video (flowvideo.py; `viz_scale_px`, `viz_arrow_step`)."""
+    folder, or a .mp4 / .gif video (flowvideo.py; `viz_scale_px`, `viz_arrow_step`).
+    `writer_thread`: flows.h5 frames are deflated and written on a thread of their own (False:
+    inside the loop, e.g. to compare)."""
     if source.num_events == 0:
         raise EvaedgeError(f"{source.path}: the recording has no events")
     t0 = recording_start_us(source) if start_us is None else int(start_us)
@@ -93,7 +95,8 @@ def run_recording(runtime: Runtime, source, *, out_path=None, tau_us: int | None
                        model_input=(stream.model_height, stream.model_width), timer=timer,
                        realtime=realtime)
     writer = None if out_path is None else open_flow_writer(
-        out_path, stream.height, stream.width, run_attrs(runtime, stream, source), store, dtype)
+        out_path, stream.height, stream.width, run_attrs(runtime, stream, source), store, dtype,
+        threaded=writer_thread)
     viz = None
     try:
         viz = _viz_sink(viz_dir, viz_all, stream, result, viz_scale_px, viz_arrow_step)
@@ -102,18 +105,28 @@ def run_recording(runtime: Runtime, source, *, out_path=None, tau_us: int | None
             _stream_all(run, chunk_us, packet_us)
         else:
             _stream_live(run, chunk_us, replay)
+        if writer is not None:
+            _close_writer(writer, result)
     except BaseException:
         for sink in (writer, viz):
             if sink is not None:
                 sink.close(ok=False)
         raise
-    if writer is not None:
-        writer.close(ok=True)
-        result.stored = writer.count
     if viz is not None:
         viz.close(ok=True)
         _viz_result(viz, result)
     return result
+
+
+def _close_writer(writer, result: RunResult) -> None:
+    """Close the flows file: its writer thread finishes the frames still queued (their time counts
+    in the run's wall clock); the thread's time per frame goes to the "write thread" stage."""
+    t0 = perf_counter()
+    writer.close(ok=True)
+    result.wall_s += perf_counter() - t0
+    result.stored = writer.count
+    for seconds in getattr(writer, "thread_s", ()):
+        result.timer.add("write thread", seconds)
 
 
 def _viz_sink(viz_dir, viz_all, stream, result, scale_px, arrow_step):

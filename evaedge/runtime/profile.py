@@ -19,6 +19,7 @@ import numpy as np
 from .timing import StageTimer, percentiles_ms  # noqa: F401  (re-exported: older imports)
 
 STAGES = ("read", "uvg", "rectify", "inference", "write")
+BESIDE = ("write thread",)  # stages on threads of their own: shown, not in the per-bin total
 
 
 def matmul_gmacs(seconds: float = 0.6, sizes=(512, 1024), clock=perf_counter) -> float:
@@ -86,7 +87,7 @@ class ProfileReport:
                f"tau {self.tau_us} us  uvg builder {self.versions.get('uvg_builder', '?')}",
                f"{'stage':<12}{'p50':>9}{'p90':>9}{'p99':>9}{'max':>9}{'per bin':>9}{'of tau':>8}"
                f"   (ms, n)"]
-        rows = [(s, self.stages.get(s)) for s in STAGES] + [("end-to-end", self.latency)]
+        rows = [(s, self.stages.get(s)) for s in STAGES + BESIDE] + [("end-to-end", self.latency)]
         tau_ms = self.tau_us / 1e3
         for name, st in rows:
             if st:
@@ -95,7 +96,7 @@ class ProfileReport:
                 out.append(f"{name:<12}{st['p50']:9.2f}{st['p90']:9.2f}{st['p99']:9.2f}"
                            f"{st['max']:9.2f}{share:<17}   n={st['n']}")
         if self.per_bin_ms:
-            total = sum(self.per_bin_ms.values())
+            total = sum(v for k, v in self.per_bin_ms.items() if k not in BESIDE)
             out.append(f"{'all stages':<12}{'':36}{total:9.2f}{100 * total / tau_ms:7.0f}%   "
                        f"per bin, beside tau = {tau_ms:g} ms")
         out.append(f"throughput {self.bins_per_s:.1f} bins/s, real-time factor "
@@ -124,7 +125,7 @@ def make_report(runtime, timer: StageTimer, *, height: int, width: int, tau_us: 
                 latencies_s, wall_s: float, bins: int, skip: int = 0,
                 matmul_s: float = 0.6) -> ProfileReport:
     """Summarise a timed run (stage samples in `timer`, per-frame latencies)."""
-    stages = {s: timer.summary(s, skip if s == "inference" else 0) for s in STAGES}
+    stages = {s: timer.summary(s, skip if s == "inference" else 0) for s in STAGES + BESIDE}
     stages = {k: v for k, v in stages.items() if v}
     lat = list(latencies_s)[skip:]
     return ProfileReport(
