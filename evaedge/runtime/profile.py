@@ -93,8 +93,9 @@ class ProfileReport:
             if st:
                 per_bin = self.per_bin_ms.get(name)
                 share = "" if per_bin is None else f"{per_bin:9.2f}{100 * per_bin / tau_ms:7.0f}%"
+                beside = ", beside the loop: not in all stages" if name in BESIDE else ""
                 out.append(f"{name:<12}{st['p50']:9.2f}{st['p90']:9.2f}{st['p99']:9.2f}"
-                           f"{st['max']:9.2f}{share:<17}   n={st['n']}")
+                           f"{st['max']:9.2f}{share:<17}   n={st['n']}{beside}")
         if self.per_bin_ms:
             total = sum(v for k, v in self.per_bin_ms.items() if k not in BESIDE)
             out.append(f"{'all stages':<12}{'':36}{total:9.2f}{100 * total / tau_ms:7.0f}%   "
