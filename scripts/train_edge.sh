@@ -7,7 +7,7 @@
 # on a fixed time budget (the LR schedule follows the clock), as the shipped model was.
 # Usage: scripts/train_edge.sh [DATA] [WORK]
 #   (TIME_LIMIT, leg 1, default 4500s; LEG2_TIME_LIMIT 5700s, LEG3_TIME_LIMIT 1200s, LEG4_TIME_LIMIT
-#   5400s; THREADS, leg 1, default 2)
+#   5400s, LEG5_TIME_LIMIT 4800s; THREADS, leg 1, default 2)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${1:-out/default}
@@ -36,14 +36,20 @@ SLOW_DIRS=$(ls -d "$DATA"/train_slow_30[1-8])
 # shellcheck disable=SC2086
 evaedge train $TRAIN_DIRS $RAND_DIRS $SLOW_DIRS $COMMON --threads 1 --lr 1.5e-4 \
   --init "$WORK/edge-leg2.pt" --time-limit "${LEG3_TIME_LIMIT:-1200s}" --out "$WORK/edge-leg3.pt" --resume
-# leg 4: + the randomised 205-216 (train_default.sh makes 201-220), lr 1e-4; its final checkpoint
-# ships (it beat --keep-best's pick by val_mixed_900 alone on three validation recordings: the card)
+# leg 4: + the randomised 205-216 (train_default.sh makes 201-220), lr 1e-4 (its final checkpoint
+# beat --keep-best's pick by val_mixed_900 alone on three validation recordings: the card)
 RAND4_DIRS=$(ls -d "$DATA"/train_rand_2* | grep -E "train_rand_2(0[1-9]|1[0-6])$")
 # shellcheck disable=SC2086
 evaedge train $TRAIN_DIRS $RAND4_DIRS $SLOW_DIRS $COMMON --threads 1 --lr 1e-4 \
   --init "$WORK/edge-leg3.pt" --time-limit "${LEG4_TIME_LIMIT:-5400s}" --out "$WORK/edge-leg4.pt" --resume
+# leg 5: the same recordings, lr 5e-5, validated on all three validation recordings; --keep-best's
+# pick ships (lower final EPE than the last checkpoint on each of the three: the card)
+VAL3="--val $DATA/val_rand_950 --val $DATA/val_slow_960"
+# shellcheck disable=SC2086
+evaedge train $TRAIN_DIRS $RAND4_DIRS $SLOW_DIRS $COMMON $VAL3 --keep-best --threads 1 --lr 5e-5 \
+  --init "$WORK/edge-leg4.pt" --time-limit "${LEG5_TIME_LIMIT:-4800s}" --out "$WORK/edge-leg5.pt" --resume
 python -c "import sys; from evaedge.models.checkpoint import strip_checkpoint; strip_checkpoint(*sys.argv[1:])" \
-  "$WORK/edge-leg4.pt" models/evaflow-edge-synth.pt
+  "$WORK/edge-leg5.best.pt" models/evaflow-edge-synth.pt
 evaedge export models/evaflow-edge-synth.pt --dynamic -o evaedge/assets/edge.onnx
 python benchmarks/eval_default_model.py models/evaflow-edge-synth.pt --sets mixed_1000 objects_slow_1005 \
   shake_1006 --work "$WORK/eval"
