@@ -78,22 +78,13 @@ class FlowWriter:
         self._atomic = atomic_output(self.path)
         tmp = self._atomic.__enter__()
         self._file = h5py.File(tmp, "w")
-        chunk = (1, 2, height, width)
-        self._flow = self._file.create_dataset("flow", (0, 2, height, width), np.dtype(dtype),
-                                               maxshape=(None, 2, height, width), chunks=chunk,
-                                               **_COMPRESSION)
-        self._t = self._file.create_dataset("t_us", (0,), np.int64, maxshape=(None,), chunks=(1024,))
-        self._w = self._file.create_dataset("window_start_us", (0,), np.int64, maxshape=(None,),
-                                            chunks=(1024,))
-        self._valid = None
-        if with_valid:
-            self._valid = self._file.create_dataset("valid", (0, height, width), bool,
-                                                    maxshape=(None, height, width),
-                                                    chunks=(1, height, width), **_COMPRESSION)
+        self._create_datasets(height, width, dtype, with_valid)
         for key, value in attrs.items():
             self._file.attrs[key] = value
         self._file.attrs["store"] = store
         self.count = 0
+        # the frame's shape and type, kept here: append asks HDF5 nothing (its lock is the thread's)
+        self._frame_shape, self._dtype = (2, height, width), np.dtype(dtype)
         self.thread_s: list[float] = []
         self._error: BaseException | None = None
         self._queue: queue.Queue = queue.Queue(_QUEUE_FRAMES)
@@ -103,16 +94,28 @@ class FlowWriter:
                                             daemon=True)
             self._thread.start()
 
+    def _create_datasets(self, height: int, width: int, dtype: str, with_valid: bool) -> None:
+        f = self._file
+        self._flow = f.create_dataset("flow", (0, 2, height, width), np.dtype(dtype),
+                                      maxshape=(None, 2, height, width), chunks=(1, 2, height, width),
+                                      **_COMPRESSION)
+        self._t = f.create_dataset("t_us", (0,), np.int64, maxshape=(None,), chunks=(1024,))
+        self._w = f.create_dataset("window_start_us", (0,), np.int64, maxshape=(None,), chunks=(1024,))
+        self._valid = None
+        if with_valid:
+            self._valid = f.create_dataset("valid", (0, height, width), bool, maxshape=(None, height, width),
+                                           chunks=(1, height, width), **_COMPRESSION)
+
     def append(self, flow: np.ndarray, t_us: int, window_start_us: int,
                valid: np.ndarray | None = None) -> None:
         if self._final_bin and (t_us - window_start_us) != self._final_bin:
             return  # --store final: only each window's last bin
         if self._error is not None:
             raise self._error
-        frame = np.array(flow, self._flow.dtype)  # a copy: the caller may reuse its array
-        if frame.shape != self._flow.shape[1:]:
+        frame = np.array(flow, self._dtype)  # a copy: the caller may reuse its array
+        if frame.shape != self._frame_shape:
             raise EvaedgeError(f"{self.path}: a flow frame of shape {frame.shape}, the file holds "
-                               f"{self._flow.shape[1:]}")
+                               f"{self._frame_shape}")
         item = (self.count, frame, int(t_us), int(window_start_us),
                 None if self._valid is None else np.array(valid, bool))
         if self._thread is None:
