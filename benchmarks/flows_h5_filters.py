@@ -10,6 +10,7 @@ Prints MB per second of flow and ms per frame (median over repeats).
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import statistics
 import tempfile
@@ -27,8 +28,6 @@ FILTERS = {
     "gzip-1+shuffle": dict(compression="gzip", compression_opts=1, shuffle=True),
     "gzip-4+shuffle": dict(compression="gzip", compression_opts=4, shuffle=True),
 }
-FLOWWRITER = {"flowwriter": True}  # a marker: FlowWriter's gzip + shuffle chunks
-FILTERS["gzip-isal+shuffle (FlowWriter)"] = FLOWWRITER
 
 
 def write_flowwriter(path, flow, dtype) -> float:
@@ -43,9 +42,8 @@ def write_flowwriter(path, flow, dtype) -> float:
     return time.perf_counter() - t0
 
 
-def write(path, flow, dtype, opts) -> float:
-    if opts is FLOWWRITER:
-        return write_flowwriter(path, flow, dtype)
+def write_h5py(path, flow, dtype, opts) -> float:
+    """h5py's own filters, `opts` of create_dataset, one frame per chunk."""
     t0 = time.perf_counter()
     with h5py.File(path, "w") as f:
         k, _, h, w = flow.shape
@@ -53,6 +51,11 @@ def write(path, flow, dtype, opts) -> float:
         for i in range(k):
             d[i] = flow[i]
     return time.perf_counter() - t0
+
+
+# name -> write(path, flow, dtype) -> seconds
+WRITERS = {name: functools.partial(write_h5py, opts=opts) for name, opts in FILTERS.items()}
+WRITERS["gzip-isal+shuffle (FlowWriter)"] = write_flowwriter
 
 
 def main() -> None:
@@ -67,8 +70,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         path = os.path.join(tmp, "f.h5")
         for dtype in ("float32", "float16"):
-            for name, opts in FILTERS.items():
-                times = [write(path, flow, dtype, opts) for _ in range(args.repeat)]
+            for name, write in WRITERS.items():
+                times = [write(path, flow, dtype) for _ in range(args.repeat)]
                 mb = os.path.getsize(path) / 1e6
                 ms = statistics.median(times) / flow.shape[0] * 1e3
                 print(f"{dtype:8s} {name:32s} {mb / seconds:8.1f} MB/s-of-flow  {ms:6.2f} ms/frame")

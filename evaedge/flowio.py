@@ -35,8 +35,8 @@ except ImportError:  # pragma: no cover - isal is a dependency; zlib keeps a bar
     import zlib as _deflate
     _DEFLATE_LEVEL = 1
 
-# gzip-1 + shuffle: built into every HDF5 (lzf is h5py-only, Blosc needs a plugin); on model flows
-# it is 4 % smaller than Blosc/LZ4 and slower to write (benchmarks/flows_h5_filters.py, docs/flows-h5.md)
+# The filters the datasets declare, gzip + shuffle: built into every HDF5 (lzf is h5py-only, Blosc
+# needs a plugin). Flow chunks are deflated by FlowWriter._write itself (ISA-L); `valid` by HDF5.
 _COMPRESSION = dict(compression="gzip", compression_opts=1, shuffle=True)
 FLOW_DTYPES = ("float32", "float16")
 STORE_MODES = ("all", "final")
