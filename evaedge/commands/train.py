@@ -41,8 +41,9 @@ def train(
                                             "EPE so far as OUT.best.pt (needs --val)")] = False,
     resume: Annotated[bool, typer.Option(help="continue from --out if it exists")] = False,
     init: Annotated[Optional[Path], typer.Option(help="fine-tune: start from this checkpoint's "
-                                                 "weights (same preset; fresh optimizer and "
-                                                 "schedule; --resume takes precedence)")] = None,
+                                                 "weights (same preset, or one with narrower SMR "
+                                                 "levels: widened, the same flows to start; fresh "
+                                                 "optimizer and schedule; --resume takes precedence)")] = None,
     init_encoder: Annotated[Optional[Path], typer.Option(
         help="transfer: the encoder's weights from this checkpoint (any preset whose encoder has "
         "the same widths, e.g. the default model for --preset edge); with --init, over its encoder")] = None,

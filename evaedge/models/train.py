@@ -21,6 +21,7 @@ from .checkpoint import read_checkpoint, save_checkpoint
 from .config import ModelConfig
 from .data import WindowSet
 from .evaflow import EvaFlow
+from .widen import can_widen, widen
 
 
 @dataclass(frozen=True)
@@ -164,8 +165,18 @@ class Trainer:
         return data
 
     def _init_from(self, path: str):
-        """Weights of another checkpoint of the same architecture; step, optimizer and schedule
-        start afresh (a fine-tuning run)."""
+        """Weights of another checkpoint of the same architecture, or of the same one with
+        narrower SMR levels (widened: evaedge.models.widen, the same flows); step, optimizer and
+        schedule start afresh (a fine-tuning run)."""
+        data = read_checkpoint(path)
+        config = _config_of(data, path)
+        if config is not None and config != self.model.config and can_widen(config, self.model.config):
+            narrow = EvaFlow(config)
+            narrow.load_state_dict(data["model"], strict=True)
+            self.model.load_state_dict(widen(narrow, self.model.config).state_dict(), strict=True)
+            self.log(f"widened {path}'s SMR levels (hidden {config.hidden} -> {self.model.config.hidden}, "
+                     f"head {config.head} -> {self.model.config.head}): the same flows to start")
+            return
         self._load_weights(path, "--init")
 
     def _init_encoder_from(self, path: str):
