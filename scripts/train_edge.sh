@@ -7,7 +7,7 @@
 # on a fixed time budget (the LR schedule follows the clock), as the shipped model was.
 # Usage: scripts/train_edge.sh [DATA] [WORK]
 #   (TIME_LIMIT, leg 1, default 4500s; LEG2_TIME_LIMIT 5700s, LEG3_TIME_LIMIT 1200s, LEG4_TIME_LIMIT
-#   5400s, LEG5_TIME_LIMIT 4800s; THREADS, leg 1, default 2)
+#   5400s, LEG5_TIME_LIMIT 4800s, LEG6_TIME_LIMIT 4200s; THREADS, leg 1, default 2)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${1:-out/default}
@@ -19,8 +19,10 @@ mkdir -p "$WORK"
 # stage-1 recordings only: the shake, randomised and slow ones of the default's later stages
 # kept the loss flat from scratch (docs/edge.md)
 TRAIN_DIRS=$(ls -d "$DATA"/train_* | grep -E "train_(mixed|curved|linear|rotation)_")
-COMMON="--preset edge --steps 100000 --batch 4 --crop 96x128 --all-bins-loss --ckpt-every 250
-  --val $DATA/val_mixed_900"
+# legs 1-5 on 96x128 crops (batch 4), leg 6 on 192x256 (batch 2)
+BASE="--preset edge --steps 100000 --all-bins-loss --ckpt-every 250 --val $DATA/val_mixed_900"
+COMMON="$BASE --batch 4 --crop 96x128"
+LARGE="$BASE --batch 2 --crop 192x256"
 # leg 1: stage-1 recordings, from the default model's encoder
 # shellcheck disable=SC2086
 evaedge train $TRAIN_DIRS $COMMON --threads "$THREADS" --lr 5e-4 \
@@ -48,8 +50,13 @@ VAL3="--val $DATA/val_rand_950 --val $DATA/val_slow_960"
 # shellcheck disable=SC2086
 evaedge train $TRAIN_DIRS $RAND4_DIRS $SLOW_DIRS $COMMON $VAL3 --keep-best --threads 1 --lr 5e-5 \
   --init "$WORK/edge-leg4.pt" --time-limit "${LEG5_TIME_LIMIT:-4800s}" --out "$WORK/edge-leg5.pt" --resume
+# leg 6: the same recordings on 192x256 crops (more context for the pixels without events),
+# from leg 5's pick; --keep-best's pick ships (the card)
+# shellcheck disable=SC2086
+evaedge train $TRAIN_DIRS $RAND4_DIRS $SLOW_DIRS $LARGE $VAL3 --keep-best --threads 1 --lr 5e-5 \
+  --init "$WORK/edge-leg5.best.pt" --time-limit "${LEG6_TIME_LIMIT:-4200s}" --out "$WORK/edge-leg6.pt" --resume
 python -c "import sys; from evaedge.models.checkpoint import strip_checkpoint; strip_checkpoint(*sys.argv[1:])" \
-  "$WORK/edge-leg5.best.pt" models/evaflow-edge-synth.pt
+  "$WORK/edge-leg6.best.pt" models/evaflow-edge-synth.pt
 evaedge export models/evaflow-edge-synth.pt --dynamic -o evaedge/assets/edge.onnx
 python benchmarks/eval_default_model.py models/evaflow-edge-synth.pt --sets mixed_1000 objects_slow_1005 \
   shake_1006 --work "$WORK/eval"
