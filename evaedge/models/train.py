@@ -155,9 +155,10 @@ class Trainer:
             self.net = torch.nn.parallel.DistributedDataParallel(self.model)
         self.rng = np.random.default_rng([opts.seed, self.rank, self.step])
 
-    def _load_weights(self, path: str, option: str) -> dict:
-        """The checkpoint at `path` (its weights loaded), which must have this model's config."""
-        data = read_checkpoint(path)
+    def _load_weights(self, path: str, option: str, data: dict | None = None) -> dict:
+        """The checkpoint at `path` (its weights loaded; `data`: already read), which must have
+        this model's config."""
+        data = read_checkpoint(path) if data is None else data
         if _config_of(data, path) != self.model.config:
             raise EvaedgeError(f"{path}: {option} checkpoint has a different model config "
                                f"(preset {data.get('meta', {}).get('preset')!r}, bins, τ or widths)")
@@ -177,7 +178,7 @@ class Trainer:
             self.log(f"widened {path}'s SMR levels (hidden {config.hidden} -> {self.model.config.hidden}, "
                      f"head {config.head} -> {self.model.config.head}): the same flows to start")
             return
-        self._load_weights(path, "--init")
+        self._load_weights(path, "--init", data)
 
     def _init_encoder_from(self, path: str):
         """The encoder of another checkpoint (e.g. a larger preset's with the same encoder widths):
