@@ -281,6 +281,43 @@ def test_init_fine_tunes_from_weights_with_a_fresh_optimizer(synth_dir, tmp_path
                 _opts(tmp_path, steps=1, out=str(tmp_path / "x.pt"), init=str(tmp_path / "t.pt")))
 
 
+def test_ema_checkpoint_holds_the_average_and_resume_continues_the_raw_weights(synth_dir, tmp_path):
+    data = load_windows([synth_dir], bins=BINS, tau_us=TAU_US)
+    trainer = Trainer(get_preset("tiny"), data, _opts(tmp_path, steps=1, ckpt_every=1, ema=0.9),
+                      val=data, log=lambda s: None)
+    start = {k: v.clone() for k, v in trainer.model.state_dict().items()}
+    history = trainer.run()
+    raw = trainer.model.state_dict()
+    decay = min(0.9, 2 / 11)  # the ramp at step 1
+    moved = 0
+    for name, avg in trainer.average.state_dict().items():
+        expected = decay * start[name] + (1 - decay) * raw[name]
+        assert torch.allclose(avg, expected, atol=1e-6), name
+        moved += int(not torch.equal(avg, raw[name]))
+    assert moved  # the average is not the raw weights
+    ckpt = load_checkpoint(tmp_path / "t.pt")
+    assert ckpt.meta["ema"] == 0.9
+    for name, value in ckpt.state_dict().items():
+        assert torch.equal(value, trainer.average.state_dict()[name]), name
+    assert history[-1]["val_epe"] == pytest.approx(final_epe(ckpt, data), rel=1e-5)
+    resumed = Trainer(get_preset("tiny"), data, _opts(tmp_path, steps=2, ckpt_every=1, ema=0.9,
+                                                      resume=True), log=lambda s: None)
+    for name, value in raw.items():
+        assert torch.equal(resumed.model.state_dict()[name], value), name
+        assert torch.equal(resumed.average.state_dict()[name], ckpt.state_dict()[name]), name
+
+
+def test_without_ema_the_checkpoint_is_the_trained_weights(synth_dir, tmp_path):
+    data = load_windows([synth_dir], bins=BINS, tau_us=TAU_US)
+    trainer = Trainer(get_preset("tiny"), data, _opts(tmp_path, steps=1, ckpt_every=1), log=lambda s: None)
+    trainer.run()
+    assert trainer.average is None
+    ckpt = load_checkpoint(tmp_path / "t.pt")
+    assert "ema" not in ckpt.meta
+    for name, value in ckpt.state_dict().items():
+        assert torch.equal(value, trainer.model.state_dict()[name]), name
+
+
 def test_init_accepts_a_checkpoint_written_before_newer_config_fields(synth_dir, tmp_path):
     """The shipped default predates the `separable` / `resample` fields: --init must still take it."""
     from evaedge.models.checkpoint import read_checkpoint

@@ -52,6 +52,10 @@ def train(
                                                  "already carry motion)")] = False,
     all_bins_loss: Annotated[bool, typer.Option(help="L1 on every bin's flow, not only the last "
                                                 "(needs time-dense GT: synth)")] = False,
+    ema: Annotated[float, typer.Option(min=0.0, max=0.99999, help="keep an exponential moving average "
+                                       "of the weights with this decay (e.g. 0.999; 0: off): "
+                                       "checkpoints, --val and --keep-best hold the average, "
+                                       "--resume continues the raw weights")] = 0.0,
     seed: Annotated[int, typer.Option(help="random seed (weights, batches)")] = 0,
     threads: Annotated[Optional[int], typer.Option(min=1, help="torch intra-op threads")] = None,
     time_limit: Annotated[Optional[str], typer.Option(help="stop after this much training time "
@@ -80,7 +84,7 @@ def train(
                  all_bins_loss=all_bins_loss, seed=seed, threads=threads,
                  init=str(init) if init else None,
                  init_encoder=str(init_encoder) if init_encoder else None, freeze_encoder=freeze_encoder,
-                 keep_best=keep_best,
+                 keep_best=keep_best, ema=ema,
                  time_limit_s=duration_us(time_limit) / 1e6 if time_limit else 0.0,
                  ssl=_selfsup(self_supervised, ssl_weight, ssl_start, ssl_end))
 

@@ -6,6 +6,7 @@ process samples its own batches, rank 0 writes checkpoints and shows progress.
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 import time
@@ -49,6 +50,8 @@ class TrainOptions:
     ssl_events: int = 30_000  # events per real window at most
     ssl_smooth: float = 0.1
     ssl_scored_bins: int = 0  # bins scored per step (0: all)
+    ema: float = 0.0  # > 0: also keep an exponential moving average of the weights (this decay);
+    # checkpoints, validation and --keep-best then hold the average (the raw weights resume)
 
 
 # --- batches ----------------------------------------------------------------------------------
@@ -143,6 +146,7 @@ class Trainer:
         self._trained = [p for p in self.model.parameters() if p.requires_grad]
         self.optimizer = torch.optim.Adam(self._trained, lr=opts.lr)
         self.step, self.elapsed_s, self.history = 0, 0.0, []
+        self.average: EvaFlow | None = None  # opts.ema: the moving average of self.model's weights
         if opts.resume and os.path.exists(opts.out):
             self._resume()
         else:
@@ -150,6 +154,7 @@ class Trainer:
                 self._init_from(opts.init)
             if opts.init_encoder:
                 self._init_encoder_from(opts.init_encoder)
+            self._start_average()
         self.net = self.model
         if self.world > 1:
             self.net = torch.nn.parallel.DistributedDataParallel(self.model)
@@ -195,6 +200,9 @@ class Trainer:
     def _resume(self):
         data = self._load_weights(self.opts.out, "--resume")
         state = data.get("train") or {}
+        self._start_average()  # the checkpoint's "model" (the average, if it kept one) ...
+        if "raw_model" in state:  # ... and the raw weights that training continues from
+            self.model.load_state_dict(state["raw_model"], strict=True)
         if "optimizer" in state:
             self.optimizer.load_state_dict(state["optimizer"])
         self.step = int(state.get("step", data["meta"].get("step", 0)))
@@ -217,16 +225,41 @@ class Trainer:
         torch.nn.utils.clip_grad_norm_(self._trained, 1.0)
         self.optimizer.step()
         self.step += 1
+        self._update_average()
         return float(loss.detach())
+
+    # --- the weight average (--ema) ---
+
+    def _start_average(self):
+        if self.opts.ema > 0:
+            self.average = copy.deepcopy(self.model).requires_grad_(False)
+
+    @torch.no_grad()
+    def _update_average(self):
+        """average ← d·average + (1 − d)·weights, d ramping up to opts.ema over the first steps
+        (an average of the first few steps' weights, not of the starting point alone)."""
+        if self.average is None:
+            return
+        decay = min(self.opts.ema, (1 + self.step) / (10 + self.step))
+        for avg, raw in zip(self.average.state_dict().values(), self.model.state_dict().values()):
+            if avg.dtype.is_floating_point:
+                avg.lerp_(raw, 1.0 - decay)
+            else:
+                avg.copy_(raw)
+
+    @property
+    def scored(self) -> EvaFlow:
+        """The weights that are validated and saved: the average under --ema."""
+        return self.average if self.average is not None else self.model
 
     def checkpoint(self, loss: float | None) -> dict:
         """Validate (if val data) and save atomically (rank 0 only); returns the logged record."""
         record = {"step": self.step, "loss": loss, "elapsed_s": round(self.elapsed_s, 1)}
         if self.val is not None and self.rank == 0:
-            record["val_epe"] = final_epe(self.model, self.val)
+            record["val_epe"] = final_epe(self.scored, self.val)
         if self.real_val is not None and self.rank == 0:
             from .selfsup_train import heldout_rfwl
-            record["val_rfwl"] = heldout_rfwl(self.model, self.real_val)
+            record["val_rfwl"] = heldout_rfwl(self.scored, self.real_val)
         self.history.append(record)
         if self.rank == 0:
             meta = {"data": list(self.opts.data), "step": self.step,
@@ -236,13 +269,16 @@ class Trainer:
                     **({"init": self.opts.init} if self.opts.init else {}),
                     **({"init_encoder": self.opts.init_encoder} if self.opts.init_encoder else {}),
                     **({"freeze_encoder": True} if self.opts.freeze_encoder else {}),
+                    **({"ema": self.opts.ema} if self.average is not None else {}),
                     **({"self_supervised": list(self.opts.ssl_data), "ssl_weight": self.opts.ssl_weight}
                        if self.opts.ssl_data else {})}
             train_state = {"optimizer": self.optimizer.state_dict(), "step": self.step,
                            "elapsed_s": self.elapsed_s, "history": self.history}
-            save_checkpoint(self.opts.out, self.model, meta, train_state)
+            if self.average is not None:
+                train_state["raw_model"] = {k: v.detach().clone() for k, v in self.model.state_dict().items()}
+            save_checkpoint(self.opts.out, self.scored, meta, train_state)
             if self.opts.keep_best and self._lowest_val_epe(record):
-                save_checkpoint(best_path(self.opts.out), self.model, meta, train_state)
+                save_checkpoint(best_path(self.opts.out), self.scored, meta, train_state)
                 record["best"] = True
         return record
 
