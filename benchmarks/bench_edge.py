@@ -51,6 +51,10 @@ def parse_args():
     ap.add_argument("--clock", choices=("wall", "cpu"), default="wall",
                     help="cpu: this thread's CPU time (steps and matmul; use with --threads 1 on a "
                     "shared machine, where wall-clock p99 measures the neighbours)")
+    ap.add_argument("--spin", choices=("off", "on", "both"), default="off",
+                    help="onnxruntime's worker threads busy-wait between ops (Runtime(spin=True)): "
+                    "faster on an idle machine, slower beside other work; both: each model twice, "
+                    "interleaved")
     ap.add_argument("--json", default=None, help="write every figure here")
     ap.add_argument("--md", default=None, help="write the markdown table here")
     return ap.parse_args()
@@ -114,15 +118,16 @@ def main() -> None:
                 skipped.append(f"{spec} {precision}: no {precision} variant beside {path} "
                                f"(make one with `evaedge export --precision {precision}`)")
             else:
-                variants.append((spec, precision, Runtime(found, threads=args.threads)))
-    rounds = {}  # (spec, precision, size) -> [(step seconds of a round, that round's matmul GMAC/s)]
+                for spin in {"off": [False], "on": [True], "both": [False, True]}[args.spin]:
+                    variants.append((spec, precision, Runtime(found, threads=args.threads, spin=spin)))
+    rounds = {}  # (spec, precision, spin, size) -> [(step seconds of a round, that round's matmul GMAC/s)]
     clock = time.thread_time if args.clock == "cpu" else time.perf_counter
     rates = []
     for _ in range(args.rounds):
         rates.append(matmul_gmacs(0.4, clock=clock))
         for spec, precision, rt in variants:
             for h, w in sizes_for(rt, args.sizes):
-                rounds.setdefault((spec, precision, f"{h}x{w}"), []).append(
+                rounds.setdefault((spec, precision, rt.spin, f"{h}x{w}"), []).append(
                     (timed_steps(rt, h, w, args.steps, args.warmup, clock), rates[-1]))
     matmul = max(rates, default=0.0)
     rows = [row(key, per_round, matmul) for key, per_round in rounds.items()]
@@ -140,11 +145,11 @@ def main() -> None:
 
 def row(key, per_round, matmul: float) -> dict:
     """One table row from a variant's rounds [(step seconds, the round's matmul GMAC/s)]."""
-    spec, precision, size = key
+    spec, precision, spin, size = key
     st = percentiles_ms([t for times, _ in per_round for t in times])
     paired = [percentiles_ms(times)["p99"] / 1e3 * rate for times, rate in per_round]
     bins_per_s = 1e3 / st["mean"]
-    return dict(model=spec, precision=precision, size=size, p50_ms=st["p50"], p99_ms=st["p99"],
+    return dict(model=spec, precision=precision, spin=spin, size=size, p50_ms=st["p50"], p99_ms=st["p99"],
                 bins_per_s=bins_per_s, realtime_factor=bins_per_s * TAU_US / 1e6,
                 p99_matmul_gmacs=float(np.median(paired)), p99_matmul_gmacs_rounds=paired,
                 p99_matmul_gmacs_pooled=st["p99"] / 1e3 * matmul, n=st["n"])
@@ -155,7 +160,7 @@ def markdown(rows, matmul: float, cpu: str, threads: int, clock: str = "wall") -
            "(median of rounds) | pooled | bins/s | real-time factor (τ = 5 ms) |",
            "|---|---|---|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
-        out.append(f"| {r['model']} | {r['precision']} | {r['size']} | {r['p50_ms']:.1f} | {r['p99_ms']:.1f} | "
+        out.append(f"| {r['model']} | {r['precision'] + (' spin' if r['spin'] else '')} | {r['size']} | {r['p50_ms']:.1f} | {r['p99_ms']:.1f} | "
                    f"{r['p99_matmul_gmacs']:.2f} | {r['p99_matmul_gmacs_pooled']:.2f} | "
                    f"{r['bins_per_s']:.0f} | {r['realtime_factor']:.2f}x |")
     out.append(f"\nfloat32 matmul {matmul:.1f} GMAC/s in the same process (best round); {threads} threads; "
