@@ -683,6 +683,11 @@ def test_example_runs_on_tiny_model(cr, tmp_path, tiny_onnx, synth_recording):
     assert flows.window_start_us.tolist() == [f.window_start_us for f in py]
     assert np.abs(flows.flow - np.stack([f.flow for f in py])).max() <= PARITY_ATOL
     assert not (tmp_path / "flows.bin.tmp").exists()
+    spun = tmp_path / "spun.bin"
+    done = _run_example(tiny_onnx, dump, "-o", spun, "--chunk", 5000, "--t0-us", t0, "--threads", 2,
+                        "--spin", "--quiet")
+    assert done.returncode == 0, done.stderr
+    assert np.array_equal(cr.read_flow_dump(spun).flow, flows.flow)  # spinning threads, same flows
 
 
 def test_example_realtime_replay_stays_live_and_exact(cr, tmp_path, toy_onnx):

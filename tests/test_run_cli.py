@@ -119,6 +119,20 @@ def test_profile_command_json(toy_onnx):
     assert report["stages"]["write thread"]["n"] == report["stages"]["write"]["n"]  # every frame
     assert report["latency"]["p50"] >= report["stages"]["inference"]["p50"] * 0.5
     assert report["matmul_gmacs"] > 0 and report["macs_per_step"] == 2 * 32 * 64
+    assert report["spin"] is False
+
+
+def test_profile_and_run_with_spinning_threads(tmp_path, synth_rec, toy_onnx, toy_onnx_dynamic):
+    """--spin reaches the runtime (the report says so) and changes no flow."""
+    result = runner.invoke(app, ["profile", str(toy_onnx), "--steps", "4", "--warmup", "1", "--spin"])
+    assert result.exit_code == 0, result.output
+    assert "threads" in result.stdout and "(spinning)" in result.stdout
+    plain, spun = tmp_path / "plain.h5", tmp_path / "spun.h5"
+    for out, extra in ((plain, []), (spun, ["--spin"])):
+        done = _run(synth_rec.events_path, "-m", toy_onnx_dynamic, "-o", out, "--threads", 2, *extra)
+        assert done.exit_code == 0, done.output
+    a, b = read_flow_file(plain), read_flow_file(spun)
+    assert a.t_us.tolist() == b.t_us.tolist() and np.array_equal(a.flow, b.flow)
 
 
 def test_demo_with_a_model(tmp_path, toy_onnx_dynamic):

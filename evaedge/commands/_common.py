@@ -12,6 +12,12 @@ from ..units import parse_duration
 TopicOption = Annotated[Optional[str], typer.Option(
     "--topic", help="ROS 2 bag: the event_camera_msgs/EventPacket topic (default: the only one).")]
 
+# --spin of the commands that step a model (run, profile): Runtime(spin=True)
+SpinOption = Annotated[bool, typer.Option(
+    "--spin", help="Let onnxruntime's worker threads busy-wait between steps: a faster, steadier step on a "
+                   "machine that does nothing else (edge at 288x352, two threads: p99 x0.7-0.75), slower "
+                   "when other work shares the cores (docs/edge.md).")]
+
 
 def duration_us(text: str) -> int:
     """typer parser for durations: "5ms" -> 5000."""

@@ -7,6 +7,8 @@ from typing import Annotated, Optional
 
 import typer
 
+from ._common import SpinOption
+
 
 def profile(
     model: Annotated[Optional[Path], typer.Argument(
@@ -15,6 +17,7 @@ def profile(
     steps: Annotated[int, typer.Option("--steps", min=2, help="Timed bins (after the warm-up).")] = 100,
     threads: Annotated[Optional[int], typer.Option(
         "--threads", min=1, help="onnxruntime intra-op threads (default: physical cores).")] = None,
+    spin: SpinOption = False,
     json_out: Annotated[bool, typer.Option("--json", help="Print the report as JSON (for scripts).")] = False,
     height: Annotated[Optional[int], typer.Option(
         "--height", help="Input height for a dynamic model (default 480).")] = None,
@@ -32,7 +35,7 @@ def profile(
     from ..runtime import Runtime, resolve_model_path
     from ..runtime.profile import profile_model
 
-    runtime = Runtime(resolve_model_path(model), threads=threads)
+    runtime = Runtime(resolve_model_path(model), threads=threads, spin=spin)
     with Console(stderr=True).status(f"profiling {steps} steps ..."):
         report = profile_model(runtime, steps=steps, height=height, width=width,
                                event_rate=event_rate, warmup=warmup)

@@ -11,7 +11,7 @@ import typer
 
 from ..fileio import check_output, check_output_dir
 from ..units import MAX_TAU_US, format_duration
-from ._common import TopicOption, duration_us, pixels
+from ._common import SpinOption, TopicOption, duration_us, pixels
 from ._progress import progress_bar
 
 
@@ -60,6 +60,7 @@ def run(
              "up with DSEC's rectified ground truth).")] = None,
     threads: Annotated[Optional[int], typer.Option(
         "--threads", min=1, help="onnxruntime intra-op threads (default: physical cores).")] = None,
+    spin: SpinOption = False,
     realtime: Annotated[bool, typer.Option(
         "--realtime",
         help="Replay the recording at its own speed, as a camera delivers events, and stay live: when a step "
@@ -97,7 +98,7 @@ def run(
     timer = StageTimer() if profile or stats is not None else None
     with open_events(events, topic=topic) as source:  # the recording first: its errors name the user's file
         rectifier = None if rectify_map is None else Rectifier(rectify_map)
-        runtime = Runtime(resolve_model_path(model), threads=threads)
+        runtime = Runtime(resolve_model_path(model), threads=threads, spin=spin)
         tau, n_bins = resolve_timing(runtime.contract, tau_us, bins, window_us)
         with _progress(source, start_us) as on_progress:
             result = run_recording(runtime, source, out_path=out, tau_us=tau, bins=n_bins,

@@ -3,12 +3,14 @@
  * prints each bin's latency and writes the flows.
  *
  *   run_events MODEL.onnx EVENTS.bin [-o FLOWS.bin] [--chunk N] [--threads K] [--tau-us T]
- *              [--bins N] [--t0-us T] [--realtime] [--quiet]
+ *              [--bins N] [--t0-us T] [--realtime] [--spin] [--quiet]
  *
  * --realtime replays the dump at its own speed, as a camera delivers it (1 ms packets, delivered
  * when they end; whatever is due when the model comes back goes in as one chunk), with the stream
  * in live mode and that delivery time as its clock_ns, and prints the latency from each bin's
- * completion to its flow and the bins dropped to stay live (as `evaedge run --realtime`).
+ * completion to its flow and the bins dropped to stay live (as `evaedge run --realtime`). --spin lets
+ * onnxruntime's worker threads busy-wait between steps (allow_spinning: faster on a machine that does
+ * nothing else, slower when other work shares the cores).
  *
  * EVENTS.bin, the dump `evaedge convert IN OUT.bin --to bin` writes (evaedge/events/bindump.py),
  * little-endian: b"EVEDGEB1", uint32 width, uint32 height, uint64 count, then count records of
@@ -36,7 +38,7 @@
 typedef struct options {
   const char *model, *events, *out;
   size_t chunk;
-  int threads, quiet, has_t0, realtime;
+  int threads, quiet, has_t0, realtime, spin;
   int64_t tau_us, t0_us;
   int bins;
 } options;
@@ -89,7 +91,7 @@ static int api_error(const char *what, evaedge_status st) {
 
 static int usage(void) {
   fprintf(stderr, "usage: run_events MODEL.onnx EVENTS.bin [-o FLOWS.bin] [--chunk N] [--threads K] "
-                  "[--tau-us T] [--bins N] [--t0-us T] [--realtime] [--quiet]\n");
+                  "[--tau-us T] [--bins N] [--t0-us T] [--realtime] [--spin] [--quiet]\n");
   return 2;
 }
 
@@ -101,6 +103,7 @@ static int parse(int argc, char **argv, options *o) {
     const char *a = argv[i], *v = i + 1 < argc ? argv[i + 1] : NULL;
     if (!strcmp(a, "--quiet")) { o->quiet = 1; continue; }
     if (!strcmp(a, "--realtime")) { o->realtime = 1; continue; }
+    if (!strcmp(a, "--spin")) { o->spin = 1; continue; }
     if (a[0] != '-') {
       if (positional == 0) o->model = a;
       else if (positional == 1) o->events = a;
@@ -320,7 +323,7 @@ static void summary(app *a, int64_t wall_ns) {
 }
 
 static int setup(app *a) {
-  evaedge_runtime_config rc = {a->o.threads, 0};
+  evaedge_runtime_config rc = {a->o.threads, a->o.spin};
   evaedge_stream_config sc = {.has_t0 = a->o.has_t0, .t0_us = a->o.t0_us, .tau_us = a->o.tau_us,
                               .bins_per_window = a->o.bins, .live = a->o.realtime,
                               .clock_ns = a->o.realtime ? delivered_ns : NULL, .clock_user = a};
