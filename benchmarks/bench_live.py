@@ -31,10 +31,11 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=3.0)
     ap.add_argument("--event-rate", type=float, default=5e4)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--spin", action="store_true", help="worker threads busy-wait between steps")
     args = ap.parse_args()
     h, w = map(int, args.size.lower().split("x"))
-    runtime = Runtime(resolve_model_path(args.model), threads=args.threads)
-    print(f"{runtime}, {w}x{h}, {args.seconds} s random recording at {args.event_rate:g} ev/s, --realtime")
+    runtime = Runtime(resolve_model_path(args.model), threads=args.threads, spin=args.spin)
+    print(f"{runtime}{' (spinning)' if args.spin else ''}, {w}x{h}, {args.seconds} s random recording at {args.event_rate:g} ev/s, --realtime")
     print(f"{'delay ms':>8} {'step p50':>9} {'lat p50':>8} {'lat p99':>8} {'max':>8} {'goal':>7} "
           f"{'dropped':>11}  worst per second (ms)")
     with tempfile.TemporaryDirectory(prefix="evaedge-live-") as tmp:
