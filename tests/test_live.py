@@ -169,12 +169,17 @@ def test_the_run_summary_counts_the_dropped_bins_in_the_time_covered():
     from evaedge.commands.run import summary_lines
     from evaedge.runtime.pipeline import RunResult
 
-    runtime = SimpleNamespace(contract=SimpleNamespace(tau_us=5000))
+    runtime = SimpleNamespace(contract=SimpleNamespace(tau_us=5000), spin=False)
     result = RunResult(t0_us=0, t_end_us=10 ** 6, tau_us=5000, bins_per_window=11, out_path="f.h5",
                        sensor=(260, 346), model_input=(288, 352), frames=29, bins=55,
                        dropped_bins=145, wall_s=1.05, realtime=True)
     line = summary_lines(runtime, result, "rec")[2]
     assert "1.00 s of events in 1.05 s (real-time factor 0.95x)" in line
     assert "145 of 200 bins dropped" in line
+    assert any("--spin" in text for text in summary_lines(runtime, result, "rec"))  # what to try
+    runtime.spin = True  # already spinning: no hint
+    assert not any("--spin" in text for text in summary_lines(runtime, result, "rec"))
     result.dropped_bins, result.bins = 0, 200
     assert "dropped" not in summary_lines(runtime, result, "rec")[2]
+    runtime.spin = False
+    assert not any("--spin" in text for text in summary_lines(runtime, result, "rec"))

@@ -160,6 +160,9 @@ def summary_lines(runtime, result, events) -> list[str]:
                     if result.dropped_bins else "")
                  + (f", {result.resets - 1} time-jump resets" if result.resets > 1 else "")
                  + (f"; {result.stored} stored (window-final)" if result.stored != result.frames else ""))
+    if result.dropped_bins and not runtime.spin:
+        lines.append("hint: on a machine that runs nothing else, --spin (busy-waiting onnxruntime threads) "
+                     "steps faster and drops fewer bins (docs/live.md)")
     if result.pngs:
         lines.append(f"wrote {len(result.pngs)} PNGs to {Path(result.pngs[0]).parent}")
     if result.video:
