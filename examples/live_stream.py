@@ -71,9 +71,11 @@ def main() -> None:
     ap.add_argument("--height", type=int, default=240, help="sensor height (dynamic models)")
     ap.add_argument("--width", type=int, default=320, help="sensor width (dynamic models)")
     ap.add_argument("--queue", action="store_true", help="step every bin, however late (no live mode)")
+    ap.add_argument("--spin", action="store_true",
+                    help="onnxruntime's threads busy-wait between steps (faster on a dedicated machine)")
     args = ap.parse_args()
 
-    runtime = Runtime(resolve_model_path(args.model))
+    runtime = Runtime(resolve_model_path(args.model), spin=args.spin)
     c = runtime.contract
     height, width = (c.height, c.width) if not c.dynamic else (args.height, args.width)
     rec = generate(seconds=args.seconds, height=height, width=width, seed=5, motion="rotation",
