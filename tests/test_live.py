@@ -183,3 +183,16 @@ def test_the_run_summary_counts_the_dropped_bins_in_the_time_covered():
     assert "dropped" not in summary_lines(runtime, result, "rec")[2]
     runtime.spin = False
     assert not any("--spin" in text for text in summary_lines(runtime, result, "rec"))
+
+
+def test_the_live_stream_example_runs_and_reports_its_latency():
+    """examples/live_stream.py as a user runs it (the embedded edge model, spinning threads)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    example = Path(__file__).resolve().parents[1] / "examples" / "live_stream.py"
+    done = subprocess.run([sys.executable, str(example), "--model", "edge", "--seconds", "0.2", "--spin"],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "bins dropped to stay live" in done.stdout and "worst latency per second" in done.stdout
