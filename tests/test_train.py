@@ -227,6 +227,22 @@ def test_flow_loss_ignores_invalid_pixels():
     assert float(flow_loss(pred, gt, valid, (1, 2), all_bins=False)) == pytest.approx(2.0)
 
 
+def test_epe_loss_is_the_mean_end_point_error():
+    pred = torch.zeros(1, 3, 2, 4, 4)
+    gt = torch.zeros(1, 2, 2, 4, 4)
+    gt[:, :, 0], gt[:, :, 1] = 3.0, 4.0  # |(3, 4)| = 5; L1 would be 7
+    valid = torch.ones(1, 2, 4, 4, dtype=torch.bool)
+    valid[:, 1, 0] = False
+    gt[:, 1, :, 0] = 100.0  # invalid: ignored
+    assert float(flow_loss(pred, gt, valid, (1, 2), all_bins=True, kind="epe")) == pytest.approx(5.0)
+    assert float(flow_loss(pred, gt, valid, (1, 2), all_bins=True)) == pytest.approx(7.0)
+    exact = torch.cat([pred[:, :1], gt], dim=1).requires_grad_(True)  # zero error: a finite gradient
+    flow_loss(exact, gt, valid, (1, 2), all_bins=True, kind="epe").backward()
+    assert torch.isfinite(exact.grad).all() and float(exact.grad.abs().max()) == 0.0
+    with pytest.raises(ValueError, match="unknown flow loss"):
+        flow_loss(pred, gt, valid, (1, 2), all_bins=True, kind="l2")
+
+
 # --- the loop -----------------------------------------------------------------------------------
 
 def _opts(tmp_path, **kw):
@@ -305,6 +321,20 @@ def test_ema_checkpoint_holds_the_average_and_resume_continues_the_raw_weights(s
     for name, value in raw.items():
         assert torch.equal(resumed.model.state_dict()[name], value), name
         assert torch.equal(resumed.average.state_dict()[name], ckpt.state_dict()[name]), name
+
+
+def test_the_epe_loss_reaches_the_step_and_the_checkpoint(synth_dir, tmp_path):
+    """Same seed, same first batch and weights: the EPE loss lies between L1/√2 and L1."""
+    data = load_windows([synth_dir], bins=BINS, tau_us=TAU_US)
+    first = {}
+    for kind in ("l1", "epe"):
+        (tmp_path / kind).mkdir()
+        trainer = Trainer(get_preset("tiny"), data, _opts(tmp_path / kind, steps=1, ckpt_every=1, loss=kind),
+                          log=lambda s: None)
+        first[kind] = trainer.train_step()
+        trainer.checkpoint(first[kind])
+        assert load_checkpoint(tmp_path / kind / "t.pt").meta["flow_loss"] == kind
+    assert first["l1"] / 2 ** 0.5 - 1e-6 <= first["epe"] < first["l1"]
 
 
 def test_without_ema_the_checkpoint_is_the_trained_weights(synth_dir, tmp_path):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from enum import Enum
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -10,6 +11,11 @@ import typer
 from ..contract import DEFAULT_SIZE_MULTIPLE
 from ..fileio import check_output
 from ._common import duration_us, require_extra
+
+
+class FlowLoss(str, Enum):  # models.train.FLOW_LOSSES (not imported: the CLI starts without torch)
+    l1 = "l1"
+    epe = "epe"
 
 
 def _parse_crop(text: str) -> tuple[int, int]:
@@ -52,6 +58,8 @@ def train(
                                                  "already carry motion)")] = False,
     all_bins_loss: Annotated[bool, typer.Option(help="L1 on every bin's flow, not only the last "
                                                 "(needs time-dense GT: synth)")] = False,
+    loss: Annotated[FlowLoss, typer.Option(help="the supervised flow loss: l1 (|du| + |dv|) or epe "
+                                           "(the end-point error, what `eval` reports)")] = FlowLoss.l1,
     ema: Annotated[float, typer.Option(min=0.0, max=0.99999, help="keep an exponential moving average "
                                        "of the weights with this decay (e.g. 0.999; 0: off): "
                                        "checkpoints, --val and --keep-best hold the average, "
@@ -84,7 +92,7 @@ def train(
                  all_bins_loss=all_bins_loss, seed=seed, threads=threads,
                  init=str(init) if init else None,
                  init_encoder=str(init_encoder) if init_encoder else None, freeze_encoder=freeze_encoder,
-                 keep_best=keep_best, ema=ema,
+                 keep_best=keep_best, ema=ema, loss=loss.value,
                  time_limit_s=duration_us(time_limit) / 1e6 if time_limit else 0.0,
                  ssl=_selfsup(self_supervised, ssl_weight, ssl_start, ssl_end))
 

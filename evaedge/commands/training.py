@@ -18,7 +18,7 @@ from ..models.train import Trainer, TrainOptions, init_distributed
 def run_training(*, data, preset, steps, out, batch, lr, crop, bins, tau_us, val, ckpt_every,
                  resume, all_bins_loss, seed, threads, time_limit_s=0.0,
                  init=None, ssl=None, config=None, init_encoder=None, freeze_encoder=False,
-                 keep_best=False, ema=0.0) -> None:
+                 keep_best=False, ema=0.0, loss="l1") -> None:
     """ssl: a selfsup_train.SelfSupData (self-supervised recordings and their options) or None;
     config: the model config to train (adapt: the --init checkpoint's), else the preset's."""
     if threads:
@@ -41,7 +41,7 @@ def run_training(*, data, preset, steps, out, batch, lr, crop, bins, tau_us, val
                         all_bins_loss=all_bins_loss, ckpt_every=ckpt_every, resume=resume,
                         seed=seed, data=tuple(data), warmup=min(100, max(steps // 10, 1)),
                         time_limit_s=time_limit_s, init=init, init_encoder=init_encoder,
-                        freeze_encoder=freeze_encoder, keep_best=keep_best, ema=ema,
+                        freeze_encoder=freeze_encoder, keep_best=keep_best, ema=ema, loss=loss,
                         **(ssl.options() if ssl else {}))
     trainer = Trainer(config, train_set, opts, val_set, log=console.print, real=real_set,
                       real_val=real_val)

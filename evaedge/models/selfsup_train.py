@@ -35,7 +35,7 @@ def joint_loss(net, opts, synth, real: RealWindowSet, rng: np.random.Generator) 
     loss = opts.ssl_weight * selfsup_loss(flows[n_sup:], events, opts.ssl_smooth,
                                           scored_bins=opts.ssl_scored_bins)
     if sup is not None:
-        loss = loss + flow_loss(flows[:n_sup], sup[1], sup[2], synth.gt_bins, opts.all_bins_loss)
+        loss = loss + flow_loss(flows[:n_sup], sup[1], sup[2], synth.gt_bins, opts.all_bins_loss, opts.loss)
     return loss
 
 

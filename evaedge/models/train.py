@@ -33,6 +33,7 @@ class TrainOptions:
     lr: float = 5e-4
     crop: tuple[int, int] = (128, 160)
     all_bins_loss: bool = False
+    loss: str = "l1"  # FLOW_LOSSES: l1 (|du| + |dv|) or epe (the end-point error itself)
     ckpt_every: int = 500
     val_every: int = 0  # 0: at each checkpoint
     keep_best: bool = False  # also keep the checkpoint of the lowest validation EPE (best_path)
@@ -77,13 +78,23 @@ def sample_batch(data: WindowSet, batch: int, crop, rng: np.random.Generator):
             torch.from_numpy(np.ascontiguousarray(np.stack(valid))))
 
 
-def flow_loss(pred, gt, valid, gt_bins, all_bins: bool):
-    """Mean over valid pixels of |F − F_gt|_1 (u and v summed), on the last bin or all GT bins."""
+FLOW_LOSSES = ("l1", "epe")
+
+
+def flow_loss(pred, gt, valid, gt_bins, all_bins: bool, kind: str = "l1"):
+    """Mean over valid pixels of the flow error on the last bin or all GT bins: |F − F_gt|_1 (u and
+    v summed: "l1") or |F − F_gt|_2 (the end-point error the benchmarks report: "epe")."""
     if not all_bins:
         pred, gt, valid = pred[:, -1:], gt[:, -1:], valid[:, -1:]
     else:
         pred = pred[:, list(gt_bins)]
-    err = (pred - gt).abs().sum(dim=2)
+    diff = pred - gt
+    if kind == "l1":
+        err = diff.abs().sum(dim=2)
+    elif kind == "epe":
+        err = torch.sqrt(diff.square().sum(dim=2) + 1e-8)  # + ε: a finite gradient at zero error
+    else:
+        raise ValueError(f"unknown flow loss {kind!r}: use one of {', '.join(FLOW_LOSSES)}")
     mask = valid.to(err.dtype)
     return (err * mask).sum() / mask.sum().clamp(min=1.0)
 
@@ -219,7 +230,7 @@ class Trainer:
         else:
             bins, gt, valid = sample_batch(self.train, self.opts.batch, self.opts.crop, self.rng)
             pred = self.net(bins)
-            loss = flow_loss(pred, gt, valid, self.train.gt_bins, self.opts.all_bins_loss)
+            loss = flow_loss(pred, gt, valid, self.train.gt_bins, self.opts.all_bins_loss, self.opts.loss)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self._trained, 1.0)
@@ -264,6 +275,7 @@ class Trainer:
         if self.rank == 0:
             meta = {"data": list(self.opts.data), "step": self.step,
                     "train_seconds": round(self.elapsed_s, 1), "all_bins_loss": self.opts.all_bins_loss,
+                    "flow_loss": self.opts.loss,
                     "crop": list(self.opts.crop), "batch": self.opts.batch * self.world,
                     "lr": self.opts.lr, "history": self.history,
                     **({"init": self.opts.init} if self.opts.init else {}),
