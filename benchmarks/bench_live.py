@@ -35,7 +35,7 @@ def main() -> None:
     args = ap.parse_args()
     h, w = map(int, args.size.lower().split("x"))
     runtime = Runtime(resolve_model_path(args.model), threads=args.threads, spin=args.spin)
-    print(f"{runtime}{' (spinning)' if args.spin else ''}, {w}x{h}, {args.seconds} s random recording at {args.event_rate:g} ev/s, --realtime")
+    print(f"{runtime}, {w}x{h}, {args.seconds} s random recording at {args.event_rate:g} ev/s, --realtime")
     print(f"{'delay ms':>8} {'step p50':>9} {'lat p50':>8} {'lat p99':>8} {'max':>8} {'goal':>7} "
           f"{'dropped':>11}  worst per second (ms)")
     with tempfile.TemporaryDirectory(prefix="evaedge-live-") as tmp:

@@ -15,8 +15,8 @@ TopicOption = Annotated[Optional[str], typer.Option(
 # --spin of the commands that step a model (run, profile): Runtime(spin=True)
 SpinOption = Annotated[bool, typer.Option(
     "--spin", help="Let onnxruntime's worker threads busy-wait between steps: a faster, steadier step on a "
-                   "machine that does nothing else (edge at 288x352, two threads: p99 x0.7-0.75), slower "
-                   "when other work shares the cores (docs/edge.md).")]
+                   "machine that does nothing else, slower when other work shares the cores (figures: "
+                   "docs/edge.md).")]
 
 
 def duration_us(text: str) -> int:

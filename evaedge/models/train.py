@@ -287,7 +287,7 @@ class Trainer:
             train_state = {"optimizer": self.optimizer.state_dict(), "step": self.step,
                            "elapsed_s": self.elapsed_s, "history": self.history}
             if self.average is not None:
-                train_state["raw_model"] = {k: v.detach().clone() for k, v in self.model.state_dict().items()}
+                train_state["raw_model"] = self.model.state_dict()  # torch.save copies it now
             save_checkpoint(self.opts.out, self.scored, meta, train_state)
             if self.opts.keep_best and self._lowest_val_epe(record):
                 save_checkpoint(best_path(self.opts.out), self.scored, meta, train_state)

@@ -203,7 +203,7 @@ class Runtime:
         c = self.contract
         size = "dynamic" if c.dynamic else f"{c.height}x{c.width}"
         return (f"Runtime({self.path!r}, {size}, tau={c.tau_us}us, N={c.bins_per_window}, "
-                f"threads={self.threads})")
+                f"threads={self.threads}{', spin' if self.spin else ''})")
 
 
 def _check_graph(session: ort.InferenceSession, contract: Contract, path: str) -> None:
