@@ -132,6 +132,18 @@ def test_synth_windows_dense_and_final(synth_dir):
     assert np.abs(dense.bins).max() > 0
 
 
+def test_windows_of_several_recordings_are_concatenated_in_order(synth_dir):
+    one = load_windows([synth_dir], bins=BINS, tau_us=TAU_US, dense=True)
+    two = load_windows([synth_dir, synth_dir], bins=BINS, tau_us=TAU_US, dense=True)
+    for name in ("bins", "flows", "valid"):
+        single, double = getattr(one, name), getattr(two, name)
+        assert double.dtype == single.dtype
+        assert np.array_equal(double, np.concatenate([single, single])), name
+    assert two.sources == one.sources * 2 and two.gt_bins == one.gt_bins
+    with pytest.raises(EvaedgeError, match="no training data"):
+        load_windows([], bins=BINS, tau_us=TAU_US)
+
+
 def test_synth_windows_wrong_tau(synth_dir):
     with pytest.raises(EvaedgeError, match="tau_us"):
         load_windows([synth_dir], bins=BINS, tau_us=2 * TAU_US)

@@ -64,6 +64,11 @@ def train(
                                        "of the weights with this decay (e.g. 0.999; 0: off): "
                                        "checkpoints, --val and --keep-best hold the average, "
                                        "--resume continues the raw weights")] = 0.0,
+    distill: Annotated[Optional[Path], typer.Option(
+        help="a teacher checkpoint (e.g. the default model for --preset edge): its full-frame "
+        "flows are blended into the training targets, computed once before training")] = None,
+    distill_weight: Annotated[float, typer.Option(min=0.0, max=1.0, help="the teacher's share of "
+                                                  "the targets with --distill")] = 0.5,
     seed: Annotated[int, typer.Option(help="random seed (weights, batches)")] = 0,
     threads: Annotated[Optional[int], typer.Option(min=1, help="torch intra-op threads")] = None,
     time_limit: Annotated[Optional[str], typer.Option(help="stop after this much training time "
@@ -82,7 +87,7 @@ def train(
     require_extra("train")
     if keep_best and not val:
         raise typer.BadParameter("--keep-best picks by the validation EPE: give --val too")
-    check_output(out, [*data, *(val or []), init, init_encoder])
+    check_output(out, [*data, *(val or []), init, init_encoder, distill])
     from .training import run_training
 
     run_training(data=[str(p) for p in data], preset=preset, steps=steps, out=str(out), batch=batch,
@@ -93,6 +98,7 @@ def train(
                  init=str(init) if init else None,
                  init_encoder=str(init_encoder) if init_encoder else None, freeze_encoder=freeze_encoder,
                  keep_best=keep_best, ema=ema, loss=loss.value,
+                 distill=str(distill) if distill else None, distill_weight=distill_weight,
                  time_limit_s=duration_us(time_limit) / 1e6 if time_limit else 0.0,
                  ssl=_selfsup(self_supervised, ssl_weight, ssl_start, ssl_end))
 

@@ -18,9 +18,10 @@ from ..models.train import Trainer, TrainOptions, init_distributed
 def run_training(*, data, preset, steps, out, batch, lr, crop, bins, tau_us, val, ckpt_every,
                  resume, all_bins_loss, seed, threads, time_limit_s=0.0,
                  init=None, ssl=None, config=None, init_encoder=None, freeze_encoder=False,
-                 keep_best=False, ema=0.0, loss="l1") -> None:
+                 keep_best=False, ema=0.0, loss="l1", distill=None, distill_weight=0.5) -> None:
     """ssl: a selfsup_train.SelfSupData (self-supervised recordings and their options) or None;
-    config: the model config to train (adapt: the --init checkpoint's), else the preset's."""
+    config: the model config to train (adapt: the --init checkpoint's), else the preset's;
+    distill: a teacher checkpoint whose flows are blended into the targets (models/distill.py)."""
     if threads:
         torch.set_num_threads(threads)
     rank, world = init_distributed()
@@ -36,12 +37,15 @@ def run_training(*, data, preset, steps, out, batch, lr, crop, bins, tau_us, val
                       f"{config.bins} bins, τ = {config.tau_us} µs"
                       + (f"; {len(val_set)} validation windows" if val_set else "")
                       + f"; precomputed in {time.perf_counter() - t0:.1f} s; {world} process(es)")
+    if distill and train_set is not None:
+        _blend_teacher(console, distill, distill_weight, train_set, config)
     real_set, real_val = ssl.load(console, config, crop) if ssl is not None else (None, None)
     opts = TrainOptions(steps=steps, out=out, batch=batch, lr=lr, crop=crop,
                         all_bins_loss=all_bins_loss, ckpt_every=ckpt_every, resume=resume,
                         seed=seed, data=tuple(data), warmup=min(100, max(steps // 10, 1)),
                         time_limit_s=time_limit_s, init=init, init_encoder=init_encoder,
                         freeze_encoder=freeze_encoder, keep_best=keep_best, ema=ema, loss=loss,
+                        distill=distill, distill_weight=distill_weight if distill else 0.0,
                         **(ssl.options() if ssl else {}))
     trainer = Trainer(config, train_set, opts, val_set, log=console.print, real=real_set,
                       real_val=real_val)
@@ -67,6 +71,20 @@ def run_training(*, data, preset, steps, out, batch, lr, crop, bins, tau_us, val
     console.print(f"wrote {out} (step {trainer.step}, {trainer.elapsed_s:.0f} s of training)")
     if world > 1:
         torch.distributed.destroy_process_group()
+
+
+def _blend_teacher(console, path, weight, train_set, config):
+    from ..models.distill import blend_teacher_flows, load_teacher
+
+    teacher = load_teacher(path, config)
+    t0 = time.perf_counter()
+    with Progress(TextColumn("[bold]teacher flows"), BarColumn(), MofNCompleteColumn(),
+                  TimeRemainingColumn(), console=console) as bar:
+        task = bar.add_task("teacher", total=len(train_set))
+        blend_teacher_flows(train_set, teacher, weight,
+                            progress=lambda done, total: bar.update(task, completed=done))
+    console.print(f"targets: {1 - weight:g} × ground truth + {weight:g} × {path}'s flows "
+                  f"({time.perf_counter() - t0:.0f} s)")
 
 
 def _load(console, paths, config, dense, label):

@@ -59,12 +59,32 @@ def load_windows(paths, *, bins: int, tau_us: int, normalize: str = "bin", dense
         else:
             raise EvaedgeError(f"{path}: neither a synth recording (events.h5 + flow_gt.h5) nor a "
                                "DSEC-layout sequence (events.h5 + flow PNGs + timestamps)")
+    if not parts:
+        raise EvaedgeError("no training data given")
     sizes = {p.size for p in parts}
     if len(sizes) > 1:
         raise EvaedgeError(f"training data mixes sensor sizes {sorted(sizes)}; convert them to one")
-    return WindowSet(np.concatenate([p.bins for p in parts]), np.concatenate([p.flows for p in parts]),
-                     np.concatenate([p.valid for p in parts]), gt_bins,
-                     [s for p in parts for s in p.sources])
+    return _concatenate(parts, gt_bins)
+
+
+def _concatenate(parts: list[WindowSet], gt_bins) -> WindowSet:
+    """One window set from `parts`, emptying the list: each part is freed once copied, so memory
+    peaks at the whole set plus one recording's (np.concatenate would hold both whole sets)."""
+    total = sum(len(p) for p in parts)
+
+    def empty(array):
+        return np.empty((total,) + array.shape[1:], array.dtype)
+
+    first = parts[0]
+    out = WindowSet(empty(first.bins), empty(first.flows), empty(first.valid), gt_bins,
+                    [s for p in parts for s in p.sources])
+    at = 0
+    while parts:
+        part = parts.pop(0)
+        k = len(part)
+        out.bins[at:at + k], out.flows[at:at + k], out.valid[at:at + k] = part.bins, part.flows, part.valid
+        at += k
+    return out
 
 
 # --- synth ------------------------------------------------------------------------------------

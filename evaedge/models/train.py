@@ -51,6 +51,8 @@ class TrainOptions:
     ssl_events: int = 30_000  # events per real window at most
     ssl_smooth: float = 0.1
     ssl_scored_bins: int = 0  # bins scored per step (0: all)
+    distill: str | None = None  # a teacher checkpoint blended into the targets (distill.py)
+    distill_weight: float = 0.0  # the teacher's share of the targets
     ema: float = 0.0  # > 0: also keep an exponential moving average of the weights (this decay);
     # checkpoints, validation and --keep-best then hold the average (the raw weights resume)
 
@@ -282,6 +284,8 @@ class Trainer:
                     **({"init_encoder": self.opts.init_encoder} if self.opts.init_encoder else {}),
                     **({"freeze_encoder": True} if self.opts.freeze_encoder else {}),
                     **({"ema": self.opts.ema} if self.average is not None else {}),
+                    **({"distill": self.opts.distill, "distill_weight": self.opts.distill_weight}
+                       if self.opts.distill else {}),
                     **({"self_supervised": list(self.opts.ssl_data), "ssl_weight": self.opts.ssl_weight}
                        if self.opts.ssl_data else {})}
             train_state = {"optimizer": self.optimizer.state_dict(), "step": self.step,
