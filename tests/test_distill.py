@@ -6,34 +6,23 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from evaedge.errors import EvaedgeError  # noqa: E402
-from evaedge.models import EvaFlow, get_preset, load_checkpoint  # noqa: E402
-from evaedge.models.checkpoint import save_checkpoint  # noqa: E402
+from evaedge.models import get_preset, load_checkpoint  # noqa: E402
 from evaedge.models.data import load_windows  # noqa: E402
 from evaedge.models.distill import blend_teacher_flows, load_teacher  # noqa: E402
 from evaedge.models.train import pad_to_multiple  # noqa: E402
 
-BINS, TAU_US, H, W = 5, 5000, 64, 96
+BINS, TAU_US, H, W = 5, 5000, 64, 96  # the tiny preset's bins; fixtures/synth.py's sensor
 
 
 @pytest.fixture(scope="module")
 def synth_dir(tmp_path_factory):
-    synth = pytest.importorskip("evaedge.events.synth")
-    out = tmp_path_factory.mktemp("synth") / "rec"
-    synth.synthesize(out, seconds=0.11, height=H, width=W, seed=7, motion="mixed", tau_us=TAU_US,
-                     bins=BINS)
+    from fixtures.synth import small_config
+
+    from evaedge.events.synth import synthesize
+
+    out = tmp_path_factory.mktemp("distill") / "rec"
+    synthesize(out, small_config(bins=BINS, seconds=0.11))
     return out
-
-
-@pytest.fixture(scope="module")
-def teacher_path(tmp_path_factory):
-    torch.manual_seed(3)
-    teacher = EvaFlow(get_preset("tiny"))
-    with torch.no_grad():  # a teacher whose flows are far from zero (a fresh model's are ~0)
-        for p in teacher.parameters():
-            p.add_(torch.randn_like(p) * 0.3)
-    path = tmp_path_factory.mktemp("teacher") / "teacher.pt"
-    save_checkpoint(path, teacher, {"preset": "tiny"})
-    return path
 
 
 def _teacher_flows(path, data):
@@ -44,25 +33,25 @@ def _teacher_flows(path, data):
 
 
 @pytest.mark.parametrize("weight", [0.0, 0.25, 1.0])
-def test_targets_are_the_weighted_blend_of_ground_truth_and_teacher(synth_dir, teacher_path, weight):
+def test_targets_are_the_weighted_blend_of_ground_truth_and_teacher(synth_dir, tiny_flow_checkpoint, weight):
     data = load_windows([synth_dir], bins=BINS, tau_us=TAU_US, dense=True)
     gt = data.flows.astype(np.float32)
-    predicted = _teacher_flows(teacher_path, data)
+    predicted = _teacher_flows(tiny_flow_checkpoint, data)
     assert np.abs(predicted - gt).mean() > 0.1  # the check below could fail
-    blend_teacher_flows(data, load_teacher(str(teacher_path), get_preset("tiny")), weight, batch=3)
+    blend_teacher_flows(data, load_teacher(str(tiny_flow_checkpoint), get_preset("tiny")), weight, batch=3)
     expected = (1 - weight) * gt + weight * predicted
     assert data.flows.dtype == np.float16
     np.testing.assert_allclose(data.flows.astype(np.float32), expected, rtol=2e-3, atol=2e-3)  # f16
 
 
-def test_teacher_must_bin_events_as_the_student_does(teacher_path):
+def test_teacher_must_bin_events_as_the_student_does(tiny_flow_checkpoint):
     with pytest.raises(EvaedgeError, match="teacher bins events differently"):
-        load_teacher(str(teacher_path), get_preset("tiny").replace(bins=7))
+        load_teacher(str(tiny_flow_checkpoint), get_preset("tiny").replace(bins=7))
     with pytest.raises(EvaedgeError, match="--distill-weight"):
         blend_teacher_flows(None, None, 1.5)
 
 
-def test_cli_train_distill_records_the_teacher(synth_dir, teacher_path, tmp_path):
+def test_cli_train_distill_records_the_teacher(synth_dir, tiny_flow_checkpoint, tmp_path):
     from typer.testing import CliRunner
 
     from evaedge.cli import app
@@ -70,10 +59,10 @@ def test_cli_train_distill_records_the_teacher(synth_dir, teacher_path, tmp_path
     out = tmp_path / "d.pt"
     args = ["train", str(synth_dir), "--preset", "tiny", "--steps", "2", "--out", str(out),
             "--crop", "64x96", "--bins", str(BINS), "--ckpt-every", "2", "--all-bins-loss",
-            "--distill", str(teacher_path), "--distill-weight", "0.3"]
+            "--distill", str(tiny_flow_checkpoint), "--distill-weight", "0.3"]
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
     meta = load_checkpoint(out).meta
-    assert meta["distill"] == str(teacher_path) and meta["distill_weight"] == 0.3
-    wrong = CliRunner().invoke(app, args[:-4] + ["--bins", "4", "--distill", str(teacher_path)])
+    assert meta["distill"] == str(tiny_flow_checkpoint) and meta["distill_weight"] == 0.3
+    wrong = CliRunner().invoke(app, args[:-4] + ["--bins", "4", "--distill", str(tiny_flow_checkpoint)])
     assert wrong.exit_code == 1 and "teacher bins events differently" in wrong.output
