@@ -56,10 +56,24 @@ def test_live_stream_on_time_is_the_ordinary_stream(toy):
         np.testing.assert_array_equal(fa.flow, fb.flow)
 
 
-def test_late_push_drops_to_the_newest_bin_and_starts_a_window_there(toy):
+class TickingClock:
+    """perf_counter for the stream under test: 10 µs per reading, so what the live policy decides
+    does not hang on how fast this machine is today (a loaded one took > τ for a push)."""
+
+    def __init__(self):
+        self.now_s = 100.0
+
+    def __call__(self) -> float:
+        self.now_s += 1e-5
+        return self.now_s
+
+
+def test_late_push_drops_to_the_newest_bin_and_starts_a_window_there(toy, monkeypatch):
     ev = make_random_events(6000, (W, H), seed=2, t0_us=0, duration_us=120_000)
+    now = TickingClock()
+    monkeypatch.setattr("evaedge.runtime.stream.perf_counter", now)
     lag_s = [0.0]  # how long ago the sensor delivered what is being pushed
-    stream = FlowStream(toy, 0, H, W, live=True, clock=lambda t_us: time.perf_counter() - lag_s[0])
+    stream = FlowStream(toy, 0, H, W, live=True, clock=lambda t_us: now.now_s - lag_s[0])
 
     def push(t0_us, t1_us, lag):
         lag_s[0] = lag
