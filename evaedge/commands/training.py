@@ -45,7 +45,7 @@ def run_training(*, data, preset, steps, out, batch, lr, crop, bins, tau_us, val
                         seed=seed, data=tuple(data), warmup=min(100, max(steps // 10, 1)),
                         time_limit_s=time_limit_s, init=init, init_encoder=init_encoder,
                         freeze_encoder=freeze_encoder, keep_best=keep_best, ema=ema, loss=loss,
-                        distill=distill, distill_weight=distill_weight if distill else 0.0,
+                        distill=distill, distill_weight=distill_weight,
                         **(ssl.options() if ssl else {}))
     trainer = Trainer(config, train_set, opts, val_set, log=console.print, real=real_set,
                       real_val=real_val)

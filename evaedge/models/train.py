@@ -52,7 +52,7 @@ class TrainOptions:
     ssl_smooth: float = 0.1
     ssl_scored_bins: int = 0  # bins scored per step (0: all)
     distill: str | None = None  # a teacher checkpoint blended into the targets (distill.py)
-    distill_weight: float = 0.0  # the teacher's share of the targets
+    distill_weight: float = 0.5  # the teacher's share of the targets (with distill)
     ema: float = 0.0  # > 0: also keep an exponential moving average of the weights (this decay);
     # checkpoints, validation and --keep-best then hold the average (the raw weights resume)
 
