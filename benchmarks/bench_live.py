@@ -22,7 +22,6 @@ from evaedge.runtime.pipeline import run_recording
 from evaedge.runtime.timing import StageTimer
 
 
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--model", default=None, help="step model (default: the embedded one)")
@@ -31,7 +30,9 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=3.0)
     ap.add_argument("--event-rate", type=float, default=5e4)
     ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--spin", action="store_true", help="worker threads busy-wait between steps")
+    ap.add_argument("--spin", nargs="?", const="step", default="off", choices=("off", "step", "always"),
+                    help="how onnxruntime's idle worker threads wait (bare --spin: step, busy-waiting "
+                    "while a step runs; always: also after it)")
     args = ap.parse_args()
     h, w = map(int, args.size.lower().split("x"))
     runtime = Runtime(resolve_model_path(args.model), threads=args.threads, spin=args.spin)

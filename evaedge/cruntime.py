@@ -273,16 +273,26 @@ class _Producer(_Handle):
             out.append(self._take())
 
 
+def _spin_code(spin: bool | int | str) -> int:
+    """The C config's allow_spinning for a Runtime spin mode ("off", "step", "always") or 0/1/2."""
+    if isinstance(spin, str):
+        from .runtime.session import SPIN_MODES, spin_mode
+
+        return SPIN_MODES.index(spin_mode(spin))
+    return int(spin)
+
+
 class CRuntime(_Handle):
     """A model loaded by the C runtime: `.info` (dict), `.path`; free with close() or `with`."""
 
     _destroy = "evaedge_runtime_destroy"
 
-    def __init__(self, model_path, threads: int = 0, allow_spinning: bool = False):
+    def __init__(self, model_path, threads: int = 0, allow_spinning: bool | int | str = False):
+        """allow_spinning: 0/False, 1/True/"step" (while a step runs), 2/"always" (Runtime's spin)."""
         self._lib = load_library()
         self.path = os.fspath(model_path)
         self._h = _P()
-        cfg = _RuntimeConfig(int(threads), int(allow_spinning))
+        cfg = _RuntimeConfig(int(threads), _spin_code(allow_spinning))
         _check(self._lib.evaedge_runtime_create(self.path.encode(), C.byref(cfg), C.byref(self._h)))
         info = _ModelInfo()
         _check(self._lib.evaedge_runtime_info(self._h, C.byref(info)))

@@ -110,6 +110,16 @@ def test_not_an_onnx_file(cr, tmp_path):
     assert _status(exc) == "EVAEDGE_ERR_MODEL" and "not a loadable ONNX model" in str(exc.value)
 
 
+def test_spinning_modes_load_and_a_bad_one_is_refused(cr, c_toy_models):
+    """allow_spinning 0/1/2 (Runtime's off/step/always, by name too) load; 3 is an argument error."""
+    for spin in (0, 1, 2, "step", "always"):
+        with cr.CRuntime(c_toy_models["fixed"], allow_spinning=spin) as rt:
+            assert rt.info["height"] > 0
+    with pytest.raises(cr.CRuntimeError) as exc:
+        cr.CRuntime(c_toy_models["fixed"], allow_spinning=3)
+    assert _status(exc) == "EVAEDGE_ERR_ARGUMENT" and "allow_spinning must be 0, 1 or 2" in str(exc.value)
+
+
 def test_onnx_without_evaedge_metadata(cr, c_toy_models):
     with pytest.raises(cr.CRuntimeError) as exc:
         cr.CRuntime(c_toy_models["no_metadata"])
@@ -688,6 +698,10 @@ def test_example_runs_on_tiny_model(cr, tmp_path, tiny_onnx, synth_recording):
                         "--spin", "--quiet")
     assert done.returncode == 0, done.stderr
     assert np.array_equal(cr.read_flow_dump(spun).flow, flows.flow)  # spinning threads, same flows
+    done = _run_example(tiny_onnx, dump, "-o", spun, "--chunk", 5000, "--t0-us", t0, "--threads", 2,
+                        "--spin-always", "--quiet")
+    assert done.returncode == 0, done.stderr
+    assert np.array_equal(cr.read_flow_dump(spun).flow, flows.flow)
 
 
 def test_example_realtime_replay_stays_live_and_exact(cr, tmp_path, toy_onnx):

@@ -123,8 +123,25 @@ def test_step_is_pure_and_matches_the_contract_semantics(toy):
     assert out_r["cnt"].item() == 0 and out["cnt"].item() == pytest.approx(state["cnt"].item() + 1)
     again, _ = toy.step(b, state, reset=False)
     np.testing.assert_array_equal(again, flow)
-    spinning = Runtime(toy.path, threads=1, spin=True)  # the other session option gives the same
-    np.testing.assert_array_equal(spinning.step(b, state, reset=False)[0], flow)
+    for spin in (True, "step", "always"):  # the other session options give the same
+        spinning = Runtime(toy.path, threads=1, spin=spin)
+        np.testing.assert_array_equal(spinning.step(b, state, reset=False)[0], flow)
+
+
+def test_spin_modes_set_onnxruntime_options():
+    """spin=True spins only while a step runs (force_spinning_stop); "always" also after it."""
+    from evaedge.runtime.session import session_options
+
+    def entries(spin):
+        opts = session_options(2, spin)
+        return (opts.get_session_config_entry("session.intra_op.allow_spinning"),
+                opts.get_session_config_entry("session.force_spinning_stop"))
+
+    assert entries(False) == entries("off") == ("0", "0")
+    assert entries(True) == entries("step") == ("1", "1")
+    assert entries("always") == ("1", "0")
+    with pytest.raises(ValueError, match="spin must be"):
+        session_options(2, "sometimes")
 
 
 def test_states_are_fed_back_without_copies(toy, monkeypatch):

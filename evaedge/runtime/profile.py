@@ -64,7 +64,8 @@ class ProfileReport:
     achieved_gmacs: float = 0.0
     matmul_fraction: float = 0.0
     per_bin_ms: dict = field(default_factory=dict)  # stage -> CPU-path time per stepped bin (ms)
-    spin: bool = False  # onnxruntime's worker threads busy-wait between steps (Runtime(spin=True))
+    spin: bool = False  # onnxruntime's worker threads busy-wait (Runtime(spin=...))
+    spin_mode: str = "off"  # how: "step" (while a step runs) or "always" (session.SPIN_MODES)
     versions: dict = field(default_factory=dict)
 
     def __post_init__(self):
@@ -84,7 +85,7 @@ class ProfileReport:
         return json.dumps(asdict(self), indent=2)
 
     def lines(self) -> list[str]:
-        threads = f"{self.threads}{' (spinning)' if self.spin else ''}"
+        threads = f"{self.threads}{f' (spinning: {self.spin_mode})' if self.spin else ''}"
         out = [f"model {self.model}  input {self.input_size}  threads {threads}  "
                f"tau {self.tau_us} us  uvg builder {self.versions.get('uvg_builder', '?')}",
                f"{'stage':<12}{'p50':>9}{'p90':>9}{'p99':>9}{'max':>9}{'per bin':>9}{'of tau':>8}"
@@ -133,7 +134,7 @@ def make_report(runtime, timer: StageTimer, *, height: int, width: int, tau_us: 
     lat = list(latencies_s)[skip:]
     return ProfileReport(
         model=runtime.path, input_size=f"{height}x{width}", threads=runtime.threads,
-        spin=runtime.spin, tau_us=tau_us, bins=bins, wall_s=wall_s, stages=stages,
+        spin=runtime.spin, spin_mode=runtime.spin_mode, tau_us=tau_us, bins=bins, wall_s=wall_s, stages=stages,
         latency=percentiles_ms(lat) if lat else None,
         macs_per_step=runtime.contract.macs_at(height, width),
         matmul_gmacs=matmul_gmacs(matmul_s), versions=versions())

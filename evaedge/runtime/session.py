@@ -47,19 +47,38 @@ def physical_cores() -> int:
     return len(cores) or (len(allowed) if allowed else os.cpu_count() or 1)
 
 
-def session_options(threads: int, spin: bool = False) -> ort.SessionOptions:
+# How onnxruntime's idle worker threads wait: "off" sleeps (woken for each parallel node), "step"
+# busy-waits while a step runs and stops when it returns (force_spinning_stop), "always" also
+# busy-waits for a while after it (the next step finds them awake, at a busy core's cost)
+SPIN_MODES = ("off", "step", "always")
+
+
+def spin_mode(spin: bool | str | None) -> str:
+    """False/None -> "off", True -> "step", or one of SPIN_MODES as given."""
+    if spin is None or spin is False:
+        return "off"
+    if spin is True:
+        return "step"
+    if spin in SPIN_MODES:
+        return spin
+    raise ValueError(f"spin must be a bool or one of {', '.join(SPIN_MODES)}, got {spin!r}")
+
+
+def session_options(threads: int, spin: bool | str = False) -> ort.SessionOptions:
+    mode = spin_mode(spin)
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = threads
     opts.inter_op_num_threads = 1
     opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
     opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    opts.add_session_config_entry("session.intra_op.allow_spinning", "1" if spin else "0")
+    opts.add_session_config_entry("session.intra_op.allow_spinning", "0" if mode == "off" else "1")
     opts.add_session_config_entry("session.inter_op.allow_spinning", "0")
+    opts.add_session_config_entry("session.force_spinning_stop", "1" if mode == "step" else "0")
     opts.log_severity_level = 3
     return opts
 
 
-def _open_session(path: str, threads: int, spin: bool,
+def _open_session(path: str, threads: int, spin: str,
                   dims: dict[str, int] | None = None) -> ort.InferenceSession:
     """A session on `path`; `dims` fixes the graph's named symbolic dimensions."""
     if not os.path.isfile(path):
@@ -77,21 +96,24 @@ def _open_session(path: str, threads: int, spin: bool,
 class Runtime:
     """An evaedge step graph in onnxruntime; the contract comes from the model's metadata alone.
 
-    `spin=True` lets the worker threads busy-wait between steps: faster on an otherwise idle
-    machine (256x320 dsec: 41 vs 55 ms here), slower on a shared one, and it burns the cores
-    between bins; off by default.
+    `spin=True` (= "step") lets the worker threads busy-wait while a step runs, instead of
+    sleeping between its parallel nodes: faster on an otherwise idle machine, about 2x slower
+    while other work shares the cores; they stop when the step returns. `spin="always"` keeps
+    them spinning after it too (a busy core between bins; the same live latency, docs/edge.md).
+    Off by default. `self.spin_mode` is the mode, `self.spin` whether it spins at all.
 
     `specialize=True` (the default) runs a dynamic-size model by one session per input size,
     its symbolic dimensions fixed (see the module's notes); `self.session` is the generic one."""
 
     def __init__(self, model_path: str | os.PathLike, threads: int | None = None,
-                 spin: bool = False, specialize: bool = True):
+                 spin: bool | str = False, specialize: bool = True):
         self.path = os.fspath(model_path)
         self.threads = int(threads) if threads else physical_cores()
         if self.threads < 1:
             raise ValueError("threads must be >= 1")
-        self.spin, self.specialize = spin, specialize
-        self.session = _open_session(self.path, self.threads, spin)
+        self.spin_mode, self.specialize = spin_mode(spin), specialize
+        self.spin = self.spin_mode != "off"
+        self.session = _open_session(self.path, self.threads, self.spin_mode)
         meta = self.session.get_modelmeta().custom_metadata_map
         self.contract: Contract = Contract.from_metadata(meta, self.path)
         self.state_names = self.contract.state_names
@@ -144,7 +166,7 @@ class Runtime:
             return self.session
         size = tuple(size)
         if size not in self._sized:
-            self._sized[size] = _open_session(self.path, self.threads, self.spin,
+            self._sized[size] = _open_session(self.path, self.threads, self.spin_mode,
                                               self._symbolic_dims(size))
         return self._sized[size]
 
@@ -203,7 +225,7 @@ class Runtime:
         c = self.contract
         size = "dynamic" if c.dynamic else f"{c.height}x{c.width}"
         return (f"Runtime({self.path!r}, {size}, tau={c.tau_us}us, N={c.bins_per_window}, "
-                f"threads={self.threads}{', spin' if self.spin else ''})")
+                f"threads={self.threads}{f', spin={self.spin_mode}' if self.spin else ''})")
 
 
 def _check_graph(session: ort.InferenceSession, contract: Contract, path: str) -> None:

@@ -52,15 +52,19 @@ static void env_release(const OrtApi *ort) {
     if (s_) return ee_ort_fail(ort, s_, EVAEDGE_ERR_ORT, what);              \
   } while (0)
 
-/* The options evaedge.runtime.session_options() sets, so both runtimes run the same graph. */
+/* The options evaedge.runtime.session_options() sets, so both runtimes run the same graph.
+ * allow_spinning 1 (Python's spin="step") stops the spinning when each step returns. */
 static evaedge_status fill_options(const OrtApi *ort, OrtSessionOptions *o, const evaedge_runtime_config *cfg) {
-  const char *spin = cfg && cfg->allow_spinning ? "1" : "0";
+  const int32_t spin = cfg ? cfg->allow_spinning : 0;
+  if (spin < 0 || spin > 2)
+    return ee_fail(EVAEDGE_ERR_ARGUMENT, "allow_spinning must be 0, 1 or 2, got %d", (int)spin);
   ORT_TRY(ort->SetIntraOpNumThreads(o, cfg ? cfg->intra_op_threads : 0), "session options");
   ORT_TRY(ort->SetInterOpNumThreads(o, 1), "session options");
   ORT_TRY(ort->SetSessionExecutionMode(o, ORT_SEQUENTIAL), "session options");
   ORT_TRY(ort->SetSessionGraphOptimizationLevel(o, ORT_ENABLE_ALL), "session options");
-  ORT_TRY(ort->AddSessionConfigEntry(o, "session.intra_op.allow_spinning", spin), "session options");
-  ORT_TRY(ort->AddSessionConfigEntry(o, "session.inter_op.allow_spinning", spin), "session options");
+  ORT_TRY(ort->AddSessionConfigEntry(o, "session.intra_op.allow_spinning", spin ? "1" : "0"), "session options");
+  ORT_TRY(ort->AddSessionConfigEntry(o, "session.inter_op.allow_spinning", "0"), "session options");
+  ORT_TRY(ort->AddSessionConfigEntry(o, "session.force_spinning_stop", spin == 1 ? "1" : "0"), "session options");
   ORT_TRY(ort->SetSessionLogSeverityLevel(o, 3), "session options");
   return EVAEDGE_OK;
 }
