@@ -58,7 +58,7 @@ def parse_args():
                     "shared machine, where wall-clock p99 measures the neighbours)")
     ap.add_argument("--spin", nargs="+", choices=SPIN_CHOICES, default=["off"],
                     help="how onnxruntime's idle worker threads wait (Runtime(spin=MODE)): off "
-                    "(sleep), step (busy-wait while a step runs), always (also after it); several: "
+                    "(sleep), always (busy-wait, also between steps), step (only while a step runs); several: "
                     "each model once per mode, interleaved. Earlier rounds' names: on = always, "
                     "both = off always")
     ap.add_argument("--pace-ms", type=float, default=0.0,

@@ -30,9 +30,9 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=3.0)
     ap.add_argument("--event-rate", type=float, default=5e4)
     ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--spin", nargs="?", const="step", default="off", choices=("off", "step", "always"),
-                    help="how onnxruntime's idle worker threads wait (bare --spin: step, busy-waiting "
-                    "while a step runs; always: also after it)")
+    ap.add_argument("--spin", nargs="?", const="always", default="off", choices=("off", "always", "step"),
+                    help="how onnxruntime's idle worker threads wait (bare --spin: always, busy-waiting "
+                    "between steps too; step: only while a step runs)")
     args = ap.parse_args()
     h, w = map(int, args.size.lower().split("x"))
     runtime = Runtime(resolve_model_path(args.model), threads=args.threads, spin=args.spin)

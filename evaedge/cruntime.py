@@ -274,7 +274,7 @@ class _Producer(_Handle):
 
 
 def _spin_code(spin: bool | int | str) -> int:
-    """The C config's allow_spinning for a Runtime spin mode ("off", "step", "always") or 0/1/2."""
+    """The C config's allow_spinning for a Runtime spin mode ("off", "always", "step") or 0/1/2."""
     if isinstance(spin, str):
         from .runtime.session import SPIN_MODES, spin_mode
 
@@ -288,7 +288,7 @@ class CRuntime(_Handle):
     _destroy = "evaedge_runtime_destroy"
 
     def __init__(self, model_path, threads: int = 0, allow_spinning: bool | int | str = False):
-        """allow_spinning: 0/False, 1/True/"step" (while a step runs), 2/"always" (Runtime's spin)."""
+        """allow_spinning: 0/False, 1/True/"always", 2/"step" (while a step runs): Runtime's spin."""
         self._lib = load_library()
         self.path = os.fspath(model_path)
         self._h = _P()

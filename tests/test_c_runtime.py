@@ -111,7 +111,7 @@ def test_not_an_onnx_file(cr, tmp_path):
 
 
 def test_spinning_modes_load_and_a_bad_one_is_refused(cr, c_toy_models):
-    """allow_spinning 0/1/2 (Runtime's off/step/always, by name too) load; 3 is an argument error."""
+    """allow_spinning 0/1/2 (Runtime's off/always/step, by name too) load; 3 is an argument error."""
     for spin in (0, 1, 2, "step", "always"):
         with cr.CRuntime(c_toy_models["fixed"], allow_spinning=spin) as rt:
             assert rt.info["height"] > 0
@@ -699,7 +699,7 @@ def test_example_runs_on_tiny_model(cr, tmp_path, tiny_onnx, synth_recording):
     assert done.returncode == 0, done.stderr
     assert np.array_equal(cr.read_flow_dump(spun).flow, flows.flow)  # spinning threads, same flows
     done = _run_example(tiny_onnx, dump, "-o", spun, "--chunk", 5000, "--t0-us", t0, "--threads", 2,
-                        "--spin-always", "--quiet")
+                        "--spin-step", "--quiet")
     assert done.returncode == 0, done.stderr
     assert np.array_equal(cr.read_flow_dump(spun).flow, flows.flow)
 

@@ -126,7 +126,7 @@ def test_profile_and_run_with_spinning_threads(tmp_path, synth_rec, toy_onnx, to
     """--spin reaches the runtime (the report says so) and changes no flow."""
     result = runner.invoke(app, ["profile", str(toy_onnx), "--steps", "4", "--warmup", "1", "--spin"])
     assert result.exit_code == 0, result.output
-    assert "threads" in result.stdout and "(spinning: step)" in result.stdout
+    assert "threads" in result.stdout and "(spinning: always)" in result.stdout
     plain, spun = tmp_path / "plain.h5", tmp_path / "spun.h5"
     for out, extra in ((plain, []), (spun, ["--spin"])):
         done = _run(synth_rec.events_path, "-m", toy_onnx_dynamic, "-o", out, "--threads", 2, *extra)

@@ -129,7 +129,7 @@ def test_step_is_pure_and_matches_the_contract_semantics(toy):
 
 
 def test_spin_modes_set_onnxruntime_options():
-    """spin=True spins only while a step runs (force_spinning_stop); "always" also after it."""
+    """spin=True spins, also between steps; "step" only while a step runs (force_spinning_stop)."""
     from evaedge.runtime.session import session_options
 
     def entries(spin):
@@ -138,8 +138,8 @@ def test_spin_modes_set_onnxruntime_options():
                 opts.get_session_config_entry("session.force_spinning_stop"))
 
     assert entries(False) == entries("off") == ("0", "0")
-    assert entries(True) == entries("step") == ("1", "1")
-    assert entries("always") == ("1", "0")
+    assert entries(True) == entries("always") == ("1", "0")
+    assert entries("step") == ("1", "1")
     with pytest.raises(ValueError, match="spin must be"):
         session_options(2, "sometimes")
 

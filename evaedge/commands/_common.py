@@ -12,11 +12,10 @@ from ..units import parse_duration
 TopicOption = Annotated[Optional[str], typer.Option(
     "--topic", help="ROS 2 bag: the event_camera_msgs/EventPacket topic (default: the only one).")]
 
-# --spin of the commands that step a model (run, profile): Runtime(spin=True), i.e. spin="step"
+# --spin of the commands that step a model (run, profile): Runtime(spin=True), i.e. spin="always"
 SpinOption = Annotated[bool, typer.Option(
-    "--spin", help="Let onnxruntime's worker threads busy-wait while a step runs instead of sleeping "
-                   "between its nodes (they stop when it returns): a faster, steadier step on a machine "
-                   "that does nothing else, about 2x slower when other work shares the cores "
+    "--spin", help="Let onnxruntime's worker threads busy-wait between steps: a faster, steadier step on a "
+                   "machine that does nothing else, about 2x slower when other work shares the cores "
                    "(figures: docs/edge.md).")]
 
 

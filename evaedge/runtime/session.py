@@ -47,18 +47,19 @@ def physical_cores() -> int:
     return len(cores) or (len(allowed) if allowed else os.cpu_count() or 1)
 
 
-# How onnxruntime's idle worker threads wait: "off" sleeps (woken for each parallel node), "step"
-# busy-waits while a step runs and stops when it returns (force_spinning_stop), "always" also
-# busy-waits for a while after it (the next step finds them awake, at a busy core's cost)
-SPIN_MODES = ("off", "step", "always")
+# How onnxruntime's idle worker threads wait: "off" sleeps (woken for each parallel node),
+# "always" busy-waits, also for a while after a step (the next step finds them awake, at a busy
+# core's cost), "step" only while a step runs (force_spinning_stop). The index is the C runtime's
+# allow_spinning.
+SPIN_MODES = ("off", "always", "step")
 
 
 def spin_mode(spin: bool | str | None) -> str:
-    """False/None -> "off", True -> "step", or one of SPIN_MODES as given."""
+    """False/None -> "off", True -> "always", or one of SPIN_MODES as given."""
     if spin is None or spin is False:
         return "off"
     if spin is True:
-        return "step"
+        return "always"
     if spin in SPIN_MODES:
         return spin
     raise ValueError(f"spin must be a bool or one of {', '.join(SPIN_MODES)}, got {spin!r}")
@@ -96,10 +97,10 @@ def _open_session(path: str, threads: int, spin: str,
 class Runtime:
     """An evaedge step graph in onnxruntime; the contract comes from the model's metadata alone.
 
-    `spin=True` (= "step") lets the worker threads busy-wait while a step runs, instead of
-    sleeping between its parallel nodes: faster on an otherwise idle machine, about 2x slower
-    while other work shares the cores; they stop when the step returns. `spin="always"` keeps
-    them spinning after it too (a busy core between bins; the same live latency, docs/edge.md).
+    `spin=True` (= "always") lets the worker threads busy-wait instead of sleeping between the
+    step's parallel nodes and between steps: faster on an otherwise idle machine, about 2x slower
+    while other work shares the cores, and a core stays busy between bins. `spin="step"` spins
+    only while a step runs (fewer cores busy between bins, a step between the two: docs/edge.md).
     Off by default. `self.spin_mode` is the mode, `self.spin` whether it spins at all.
 
     `specialize=True` (the default) runs a dynamic-size model by one session per input size,

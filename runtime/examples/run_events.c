@@ -3,14 +3,14 @@
  * prints each bin's latency and writes the flows.
  *
  *   run_events MODEL.onnx EVENTS.bin [-o FLOWS.bin] [--chunk N] [--threads K] [--tau-us T]
- *              [--bins N] [--t0-us T] [--realtime] [--spin | --spin-always] [--quiet]
+ *              [--bins N] [--t0-us T] [--realtime] [--spin | --spin-step] [--quiet]
  *
  * --realtime replays the dump at its own speed, as a camera delivers it (1 ms packets, delivered
  * when they end; whatever is due when the model comes back goes in as one chunk), with the stream
  * in live mode and that delivery time as its clock_ns, and prints the latency from each bin's
  * completion to its flow and the bins dropped to stay live (as `evaedge run --realtime`). --spin lets
- * onnxruntime's worker threads busy-wait while a step runs (allow_spinning 1: faster on a machine that
- * does nothing else, slower when other work shares the cores); --spin-always also after it (2).
+ * onnxruntime's worker threads busy-wait between steps (allow_spinning 1: faster on a machine that does
+ * nothing else, slower when other work shares the cores); --spin-step only while a step runs (2).
  *
  * EVENTS.bin, the dump `evaedge convert IN OUT.bin --to bin` writes (evaedge/events/bindump.py),
  * little-endian: b"EVEDGEB1", uint32 width, uint32 height, uint64 count, then count records of
@@ -91,7 +91,7 @@ static int api_error(const char *what, evaedge_status st) {
 
 static int usage(void) {
   fprintf(stderr, "usage: run_events MODEL.onnx EVENTS.bin [-o FLOWS.bin] [--chunk N] [--threads K] "
-                  "[--tau-us T] [--bins N] [--t0-us T] [--realtime] [--spin | --spin-always] [--quiet]\n");
+                  "[--tau-us T] [--bins N] [--t0-us T] [--realtime] [--spin | --spin-step] [--quiet]\n");
   return 2;
 }
 
@@ -104,7 +104,7 @@ static int parse(int argc, char **argv, options *o) {
     if (!strcmp(a, "--quiet")) { o->quiet = 1; continue; }
     if (!strcmp(a, "--realtime")) { o->realtime = 1; continue; }
     if (!strcmp(a, "--spin")) { o->spin = 1; continue; }
-    if (!strcmp(a, "--spin-always")) { o->spin = 2; continue; }
+    if (!strcmp(a, "--spin-step")) { o->spin = 2; continue; }
     if (a[0] != '-') {
       if (positional == 0) o->model = a;
       else if (positional == 1) o->events = a;

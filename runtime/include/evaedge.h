@@ -94,8 +94,8 @@ typedef struct evaedge_runtime evaedge_runtime;
 /** Runtime options; a zeroed struct (or NULL) means the defaults. */
 typedef struct evaedge_runtime_config {
   int32_t intra_op_threads; /**< 0: onnxruntime's default (one per physical core) */
-  int32_t allow_spinning;   /**< 0: idle worker threads sleep (default); 1: they busy-wait while a step
-                                 runs and stop when it returns; 2: they also spin after it */
+  int32_t allow_spinning;   /**< 0: idle worker threads sleep (default); 1: they spin, also between
+                                 steps; 2: they spin while a step runs and stop when it returns */
 } evaedge_runtime_config;
 
 /** The contract read from the model's metadata. Strings are owned by the runtime. */

@@ -53,7 +53,7 @@ static void env_release(const OrtApi *ort) {
   } while (0)
 
 /* The options evaedge.runtime.session_options() sets, so both runtimes run the same graph.
- * allow_spinning 1 (Python's spin="step") stops the spinning when each step returns. */
+ * allow_spinning 2 (Python's spin="step") stops the spinning when each step returns. */
 static evaedge_status fill_options(const OrtApi *ort, OrtSessionOptions *o, const evaedge_runtime_config *cfg) {
   const int32_t spin = cfg ? cfg->allow_spinning : 0;
   if (spin < 0 || spin > 2)
@@ -64,7 +64,7 @@ static evaedge_status fill_options(const OrtApi *ort, OrtSessionOptions *o, cons
   ORT_TRY(ort->SetSessionGraphOptimizationLevel(o, ORT_ENABLE_ALL), "session options");
   ORT_TRY(ort->AddSessionConfigEntry(o, "session.intra_op.allow_spinning", spin ? "1" : "0"), "session options");
   ORT_TRY(ort->AddSessionConfigEntry(o, "session.inter_op.allow_spinning", "0"), "session options");
-  ORT_TRY(ort->AddSessionConfigEntry(o, "session.force_spinning_stop", spin == 1 ? "1" : "0"), "session options");
+  ORT_TRY(ort->AddSessionConfigEntry(o, "session.force_spinning_stop", spin == 2 ? "1" : "0"), "session options");
   ORT_TRY(ort->SetSessionLogSeverityLevel(o, 3), "session options");
   return EVAEDGE_OK;
 }
