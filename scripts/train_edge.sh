@@ -7,7 +7,7 @@
 # on a fixed time budget (the LR schedule follows the clock), as the shipped model was.
 # Usage: scripts/train_edge.sh [DATA] [WORK]
 #   (TIME_LIMIT, leg 1, default 4500s; LEG2_TIME_LIMIT 5700s, LEG3_TIME_LIMIT 1200s, LEG4_TIME_LIMIT
-#   5400s, LEG5_TIME_LIMIT 4800s, LEG6_TIME_LIMIT 4200s, LEG7_TIME_LIMIT 4200s; THREADS, leg 1, default 2)
+#   5400s, LEG5_TIME_LIMIT 4800s, LEG6_TIME_LIMIT 4200s, LEG7_TIME_LIMIT 4200s, LEG8_TIME_LIMIT 4200s; THREADS, leg 1, default 2)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${1:-out/default}
@@ -62,8 +62,14 @@ evaedge train $TRAIN_DIRS $RAND4_DIRS $SLOW_DIRS $LARGE $VAL3 --keep-best --thre
 evaedge train $TRAIN_DIRS $RAND4_DIRS $SLOW_DIRS $LARGE $VAL3 --keep-best --threads 1 --lr 5e-5 \
   --init "$WORK/edge-leg6.best.pt" --distill models/evaflow-small-synth.pt --distill-weight 0.5 \
   --time-limit "${LEG7_TIME_LIMIT:-4200s}" --out "$WORK/edge-leg7.pt" --resume
+# leg 8: leg 7 continued at lr 3e-5, distilled the same way; its last checkpoint ships (lower final
+# EPE than --keep-best's pick and than a 224x320-crop sibling on three fresh mixed recordings: the card)
+# shellcheck disable=SC2086
+evaedge train $TRAIN_DIRS $RAND4_DIRS $SLOW_DIRS $LARGE $VAL3 --keep-best --threads 1 --lr 3e-5 \
+  --init "$WORK/edge-leg7.pt" --distill models/evaflow-small-synth.pt --distill-weight 0.5 \
+  --time-limit "${LEG8_TIME_LIMIT:-4200s}" --out "$WORK/edge-leg8.pt" --resume
 python -c "import sys; from evaedge.models.checkpoint import strip_checkpoint; strip_checkpoint(*sys.argv[1:])" \
-  "$WORK/edge-leg7.pt" models/evaflow-edge-synth.pt
+  "$WORK/edge-leg8.pt" models/evaflow-edge-synth.pt
 evaedge export models/evaflow-edge-synth.pt --dynamic -o evaedge/assets/edge.onnx
 python benchmarks/eval_default_model.py models/evaflow-edge-synth.pt --sets mixed_1000 objects_slow_1005 \
   shake_1006 --work "$WORK/eval"
