@@ -33,12 +33,12 @@ pin_blas_threads(default=2)  # numpy's matmul gets the steps' thread count
 import numpy as np  # noqa: E402
 from evaedge.runtime import Runtime  # noqa: E402
 from evaedge.runtime.profile import matmul_gmacs  # noqa: E402
+from evaedge.runtime.session import SPIN_MODES  # noqa: E402
 from evaedge.runtime.timing import percentiles_ms  # noqa: E402
 
 ASSETS = Path(__file__).resolve().parents[1] / "evaedge" / "assets"
 # --spin names -> Runtime spin modes ("on" and "both" as the earlier rounds' commands meant them)
-SPIN_ALIASES = {"off": ["off"], "step": ["step"], "always": ["always"], "on": ["always"],
-                "both": ["off", "always"]}
+SPIN_ALIASES = {**{mode: [mode] for mode in SPIN_MODES}, "on": ["always"], "both": ["off", "always"]}
 SPIN_CHOICES = tuple(SPIN_ALIASES)
 TAU_US = 5000
 
@@ -103,18 +103,16 @@ def timed_steps(rt: Runtime, height: int, width: int, steps: int, warmup: int, c
     bins = rng.standard_normal((8, height, width)).astype(np.float32)
     state = rt.initial_state(height, width)
     period = rt.contract.bins_per_window - 1
+    for k in range(warmup):
+        _, state = rt.step(bins[k % len(bins)], state, reset=k % period == 0)
     times = []
-    for k in range(warmup + steps):
-        if k == warmup:
-            cpu0, wall0 = time.process_time(), time.perf_counter()
-            due = wall0
-        if pace_s and k >= warmup:
-            due += pace_s
-            time.sleep(max(0.0, due - time.perf_counter()))
+    cpu0, wall0 = time.process_time(), time.perf_counter()
+    for k in range(warmup, warmup + steps):
+        if pace_s:
+            time.sleep(max(0.0, wall0 + (k - warmup + 1) * pace_s - time.perf_counter()))
         t = clock()
         _, state = rt.step(bins[k % len(bins)], state, reset=k % period == 0)
-        if k >= warmup:
-            times.append(clock() - t)
+        times.append(clock() - t)
     busy = (time.process_time() - cpu0) / max(time.perf_counter() - wall0, 1e-9)
     return times, busy
 

@@ -19,6 +19,7 @@ from evaedge.events.synth import random_recording
 from evaedge.runtime import Runtime, resolve_model_path
 from evaedge.runtime.live import SlowRuntime, latency_goal_ms, live_stats
 from evaedge.runtime.pipeline import run_recording
+from evaedge.runtime.session import SPIN_MODES
 from evaedge.runtime.timing import StageTimer
 
 
@@ -30,7 +31,7 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=3.0)
     ap.add_argument("--event-rate", type=float, default=5e4)
     ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--spin", nargs="?", const="always", default="off", choices=("off", "always", "step"),
+    ap.add_argument("--spin", nargs="?", const="always", default="off", choices=SPIN_MODES,
                     help="how onnxruntime's idle worker threads wait (bare --spin: always, busy-waiting "
                     "between steps too; step: only while a step runs)")
     args = ap.parse_args()
