@@ -14,7 +14,8 @@ from evaedge.cli import app  # noqa: E402
 from evaedge.models import get_preset, load_checkpoint  # noqa: E402
 from evaedge.models.checkpoint import save_checkpoint  # noqa: E402
 from evaedge.models.evaflow import EvaFlow  # noqa: E402
-from evaedge.models.realdata import load_real_windows, sample_real_batch  # noqa: E402
+from evaedge.models.realdata import load_real_windows  # noqa: E402
+from evaedge.models.realpool import RealEventPool  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -51,10 +52,16 @@ def test_real_windows_keep_events_and_time_split(recording):
         first_us = src.t_start_us
     assert w.source.endswith(f"@{first_us + 20_000}")  # windows start at the first event
     assert later.windows[0].source.endswith(f"@{first_us + 100_000}")
-    bins, ev = sample_real_batch(first, 3, (32, 64), np.random.default_rng(0), max_events=1000)
-    assert bins.shape == (3, 5, 32, 64)
+
+
+def test_event_pool_draws_augmented_windows_inside_the_crop(recording):
+    pool = RealEventPool(bins=5, tau_us=5000)
+    pool.add(str(recording / "events.h5"), end_us=150_000)
+    bins, ev = pool.sample_batch(6, (32, 64), np.random.default_rng(0), max_events=1000)
+    assert bins.shape == (6, 5, 32, 64) and bins.dtype == np.float32
     for x, y, t, p in ev:
-        assert 0 < len(x) <= 1000 and x.min() >= 0 and x.max() < 64 and y.max() < 32
+        assert 0 < len(x) <= 1000 and x.min() >= 0 and x.max() < 64 and y.min() >= 0 and y.max() < 32
+        assert t.min() >= 0 and t.max() <= 20_000 and set(np.unique(p)) <= {0, 1}
 
 
 def test_adapt_two_steps_writes_a_loadable_checkpoint(recording, tiny_ckpt, tmp_path):
@@ -71,7 +78,7 @@ def test_adapt_two_steps_writes_a_loadable_checkpoint(recording, tiny_ckpt, tmp_
 
 
 @pytest.mark.parametrize("args, words", [
-    (["--start", "5s"], "no window"),
+    (["--start", "5s"], "to train on"),
     (["--crop", "128x160"], "larger than the sensor"),
 ])
 def test_adapt_bad_input_is_one_line(recording, tiny_ckpt, tmp_path, args, words):

@@ -37,6 +37,11 @@ def adapt(
     seed: Annotated[int, typer.Option(help="random seed (batches)")] = 0,
     threads: Annotated[Optional[int], typer.Option(min=1, help="torch intra-op threads")] = None,
     topic: TopicOption = None,
+    split: Annotated[Optional[float], typer.Option(min=0.05, max=0.95, help="adapt on the first share of "
+                                                   "each recording, hold out the rest (instead of --end)")] = None,
+    augment: Annotated[bool, typer.Option(help="augment the windows (time scaling and reversal, turns, "
+                                          "mirrors, dropout, noise: docs/adapt.md)")] = True,
+    time_scale: Annotated[str, typer.Option(help="time-scaling range S0:S1 (s < 1 makes motion faster)")] = "0.4:1.6",
 ) -> None:
     """Fine-tune a checkpoint on your own camera's unlabelled events with the self-supervised,
     time-dense contrast-maximisation loss (docs/adapt.md). Resumable; DDP under torchrun."""
@@ -47,7 +52,8 @@ def adapt(
     from .training import run_training
 
     config = ModelConfig.from_dict(read_checkpoint(init)["config"], source=str(init))
-    ssl = _selfsup(recordings, ssl_weight, start, end, {"topic": topic} if topic else None)
+    ssl = _selfsup(recordings, ssl_weight, start, end, {"topic": topic} if topic else None, split=split,
+                   augment=augment, time_scale=time_scale)
     run_training(data=[str(p) for p in mix_synth or []], preset=config.name, steps=steps, out=str(out),
                  batch=batch, lr=lr, crop=_parse_crop(crop), bins=None, tau_us=None, val=[],
                  ckpt_every=ckpt_every, resume=resume, all_bins_loss=bool(mix_synth), seed=seed,

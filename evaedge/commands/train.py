@@ -82,6 +82,13 @@ def train(
                                                      "time on (duration from the first event, e.g. 0.2s)")] = None,
     ssl_end: Annotated[Optional[str], typer.Option(help="... up to this time; the rest is held out and "
                                                    "scored by RFWL at each checkpoint")] = None,
+    ssl_split: Annotated[Optional[float], typer.Option(min=0.05, max=0.95, help="train on the first "
+                                                       "share of each --self-supervised recording, hold "
+                                                       "out the rest (e.g. 0.62; instead of --ssl-end)")] = None,
+    ssl_augment: Annotated[bool, typer.Option(help="augment the real windows (time scaling and "
+                                              "reversal, turns, mirrors, dropout, noise: docs/adapt.md)")] = True,
+    ssl_time_scale: Annotated[str, typer.Option(help="time-scaling range S0:S1 (t -> s·t; s < 1 makes "
+                                                "motion faster)")] = "0.4:1.6",
 ) -> None:
     """Train EVA-Flow (L1 on the final flow, Adam, crop + flip); resumable; DDP under torchrun."""
     require_extra("train")
@@ -100,17 +107,38 @@ def train(
                  keep_best=keep_best, ema=ema, loss=loss.value,
                  distill=str(distill) if distill else None, distill_weight=distill_weight,
                  time_limit_s=duration_us(time_limit) / 1e6 if time_limit else 0.0,
-                 ssl=_selfsup(self_supervised, ssl_weight, ssl_start, ssl_end))
+                 ssl=_selfsup(self_supervised, ssl_weight, ssl_start, ssl_end, split=ssl_split,
+                              augment=ssl_augment, time_scale=ssl_time_scale))
 
 
-def _selfsup(recordings, weight, start, end, reader_kwargs=None):
+def _selfsup(recordings, weight, start, end, reader_kwargs=None, *, split=None, augment=True,
+             time_scale="0.4:1.6"):
     """The self-supervised side of the run (None without recordings); shared with `adapt`."""
     if not recordings:
         return None
+    from ..models.realpool import AugmentPolicy
     from ..models.selfsup_train import SelfSupData
 
+    if split is not None and end:
+        raise typer.BadParameter("give --ssl-split or an end time, not both")
     start_us = duration_us(start) if start else None
     end_us = duration_us(end) if end else None
     paths = tuple(str(p) for p in recordings)
-    return SelfSupData(paths, start_us, end_us, heldout=paths if end_us is not None else (),
-                       heldout_start_us=end_us, weight=weight, reader_kwargs=reader_kwargs)
+    policy = AugmentPolicy(time_scale=parse_time_scale(time_scale)) if augment else AugmentPolicy.none()
+    return SelfSupData(paths, start_us, end_us,
+                       heldout=paths if (end_us is not None or split is not None) else (),
+                       heldout_start_us=end_us, split=split, weight=weight, reader_kwargs=reader_kwargs,
+                       policy=policy)
+
+
+def parse_time_scale(text: str) -> tuple[float, float]:
+    """'0.4:1.6' -> (0.4, 1.6); one number: that scale only."""
+    try:
+        parts = [float(v) for v in text.split(":")]
+    except ValueError:
+        parts = []
+    if len(parts) == 1:
+        parts *= 2
+    if len(parts) != 2 or not 0 < parts[0] <= parts[1]:
+        raise typer.BadParameter(f"time scale {text!r}: give S0:S1 with 0 < S0 <= S1, e.g. 0.4:1.6")
+    return parts[0], parts[1]

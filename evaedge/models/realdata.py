@@ -4,8 +4,8 @@ Each window keeps its normalised UVG bins (the model input, precomputed as for s
 own events (x, y, t from the window start, p) in [t0, t0 + (N−1)·τ], which the contrast loss warps.
 Windows start at the first event (+ `start_us`) and every (N−1)·τ after, up to `end_us` (both
 durations from the recording's first event), so a time split is two calls with different spans.
-Recordings of any format `evaedge.events.open_events` reads, of any sensor size: a batch crops each
-window to one HxW (multiples of 32) inside its own sensor.
+Recordings of any format `evaedge.events.open_events` reads, of any sensor size. These fixed windows
+are what held-out scores use; training draws its windows from realpool.RealEventPool.
 """
 
 from __future__ import annotations
@@ -95,35 +95,3 @@ def _recording_windows(path, n, tau_us, normalize, start_us, end_us, min_events,
             if progress is not None:
                 progress(os.path.basename(path.rstrip("/")), k + 1, len(starts))
     return windows
-
-
-def check_crop(data: RealWindowSet, crop: tuple[int, int]) -> None:
-    """EvaedgeError if the crop does not fit every recording's sensor."""
-    for w in data.windows:
-        h, wd = w.bins.shape[1:]
-        if crop[0] > h or crop[1] > wd:
-            raise EvaedgeError(f"{w.source.rsplit('@', 1)[0]}: crop {crop[0]}x{crop[1]} is larger than "
-                               f"the sensor ({h}x{wd}); pick --crop HxW (multiples of 32) inside it")
-
-
-def sample_real_batch(data: RealWindowSet, batch: int, crop: tuple[int, int], rng: np.random.Generator,
-                      max_events: int = 30_000):
-    """Random windows, random crop (events move with it), horizontal flip (x mirrored), events
-    subsampled to max_events: (bins [B,N,h,w] float32 numpy, [(x, y, t_us, p)] per window)."""
-    ch, cw = crop
-    bins, events = [], []
-    for k in rng.integers(0, len(data), batch):
-        win = data.windows[k]
-        h, w = win.bins.shape[1:]
-        y0, x0 = int(rng.integers(0, h - ch + 1)), int(rng.integers(0, w - cw + 1))
-        b = win.bins[:, y0:y0 + ch, x0:x0 + cw].astype(np.float32)
-        x, y = win.x.astype(np.int64) - x0, win.y.astype(np.int64) - y0
-        keep = np.flatnonzero((x >= 0) & (x < cw) & (y >= 0) & (y < ch))
-        if len(keep) > max_events:
-            keep = rng.choice(keep, max_events, replace=False)
-        x, y, t, p = x[keep], y[keep], win.t_us[keep], win.p[keep]
-        if rng.random() < 0.5:
-            b, x = b[..., ::-1], cw - 1 - x
-        bins.append(b)
-        events.append((x, y, t, p))
-    return np.ascontiguousarray(np.stack(bins)), events

@@ -69,7 +69,7 @@ class EventBatch:
 
 
 def contrast_loss(flows: torch.Tensor, events: EventBatch, measure: str = "gradient",
-                  jitter: bool = True, scored_bins: int = 0) -> torch.Tensor:
+                  jitter: bool = True, scored_bins: int = 0, sigma: float = 1.0) -> torch.Tensor:
     """Mean over windows and bins j = 1..N-1 of zero-flow score / warped score of the model's
     flows [B,N,2,H,W] (flows[:,0] = 0, pixels): 1 for zero flow, < 1 when the warp sharpens.
     scored_bins > 0: score only that many bins per call (the last and a random draw of the others),
@@ -95,13 +95,13 @@ def contrast_loss(flows: torch.Tensor, events: EventBatch, measure: str = "gradi
     with torch.no_grad():  # an event that leaves the frame under any warp is left out of all images
         keep = ev.mask & _inside(xf, yf, h, w) & _inside(xb, yb, h, w).all(dim=1)
         kept = _cumulative(ex, ey, seg, ev.p, keep.to(flows.dtype), n, h, w)[:, bins - 1]
-        base = _sharpness(kept, measure)
+        base = _sharpness(kept, measure, sigma)
         total = _cumulative(ex, ey, seg, ev.p, ev.mask.to(flows.dtype), n, h, w)[:, bins - 1]
         share = kept.sum(dim=(2, 3, 4)) / total.sum(dim=(2, 3, 4)).clamp(min=EPS)  # [B,J]
     fwd = _cumulative(xf, yf, seg, ev.p, keep.to(flows.dtype), n, h, w)[:, bins - 1]
     in_bin = keep[:, None] & (seg[:, None] <= bins[None, :, None])
     bwd = _splat(xb, yb, ev.p, in_bin, h, w)
-    score = (_sharpness(fwd, measure) + _sharpness(bwd, measure)) / 2
+    score = (_sharpness(fwd, measure, sigma) + _sharpness(bwd, measure, sigma)) / 2
     ratio = base / score.clamp(min=EPS)
     # events lost at the border count as standing still (ratio 1): pushing them out earns nothing
     ratio = torch.where(base > 0, share * ratio + (1 - share), torch.ones_like(ratio))
@@ -182,10 +182,10 @@ def _blur(image: torch.Tensor, sigma: float = 1.0) -> torch.Tensor:
     return flat.view(shape)
 
 
-def _sharpness(image: torch.Tensor, measure: str) -> torch.Tensor:
+def _sharpness(image: torch.Tensor, measure: str, sigma: float = 1.0) -> torch.Tensor:
     """[B,J,2,H,W] -> [B,J]: mean squared gradient magnitude (central differences) or variance of
     the blurred image, summed over the polarities."""
-    image = _blur(image)
+    image = _blur(image, sigma)
     if measure == "variance":
         return image.var(dim=(-2, -1)).sum(dim=-1)
     gx = image[..., :, 2:] - image[..., :, :-2]

@@ -14,11 +14,12 @@ import numpy as np
 import torch
 
 from ..errors import EvaedgeError
-from .realdata import RealWindowSet, check_crop, load_real_windows, sample_real_batch
+from .realdata import RealWindowSet, load_real_windows
+from .realpool import AugmentPolicy, RealEventPool
 from .selfsup import EventBatch, selfsup_loss
 
 
-def joint_loss(net, opts, synth, real: RealWindowSet, rng: np.random.Generator) -> torch.Tensor:
+def joint_loss(net, opts, synth, real: RealEventPool, rng: np.random.Generator) -> torch.Tensor:
     """L1 on a synth batch (if `synth` has windows) + ssl_weight · the self-supervised loss."""
     from .train import flow_loss, sample_batch
 
@@ -26,8 +27,8 @@ def joint_loss(net, opts, synth, real: RealWindowSet, rng: np.random.Generator) 
     if synth is not None and len(synth):
         sup = sample_batch(synth, opts.batch, opts.crop, rng)
         parts.append(sup[0])
-    real_bins, real_events = sample_real_batch(real, opts.ssl_batch or opts.batch, opts.crop, rng,
-                                              opts.ssl_events)
+    real_bins, real_events = real.sample_batch(opts.ssl_batch or opts.batch, opts.crop, rng,
+                                               opts.ssl_events)
     parts.append(torch.from_numpy(real_bins))
     flows = net(torch.cat(parts))
     n_sup = 0 if sup is None else len(sup[0])
@@ -65,7 +66,10 @@ def heldout_rfwl(model, data: RealWindowSet, max_windows: int = 16) -> float:
 
 @dataclass(frozen=True)
 class SelfSupData:
-    """The self-supervised side of a training run: recordings, time span, held-out span, options."""
+    """The self-supervised side of a training run: recordings, time span, held-out span, options.
+
+    split (a share, e.g. 0.62): each recording trains on its first `split` of time and holds out
+    the rest, whatever its length; otherwise start_us / end_us (durations from the first event)."""
 
     recordings: tuple[str, ...]
     start_us: int | None = None  # durations from each recording's first event
@@ -73,40 +77,48 @@ class SelfSupData:
     heldout: tuple[str, ...] = ()  # recordings scored by held-out RFWL at each checkpoint
     heldout_start_us: int | None = None
     heldout_end_us: int | None = None
+    split: float | None = None
     weight: float = 1.0
     batch: int = 0
     events: int = 30_000
     smooth: float = 0.1
     scored_bins: int = 4  # the last bin + 3 random ones per step: ~3x faster than all 10 (bench)
     reader_kwargs: dict | None = None  # passed to open_events (e.g. a ROS topic)
+    policy: AugmentPolicy = AugmentPolicy()
 
     def options(self) -> dict:
         return dict(ssl_data=self.recordings, ssl_weight=self.weight, ssl_batch=self.batch,
                     ssl_events=self.events, ssl_smooth=self.smooth, ssl_scored_bins=self.scored_bins)
 
-    def load(self, console, config, crop) -> tuple[RealWindowSet, RealWindowSet | None]:
-        """(training windows, held-out windows or None), crop checked against every sensor."""
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+    def _spans(self, path: str) -> tuple[tuple, tuple]:
+        """((start, end) trained on, (start, end) held out) of one recording, durations in µs."""
+        if self.split is None:
+            return (self.start_us, self.end_us), (self.heldout_start_us, self.heldout_end_us)
+        from ..events import open_events
+        with open_events(path, **(self.reader_kwargs or {})) as src:
+            cut = int(self.split * (src.t_end_us - src.t_start_us))
+        return (None, cut), (cut, None)
 
-        def read(paths, start, end, label):
-            with Progress(TextColumn(f"[bold]{label}" + " {task.fields[name]}"), BarColumn(),
-                          MofNCompleteColumn(), console=console) as bar:
-                task = bar.add_task(label, total=None, name="")
-                return load_real_windows(
-                    paths, bins=config.bins, tau_us=config.tau_us, normalize=config.normalization,
-                    start_us=start, end_us=end, reader_kwargs=self.reader_kwargs,
-                    progress=lambda name, done, total: bar.update(task, completed=done, total=total,
-                                                                  name=name))
-        real = read(self.recordings, self.start_us, self.end_us, "self-supervised data")
-        check_crop(real, crop)
+    def load(self, console, config, crop) -> tuple[RealEventPool, RealWindowSet | None]:
+        """(the training pool, held-out windows or None), crop checked against every sensor."""
+        pool = RealEventPool(bins=config.bins, tau_us=config.tau_us, normalize=config.normalization,
+                             policy=self.policy)
+        for path in self.recordings:
+            (start, end), _ = self._spans(path)
+            pool.add(path, start, end, self.reader_kwargs)
+        pool.check_crop(crop)
         heldout = RealWindowSet(tau_us=config.tau_us)
         for path in self.heldout:  # a recording too short to leave a held-out part is only trained on
+            _, (start, end) = self._spans(path)
             try:
-                heldout.windows += read([path], self.heldout_start_us, self.heldout_end_us,
-                                        "held-out data").windows
+                heldout.windows += load_real_windows(
+                    [path], bins=config.bins, tau_us=config.tau_us, normalize=config.normalization,
+                    start_us=start, end_us=end, reader_kwargs=self.reader_kwargs).windows
             except EvaedgeError as exc:
                 console.print(f"no held-out windows: {exc}")
         heldout = heldout if len(heldout) else None
-        console.print(f"{len(real)} self-supervised windows from {len(self.recordings)} recording(s)"
+        seconds = sum(r.span_us for r in pool.recordings) / 1e6
+        console.print(f"self-supervised: {seconds:.2f} s of events from {len(pool)} recording(s), "
+                      f"windows drawn at any offset, augmented"
                       + (f"; {len(heldout)} held-out windows" if heldout else ""))
-        return real, heldout
+        return pool, heldout
