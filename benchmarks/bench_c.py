@@ -54,7 +54,7 @@ def synth_dump(work: Path) -> Path:
     """A 0.4 s 640x480 synthetic recording as an EVEDGEB1 dump (cached in `work`)."""
     from evaedge.events.bindump import write_bindump
     from evaedge.events.dsec import DsecReader
-    from evaedge.events.synth import SynthConfig, synthesize
+    from evaedge.synth.recording import SynthConfig, synthesize
 
     dump = work / "synth_640x480.bin"
     if not dump.exists():

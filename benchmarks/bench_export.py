@@ -42,7 +42,7 @@ from evaedge.runtime import Runtime
 from evaedge.export.simplify import node_count, simplify
 from evaedge.export.timing import step_latency_ms
 from evaedge.export.wrapper import StepGraph
-from evaedge.onnxmacs import count_graph_macs
+from evaedge.onnx.macs import count_graph_macs
 
 
 def parse_args():
@@ -196,10 +196,10 @@ def section_int8(args, work):
 
 def section_int8gt(args, work):
     """Against ground truth on an unseen synth recording: final-bin EPE of fp32 and int8."""
-    from evaedge.events.synth import generate
+    from evaedge.synth.recording import generate
     from evaedge.export.parity import iter_steps
     from evaedge.export.quantize import OP_TYPES
-    from evaedge.metrics import epe
+    from evaedge.evaluation.metrics import epe
     from evaedge.uvg import unified_voxel_grid
 
     model = load_model(args)

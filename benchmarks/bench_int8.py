@@ -29,7 +29,7 @@ import numpy as np
 import onnx
 
 from machine import cpu_line  # benchmarks/machine.py
-from evaedge.embedded import embedded_model_path, is_model_name
+from evaedge.onnx.embedded import embedded_model_path, is_model_name
 from evaedge.export.calibration import recording_bins, still_bins, synth_bins
 from evaedge.export.parity import iter_steps, rollout, window_resets
 from evaedge.export.quantize import (CALIBRATION_BINS, PERCENTILE, STILL_BINS, _quantize,
@@ -79,7 +79,7 @@ class Bench:
         return out
 
     def synth(self, seed, motion, seconds):
-        from evaedge.events.synth import generate
+        from evaedge.synth.recording import generate
         from evaedge.uvg import unified_voxel_grid
 
         rec = generate(seconds=seconds, height=self.h, width=self.w, seed=seed, motion=motion,
@@ -95,7 +95,7 @@ class Bench:
         return flows[self.n - 2::self.n - 1], list(range(self.n - 2, len(bins) - 1, self.n - 1))
 
     def final_epe(self, path, rec, bins) -> float:
-        from evaedge.metrics import epe
+        from evaedge.evaluation.metrics import epe
 
         flows, idx = self.finals(path, bins)
         return float(np.mean([epe(f, rec.gt.flow[i], rec.gt.valid[i]) for f, i in zip(flows, idx)]))

@@ -15,7 +15,7 @@ import tempfile
 from pathlib import Path
 
 from evaedge.events import open_events
-from evaedge.events.synth import random_recording
+from evaedge.synth.recording import random_recording
 from evaedge.runtime import Runtime, resolve_model_path
 from evaedge.runtime.live import SlowRuntime, latency_goal_ms, live_stats
 from evaedge.runtime.pipeline import run_recording

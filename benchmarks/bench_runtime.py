@@ -181,7 +181,7 @@ def goal_c(model, args, workdir, threads) -> dict:
     from evaedge.events import open_events
     from evaedge.runtime import Runtime
     from evaedge.runtime.pipeline import run_recording
-    from evaedge.events.synth import random_recording
+    from evaedge.synth.recording import random_recording
     from evaedge.runtime.timing import StageTimer
 
     h, w = 480, 640
@@ -235,7 +235,7 @@ def peak_rss_mb(args: list[str], workdir: Path) -> tuple[float, float, int]:
 
 
 def goal_d(model, args, workdir, threads) -> list[dict]:
-    from evaedge.events.synth import random_recording
+    from evaedge.synth.recording import random_recording
 
     onnx_path = exported(model, workdir, 480, 640)
     out = []

@@ -8,7 +8,7 @@
 For each motion: wall and CPU time of `generate()` (events + time-dense ground truth in memory;
 with --write, `synthesize()` to files instead), events/s, seconds of recording per second, the event
 density and the flow statistics. CPU time is the robust figure on a shared machine. Then the RFWL
-of the ground truth on a curved recording (evaedge.metrics), as in the paper's time-dense protocol:
+of the ground truth on a curved recording (evaedge.evaluation.metrics), as in the paper's time-dense protocol:
 events of [t0, t_j] warped by F(t0→t_j), averaged over windows, for each bin j; plus the final flow
 scaled linearly in time ("linear") and each 5 ms segment warped by its own bin's flow ("dense").
 """
@@ -24,8 +24,8 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from evaedge.events.synth import SynthConfig, generate, synthesize  # noqa: E402
-from evaedge.events.synth_motion import MOTIONS  # noqa: E402
+from evaedge.synth.recording import SynthConfig, generate, synthesize  # noqa: E402
+from evaedge.synth.motion import MOTIONS  # noqa: E402
 
 
 def timed(fn):
@@ -67,8 +67,8 @@ def best_ms(fn, n: int = 20, rounds: int = 5) -> float:
 
 def stages(cfg: SynthConfig) -> dict:
     """Per-stage CPU cost: scene build, render and camera per step, ground truth per frame."""
-    from evaedge.events.synth import scene_for
-    from evaedge.events.synth_camera import CameraConfig, EventCamera
+    from evaedge.synth.recording import scene_for
+    from evaedge.synth.camera import CameraConfig, EventCamera
 
     (scene, _, build_s) = timed(lambda: scene_for(cfg))
     dt_s = cfg.tau_us / cfg.substeps * 1e-6
@@ -88,7 +88,7 @@ def stages(cfg: SynthConfig) -> dict:
 
 
 def rfwl_report(cfg: SynthConfig) -> None:
-    from evaedge import metrics
+    from evaedge.evaluation import metrics
 
     rec = generate(cfg)
     gt, n, (h, w) = rec.gt, cfg.bins - 1, (cfg.height, cfg.width)

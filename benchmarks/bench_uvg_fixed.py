@@ -4,7 +4,7 @@
     python benchmarks/bench_uvg_fixed.py --sizes 480x640 --rates 0 1 --repeat 5 --builders numpy
 
 Each builder (numpy: evaedge.uvg.UVGStream; c: the C builder of libevaedge.so through
-evaedge.uvg_native, what FlowStream uses when it is built; scripts/build_c.sh) gets uniform random events in packets of --packet events over --bins bins of τ;
+evaedge.native.uvg_native, what FlowStream uses when it is built; scripts/build_c.sh) gets uniform random events in packets of --packet events over --bins bins of τ;
 the CPU time of push + flush per emitted bin is divided by the CPU time of one in-place float32 pass
 over a frame of the same size (`np.multiply(frame, 1.0001, out=frame)`), measured in the same
 process, interleaved with the UVG runs (rounds), medians over rounds. Rate 0 means a near-silent
@@ -34,7 +34,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 from evaedge.uvg import UVGStream  # noqa: E402
-from evaedge.uvg_native import NativeUVGStream, native_available  # noqa: E402
+from evaedge.native.uvg_native import NativeUVGStream, native_available  # noqa: E402
 
 BUILDERS = {"numpy": UVGStream, "c": NativeUVGStream}
 

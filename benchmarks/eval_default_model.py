@@ -19,8 +19,8 @@ import numpy as np
 import torch
 
 from evaedge.events import open_events
-from evaedge.events.synth import synthesize
-from evaedge.metrics import npe, rfwl
+from evaedge.synth.recording import synthesize
+from evaedge.evaluation.metrics import npe, rfwl
 from evaedge.models import load_checkpoint
 from evaedge.models.data import load_windows
 from evaedge.models.train import pad_to_multiple

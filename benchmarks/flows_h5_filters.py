@@ -32,7 +32,7 @@ FILTERS = {
 
 def write_flowwriter(path, flow, dtype) -> float:
     """What `evaedge run` does: FlowWriter.append per frame (its t_us/window_start_us too)."""
-    from evaedge.flowio import FlowWriter
+    from evaedge.io.flowio import FlowWriter
 
     t0 = time.perf_counter()
     k, _, h, w = flow.shape

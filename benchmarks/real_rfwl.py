@@ -80,8 +80,8 @@ def window_rfwl(events_path: Path, flows_path: Path, oracle: bool = False) -> di
     reversed) should score below the flow if its direction is right; `x4` (flow scaled by 4)
     above it if the direction is right but the magnitude too small."""
     from evaedge.events import open_events
-    from evaedge.flowio import read_flow_file
-    from evaedge.metrics import rfwl
+    from evaedge.io.flowio import read_flow_file
+    from evaedge.evaluation.metrics import rfwl
 
     pred = read_flow_file(flows_path)
     last_bin = int(pred.attrs["bins_per_window"]) - 1

@@ -25,10 +25,10 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from evaedge.errors import EvaedgeError  # noqa: E402
-from evaedge.metrics import rfwl  # noqa: E402
+from evaedge.evaluation.metrics import rfwl  # noqa: E402
 from evaedge.models import load_checkpoint  # noqa: E402
 from evaedge.models.realdata import load_real_windows  # noqa: E402
-from evaedge.rfwl_report import best_global_shift  # noqa: E402
+from evaedge.evaluation.events_report import best_global_shift  # noqa: E402
 
 REAL = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "shared", "data", "real")
 FILES = ["prophesee-gen3-evt2-faery/evt2.raw", "dvxplorer-aedat4-tonic/sample.aedat4",

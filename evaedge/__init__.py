@@ -6,6 +6,6 @@ Importing this package never imports torch; the PyTorch parts live in `evaedge.m
 
 __version__ = "0.1.0"
 
-from .errors import EvaedgeError  # noqa: E402
+from evaedge.errors import EvaedgeError  # noqa: E402
 
 __all__ = ["EvaedgeError", "__version__"]

@@ -19,7 +19,7 @@ import warnings
 import typer
 from typer.core import TyperGroup
 
-from .errors import EvaedgeError
+from evaedge.errors import EvaedgeError
 
 try:  # typer >= 0.17 vendors click
     from typer._click.exceptions import ClickException, NoArgsIsHelpError
@@ -84,7 +84,7 @@ app = typer.Typer(cls=_OneLineErrors, no_args_is_help=True, add_completion=False
 
 def _print_version(value: bool) -> None:
     if value:
-        from . import __version__
+        from evaedge import __version__
 
         typer.echo(f"evaedge {__version__}")
         raise typer.Exit()

@@ -18,8 +18,8 @@ from __future__ import annotations
 import re
 from dataclasses import asdict, dataclass, field
 
-from .errors import ContractError
-from .units import MAX_TAU_US
+from evaedge.errors import ContractError
+from evaedge.units import MAX_TAU_US
 
 CONTRACT_VERSION = "1"
 CONTRACT_KEY = "evaedge.contract"

@@ -16,7 +16,7 @@ import os
 from pathlib import Path
 from typing import Iterable, Iterator
 
-from .errors import EvaedgeError
+from evaedge.errors import EvaedgeError
 
 
 def check_output(path: str | os.PathLike, inputs: Iterable[str | os.PathLike | None] = (),

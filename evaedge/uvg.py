@@ -292,7 +292,7 @@ _SIGN = np.array([-1.0, 1.0])  # polarity p (clipped to 0/1, so any p > 0 is ON)
 
 
 class UVGStream:
-    """The numpy builder (evaedge.uvg_native has the C one behind the same calls): builds UVG bins
+    """The numpy builder (evaedge.native.uvg_native has the C one behind the same calls): builds UVG bins
     from a time-ordered event stream, emitting each as soon as it is complete.
 
     `push` returns [(t_j, bin float32 [H, W])] for every bin j (global index 0, 1, ... from t0) whose

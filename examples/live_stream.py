@@ -26,7 +26,7 @@ import time
 import numpy as np
 
 from evaedge.events.array import EventArray
-from evaedge.events.synth import generate
+from evaedge.synth.recording import generate
 from evaedge.runtime import FlowStream, Runtime, resolve_model_path
 
 

@@ -40,7 +40,7 @@ val_mixed_900 mixed 900 1 0.2 0.20
 echo "$RECORDINGS" | grep -v '^$' | xargs -P 2 -L 1 sh -c '
   [ -f "$0/$1/flow_gt.h5" ] || python -c "
 import sys
-from evaedge.events.synth import synthesize
+from evaedge.synth.recording import synthesize
 r = synthesize(sys.argv[1], seconds=float(sys.argv[4]), motion=sys.argv[2], seed=int(sys.argv[3]),
                noise_rate_hz=float(sys.argv[5]), contrast=float(sys.argv[6]),
                height=240, width=320, tau_us=5000, bins=11)

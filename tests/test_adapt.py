@@ -21,7 +21,7 @@ from evaedge.models.realpool import RealEventPool  # noqa: E402
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory):
     """A 0.2 s shake recording at 64×96 (events.h5 read as an unlabelled recording)."""
-    from evaedge.events.synth import synthesize
+    from evaedge.synth.recording import synthesize
 
     out = tmp_path_factory.mktemp("rec")
     synthesize(out, seconds=0.2, height=64, width=96, motion="shake", seed=3, bins=5, tau_us=5000,

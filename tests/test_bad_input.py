@@ -28,8 +28,8 @@ from evaedge.events.limits import MAX_SENSOR_SIDE
 from evaedge.events.mvsec import write_mvsec
 from evaedge.events.prophesee_header import PropheseeHeader
 from evaedge.events.raw import write_raw
-from evaedge.flowio import read_flow_file, write_flow_file
-from evaedge.metrics import evaluate_files
+from evaedge.io.flowio import read_flow_file, write_flow_file
+from evaedge.evaluation.metrics import evaluate_files
 from fixtures.toy_onnx import save_toy_model, toy_contract
 from fuzz.seeds import aedat4_bytes, random_events
 

@@ -33,10 +33,10 @@ PARITY_ATOL = 1e-5
 
 @pytest.fixture(scope="module")
 def cr():
-    """evaedge.cruntime with the library loaded (built first if missing)."""
+    """evaedge.native.cruntime with the library loaded (built first if missing)."""
     if not BUILD_SCRIPT.exists():
         pytest.skip("scripts/build_c.sh is absent: no C runtime in this tree")
-    from evaedge import cruntime
+    from evaedge.native import cruntime
 
     if not cruntime.library_path().is_file():
         done = subprocess.run([str(BUILD_SCRIPT)], capture_output=True, text=True, timeout=600)
@@ -389,7 +389,7 @@ def test_uvg_sparse_and_dense_bins_equal_python_at_346x260(cr, monkeypatch, norm
     emits a bin (EVAEDGE_UVG_SPARSE_MAX forces one), it is numpy's bin. Chunks of 997 events
     (bins one by one: handed-out arrays reused) and one push of all (fresh zeroed arrays)."""
     monkeypatch.setenv("EVAEDGE_UVG_SPARSE_MAX", sparse_max)
-    from evaedge.uvg_native import NativeUVGStream
+    from evaedge.native.uvg_native import NativeUVGStream
 
     h, w = 260, 346
     events = _sparse_mix_events(h, w, seed=21)
@@ -472,7 +472,7 @@ def test_uvg_handed_out_bins_are_never_overwritten(cr):
 
 def test_native_uvg_unsorted_pushes_and_late_events_as_python(cr):
     """NativeUVGStream sorts a push as UVGStream does, and refuses a late event the same way."""
-    from evaedge.uvg_native import NativeUVGStream
+    from evaedge.native.uvg_native import NativeUVGStream
 
     h, w = 260, 346
     x, y, t, p = _sparse_mix_events(h, w, seed=8)

@@ -13,8 +13,8 @@ from typer.testing import CliRunner
 from evaedge import __version__
 from evaedge.cli import COMMANDS, app
 from evaedge.errors import EvaedgeError
-from evaedge.flowio import write_flow_file
-from evaedge.onnxmeta import default_window, read_metadata_props
+from evaedge.io.flowio import write_flow_file
+from evaedge.onnx.metadata import default_window, read_metadata_props
 from evaedge.runtime import Runtime, default_model_path
 
 runner = CliRunner()

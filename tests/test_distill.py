@@ -18,7 +18,7 @@ BINS, TAU_US, H, W = 5, 5000, 64, 96  # the tiny preset's bins; fixtures/synth.p
 def synth_dir(tmp_path_factory):
     from fixtures.synth import small_config
 
-    from evaedge.events.synth import synthesize
+    from evaedge.synth.recording import synthesize
 
     out = tmp_path_factory.mktemp("distill") / "rec"
     synthesize(out, small_config(bins=BINS, seconds=0.11))

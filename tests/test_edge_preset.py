@@ -112,7 +112,7 @@ def test_edge_exports_with_parity(tmp_path):
 # -- models by name (no torch needed, but this file needs it anyway) ------------------------------
 
 def test_model_names_resolve_to_embedded_assets(tmp_path, monkeypatch):
-    from evaedge import embedded
+    from evaedge.onnx import embedded
     from evaedge.runtime import resolve_model_path
 
     (tmp_path / "default.onnx").write_bytes(b"x")

@@ -17,7 +17,7 @@ from typer.testing import CliRunner  # noqa: E402
 from evaedge.cli import app  # noqa: E402
 from evaedge.contract import METADATA_KEYS, Contract, state_input_name, state_output_name  # noqa: E402
 from evaedge.errors import EvaedgeError  # noqa: E402
-from evaedge.onnxmacs import count_graph_macs  # noqa: E402
+from evaedge.onnx.macs import count_graph_macs  # noqa: E402
 
 pytestmark = pytest.mark.torch
 REPO = Path(__file__).resolve().parent.parent
@@ -222,7 +222,7 @@ def test_graph_macs_agree_for_presets(preset):
 
 
 def test_runtime_shape_fallback_agrees_with_shape_inference(tiny_onnx_dynamic):
-    from evaedge import onnxmacs
+    from evaedge.onnx import macs as onnxmacs
 
     fixed = onnxmacs._fix_input_dims(onnx.load(str(tiny_onnx_dynamic)), 96, 128)
     static = onnxmacs._inferred_shapes(fixed)
@@ -273,7 +273,7 @@ def test_int8_flow_error_is_bounded(tiny_int8):
 
 
 def test_int8_calibrates_on_a_given_recording(tmp_path, tiny_flow_checkpoint):
-    from evaedge.events.synth import synthesize
+    from evaedge.synth.recording import synthesize
     from evaedge.export import export_step_graph
 
     synthesize(tmp_path / "rec", seconds=0.4, height=48, width=80, seed=3, bins=5)  # padded to 64×96
@@ -284,7 +284,7 @@ def test_int8_calibrates_on_a_given_recording(tmp_path, tiny_flow_checkpoint):
 
 
 def test_int8_refuses_a_recording_too_short_to_calibrate(tmp_path, tiny_flow_checkpoint):
-    from evaedge.events.synth import synthesize
+    from evaedge.synth.recording import synthesize
     from evaedge.export import export_step_graph
 
     synthesize(tmp_path / "rec", seconds=0.1, height=64, width=96, seed=3, bins=5)
@@ -299,7 +299,7 @@ def _final_bin_epe(path, rec, contract, height, width) -> float:
     """Mean EPE against ground truth at the last bin of each window (the paper's metric)."""
     from evaedge.export.parity import rollout, window_resets
     from evaedge.runtime import Runtime
-    from evaedge.metrics import epe
+    from evaedge.evaluation.metrics import epe
     from evaedge.uvg import unified_voxel_grid
 
     n, ev, (rh, rw) = contract.bins_per_window, rec.events, rec.gt.flow.shape[2:]
@@ -315,7 +315,7 @@ def _final_bin_epe(path, rec, contract, height, width) -> float:
 @pytest.mark.slow
 @pytest.mark.skipif(not TRAINED_CKPT.exists(), reason=f"{TRAINED_CKPT} not trained yet")
 def test_int8_final_bin_epe_within_5_percent_of_fp32_on_the_trained_model(tmp_path):
-    from evaedge.events.synth import generate
+    from evaedge.synth.recording import generate
     from evaedge.export import export_step_graph
     from evaedge.export.quantize import quantize_step_graph
 

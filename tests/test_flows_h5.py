@@ -12,8 +12,8 @@ from typer.testing import CliRunner
 
 from evaedge.cli import app
 from evaedge.errors import EvaedgeError
-from evaedge.flowio import FlowWriter, read_flow_file
-from evaedge.metrics import evaluate_files
+from evaedge.io.flowio import FlowWriter, read_flow_file
+from evaedge.evaluation.metrics import evaluate_files
 
 runner = CliRunner()
 
@@ -48,7 +48,7 @@ def test_frames_deflated_by_the_writer_read_back_exactly(tmp_path, dtype, monkey
     them back to the very values; with zlib level 1 the chunks are the bytes HDF5 itself writes."""
     import zlib
 
-    from evaedge import flowio
+    from evaedge.io import flowio
 
     rng = np.random.default_rng(1)
     frames = rng.normal(scale=3, size=(3, 2, 12, 20)).astype(np.float32)
@@ -82,7 +82,7 @@ def test_the_writer_thread_writes_what_inline_writing_does(tmp_path):
 
 
 def test_an_error_on_the_writer_thread_reaches_the_caller_and_nothing_is_left(tmp_path, monkeypatch):
-    from evaedge import flowio
+    from evaedge.io import flowio
 
     class FullDisk:
         @staticmethod
@@ -127,7 +127,7 @@ def test_store_final_keeps_window_ends_and_bad_modes_fail(tmp_path):
 
 
 def test_run_store_final_float16_is_small_and_evaluates(tmp_path, toy_onnx_dynamic):
-    from evaedge.events.synth import synthesize
+    from evaedge.synth.recording import synthesize
 
     rec = synthesize(tmp_path / "rec", seconds=0.1, height=64, width=96, seed=3, motion="linear",
                      tau_us=5000, bins=5)

@@ -10,8 +10,8 @@ from typer.testing import CliRunner
 
 from evaedge.cli import app
 from evaedge.events.array import EventArray
-from evaedge.flowvideo import CAPTION_PX, FlowVideo, png_name
-from evaedge.viz import flow_to_color
+from evaedge.io.flowvideo import CAPTION_PX, FlowVideo, png_name
+from evaedge.io.viz import flow_to_color
 
 pytest.importorskip("imageio_ffmpeg", reason="the 'video' extra (imageio-ffmpeg) is not installed")
 pytest.importorskip("PIL", reason="the 'video' extra (Pillow) is not installed")
@@ -22,7 +22,7 @@ H, W, BINS, KEY = 64, 96, 5, 64  # the synth recording; the key is max(64, H/2) 
 
 @pytest.fixture(scope="module")
 def rec(tmp_path_factory):
-    from evaedge.events.synth import synthesize
+    from evaedge.synth.recording import synthesize
 
     return synthesize(tmp_path_factory.mktemp("rec"), seconds=0.1, height=H, width=W, seed=3,
                       motion="linear", tau_us=5000, bins=BINS)

@@ -4,7 +4,7 @@ import subprocess
 import sys
 
 RUNTIME_MODULES = ["evaedge", "evaedge.cli", "evaedge.runtime", "evaedge.events", "evaedge.uvg",
-                   "evaedge.metrics", "evaedge.contract", "evaedge.flowio"]
+                   "evaedge.evaluation.metrics", "evaedge.contract", "evaedge.io.flowio"]
 
 
 def test_runtime_path_does_not_import_torch():

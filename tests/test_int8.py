@@ -14,7 +14,7 @@ import pytest
 
 pytest.importorskip("onnxruntime.quantization")
 
-from evaedge.embedded import embedded_model_path  # noqa: E402
+from evaedge.onnx.embedded import embedded_model_path  # noqa: E402
 from evaedge.export.parity import rollout, window_resets  # noqa: E402
 from evaedge.runtime import Runtime  # noqa: E402
 
@@ -37,7 +37,7 @@ def _final_flows(path, bins, n):
 
 
 def _final_epe(path, rec, bins, n) -> float:
-    from evaedge.metrics import epe
+    from evaedge.evaluation.metrics import epe
 
     last = range(n - 2, len(bins) - 1, n - 1)
     return float(np.mean([epe(f, rec.gt.flow[i], rec.gt.valid[i])
@@ -84,7 +84,7 @@ def test_int8_recipe_quantizes_the_gru_convs_only(int8_default):
 
 
 def test_int8_final_bin_epe_within_5_percent_of_fp32_on_unseen_synth(int8_default):
-    from evaedge.events.synth import generate
+    from evaedge.synth.recording import generate
 
     fp32, int8, _ = int8_default
     c = Runtime(fp32, threads=1).contract
@@ -97,7 +97,7 @@ def test_int8_final_bin_epe_within_5_percent_of_fp32_on_unseen_synth(int8_defaul
 
 
 def test_int8_puts_no_flow_on_a_still_background_that_fp32_does_not(int8_default):
-    from evaedge.events.synth import generate
+    from evaedge.synth.recording import generate
 
     fp32, int8, report = int8_default
     c = Runtime(fp32, threads=1).contract

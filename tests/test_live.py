@@ -14,8 +14,8 @@ from typer.testing import CliRunner
 
 from evaedge.cli import app
 from evaedge.events import open_events
-from evaedge.events.synth import random_recording
-from evaedge.flowio import read_flow_file
+from evaedge.synth.recording import random_recording
+from evaedge.io.flowio import read_flow_file
 from evaedge.runtime import FlowStream, Runtime
 from evaedge.runtime.live import SlowRuntime, latency_goal_ms, live_stats, max_per_second_ms
 from evaedge.runtime.pipeline import run_recording

@@ -9,8 +9,8 @@ import pytest
 from typer.testing import CliRunner
 
 from evaedge.cli import app
-from evaedge.flowio import write_flow_file
-from evaedge.metrics import (angular_error, epe, evaluate_files, flow_metrics, fwl, iwe, npe,
+from evaedge.io.flowio import write_flow_file
+from evaedge.evaluation.metrics import (angular_error, epe, evaluate_files, flow_metrics, fwl, iwe, npe,
                              rfwl)
 
 H, W = 20, 30

@@ -27,7 +27,7 @@ def test_readme_python_example_is_the_tested_file():
 
 
 def test_quickstart_example_runs_as_printed(tmp_path):
-    from evaedge.events.synth import synthesize
+    from evaedge.synth.recording import synthesize
 
     synthesize(tmp_path / "rec", seconds=0.1, height=48, width=64, seed=3, motion="curved")
     done = subprocess.run([sys.executable, str(EXAMPLE)], cwd=tmp_path, capture_output=True, text=True,

@@ -8,9 +8,9 @@ from typer.testing import CliRunner
 from evaedge.cli import app
 from evaedge.events import EventArray, read_events
 from evaedge.events.dsec import DsecWriter
-from evaedge.flowio import write_flow_file
-from evaedge.metrics import iwe, rfwl
-from evaedge.rfwl_report import best_global_shift, events_report
+from evaedge.io.flowio import write_flow_file
+from evaedge.evaluation.metrics import iwe, rfwl
+from evaedge.evaluation.events_report import best_global_shift, events_report
 
 H, W = 48, 64
 

@@ -14,8 +14,8 @@ from evaedge.events import open_events, read_events
 from evaedge.events.evt3 import Evt3State, decode_evt3
 from evaedge.events.evt3_encoder import encode_evt3
 from evaedge.events.rosbag import RosbagReader
-from evaedge.flowbag import FLOW_TOPIC, WINDOW_START_TOPIC, write_event_bag
-from evaedge.flowio import read_flow_file
+from evaedge.io.flowbag import FLOW_TOPIC, WINDOW_START_TOPIC, write_event_bag
+from evaedge.io.flowio import read_flow_file
 from fixtures.real_data import REAL_DIR
 
 runner = CliRunner()
@@ -177,7 +177,7 @@ def test_topic_selection(tmp_path):
 
 def _two_topic_bag(path):
     from evaedge.events.rosbag import EVENT_PACKET, typestore
-    from evaedge.flowbag import _open_writer
+    from evaedge.io.flowbag import _open_writer
 
     store, writer = typestore(), _open_writer(path, "sqlite3")
     words = encode_evt3(np.array([100]), np.array([1]), np.array([3]), np.array([1]))

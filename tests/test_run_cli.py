@@ -11,8 +11,8 @@ from typer.testing import CliRunner
 from evaedge.cli import app
 from evaedge.errors import EvaedgeError
 from evaedge.events import open_events
-from evaedge.flowio import read_flow_file
-from evaedge.metrics import evaluate_files
+from evaedge.io.flowio import read_flow_file
+from evaedge.evaluation.metrics import evaluate_files
 from evaedge.runtime import Runtime
 from evaedge.runtime.pipeline import run_recording
 from evaedge.uvg import unified_voxel_grid
@@ -25,7 +25,7 @@ SYN_H, SYN_W, SYN_BINS = 64, 96, 5  # the tiny preset's size and window
 
 @pytest.fixture(scope="module")
 def synth_rec(tmp_path_factory):
-    from evaedge.events.synth import synthesize
+    from evaedge.synth.recording import synthesize
 
     out = tmp_path_factory.mktemp("synth")
     return synthesize(out, seconds=0.1, height=SYN_H, width=SYN_W, seed=3, motion="linear",

@@ -327,7 +327,7 @@ def test_profile_percentiles_and_report():
 
 def test_runtime_path_leaves_torch_out():
     code = ("import sys, evaedge.runtime, evaedge.runtime.pipeline, evaedge.runtime.profile, "
-            "evaedge.viz, evaedge.commands.run, evaedge.commands.profile, evaedge.commands.demo\n"
+            "evaedge.io.viz, evaedge.commands.run, evaedge.commands.profile, evaedge.commands.demo\n"
             "print('torch' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr

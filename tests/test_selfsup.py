@@ -7,7 +7,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from evaedge.events.synth import generate  # noqa: E402
+from evaedge.synth.recording import generate  # noqa: E402
 from evaedge.models import get_preset  # noqa: E402
 from evaedge.models.evaflow import EvaFlow  # noqa: E402
 from evaedge.models.selfsup import EventBatch, contrast_loss, selfsup_loss  # noqa: E402

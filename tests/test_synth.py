@@ -12,9 +12,9 @@ from typer.testing import CliRunner
 
 from evaedge.cli import app
 from evaedge.errors import EvaedgeError
-from evaedge.events.synth import SynthConfig, generate, iter_chunks, scene_for
-from evaedge.events.synth_camera import CameraConfig, EventCamera
-from evaedge.events.synth_motion import MOTIONS
+from evaedge.synth.recording import SynthConfig, generate, iter_chunks, scene_for
+from evaedge.synth.camera import CameraConfig, EventCamera
+from evaedge.synth.motion import MOTIONS
 from fixtures.synth import SYNTH_T0_US, small_config
 
 
@@ -216,9 +216,9 @@ def test_mixed_marks_occlusions_invalid():
 
 
 def _metrics():
-    metrics = importlib.import_module("evaedge.metrics")
+    metrics = importlib.import_module("evaedge.evaluation.metrics")
     if not hasattr(metrics, "rfwl"):
-        pytest.skip("evaedge.metrics.rfwl is not there yet (issue 2 item 5)")
+        pytest.skip("evaedge.evaluation.metrics.rfwl is not there yet (issue 2 item 5)")
     return metrics
 
 
@@ -305,7 +305,7 @@ def test_cli_writes_both_files(tmp_path):
 
 def test_files_match_memory_and_read_back(synth_recording):
     from evaedge.events import read_events
-    from evaedge.flowio import read_flow_file
+    from evaedge.io.flowio import read_flow_file
 
     rec = generate(synth_recording.config)
     ev = read_events(synth_recording.events_path)
@@ -339,7 +339,7 @@ def test_cli_out_dir_is_a_file(tmp_path):
 
 
 def test_randomized_config_draws_and_honours_overrides():
-    from evaedge.events.synth import randomized_config
+    from evaedge.synth.recording import randomized_config
 
     configs = [randomized_config(s, height=48, width=64, seconds=0.05, bins=11) for s in range(12)]
     assert configs[3] == randomized_config(3, height=48, width=64, seconds=0.05, bins=11)
@@ -393,7 +393,7 @@ def test_hot_pixels_fire_at_their_rate_with_one_polarity():
 
 
 def test_cli_randomize_and_hot_pixels(tmp_path):
-    from evaedge.events.synth import randomized_config
+    from evaedge.synth.recording import randomized_config
 
     runner = CliRunner()
     args = ["--seconds", "0.05", "--height", "32", "--width", "48", "--bins", "11"]
@@ -475,7 +475,7 @@ def test_shake_turns_back_inside_a_window_and_is_deterministic():
 def test_randomize_draws_shake_without_changing_other_seeds():
     """Seeds that do not shake keep the configs they had before shake was added (values pinned
     from that version)."""
-    from evaedge.events.synth import randomized_config
+    from evaedge.synth.recording import randomized_config
 
     before = {0: ("mixed", 0.11293399804244042), 1: ("curved", 0.24188730388084076),
               2: ("rotation", 0.28416561884698127), 7: ("objects", 0.29880666237519593)}

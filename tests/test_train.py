@@ -111,7 +111,7 @@ def test_flow_timestamps(tmp_path):
 @pytest.fixture(scope="module")
 def synth_dir(tmp_path_factory):
     """A short synth recording at 64×96, 5 bins of 5 ms (8 windows)."""
-    synth = pytest.importorskip("evaedge.events.synth")
+    synth = pytest.importorskip("evaedge.synth.recording")
     out = tmp_path_factory.mktemp("synth") / "rec"
     synth.synthesize(out, seconds=0.16, height=H, width=W, seed=5, motion="mixed", tau_us=TAU_US,
                      bins=BINS)
@@ -119,7 +119,7 @@ def synth_dir(tmp_path_factory):
 
 
 def test_synth_windows_dense_and_final(synth_dir):
-    from evaedge.flowio import read_flow_file
+    from evaedge.io.flowio import read_flow_file
 
     dense = load_windows([synth_dir], bins=BINS, tau_us=TAU_US, dense=True)
     final = load_windows([synth_dir], bins=BINS, tau_us=TAU_US)
@@ -153,7 +153,7 @@ def test_synth_windows_wrong_tau(synth_dir):
 
 def _dsec_sequence(synth_dir, root):
     """A DSEC-layout copy of the synth recording: events + final-flow PNGs + timestamps."""
-    from evaedge.flowio import read_flow_file
+    from evaedge.io.flowio import read_flow_file
 
     seq = root / "seq"
     (seq / "flow" / "forward").mkdir(parents=True)

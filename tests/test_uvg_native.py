@@ -1,4 +1,4 @@
-"""evaedge.uvg_native: the C UVG builder behind UVGStream's calls, and FlowStream's choice of builder.
+"""evaedge.native.uvg_native: the C UVG builder behind UVGStream's calls, and FlowStream's choice of builder.
 
 Same bins bit for bit (chunked pushes, advance_to, flush, drop_until for the live mode), the same
 errors for late events and off-sensor coordinates, and the same flows out of FlowStream.
@@ -22,8 +22,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="module")
 def native():
-    """evaedge.uvg_native with the C library loaded (built first if missing)."""
-    from evaedge import cruntime, uvg_native
+    """evaedge.native.uvg_native with the C library loaded (built first if missing)."""
+    from evaedge.native import cruntime, uvg_native
 
     if not cruntime.library_path().is_file():
         done = subprocess.run([str(REPO / "scripts" / "build_c.sh")], capture_output=True, text=True,
@@ -93,7 +93,7 @@ def test_same_errors_as_numpy(native, dtype):
 
 
 def test_events_summary(native):
-    from evaedge.cruntime import _EventArrays
+    from evaedge.native.cruntime import _EventArrays
 
     def summary(x, y, t, h=8, w=8):
         s = _EventArrays(np.array(x, np.uint16), np.array(y, np.uint16), t, np.ones(len(t), np.uint8))
@@ -152,7 +152,7 @@ def test_flowstream_flows_equal_with_either_builder(native, toy_onnx):
 
 def test_mismatched_arrays_are_refused_and_empty_pushes_accepted(native):
     """C reads every array by the length of t: arrays of other lengths must never reach it."""
-    from evaedge.cruntime import CUVGStream
+    from evaedge.native.cruntime import CUVGStream
 
     for cls in (UVGStream, native.NativeUVGStream, CUVGStream):
         s = cls(0, 1000, 8, 8)

@@ -6,7 +6,7 @@ import zlib
 import numpy as np
 import pytest
 
-from evaedge.viz import (color_wheel, events_image, flow_to_color, png_bytes, side_by_side,
+from evaedge.io.viz import (color_wheel, events_image, flow_to_color, png_bytes, side_by_side,
                          wheel_image, write_png)
 
 

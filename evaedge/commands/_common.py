@@ -6,7 +6,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from ..units import parse_duration
+from evaedge.units import parse_duration
 
 # --topic of the commands that read recordings (run, convert, adapt): a ROS 2 bag's EventPacket topic
 TopicOption = Annotated[Optional[str], typer.Option(

@@ -7,9 +7,9 @@ from typing import Annotated, Optional
 
 import typer
 
-from ..fileio import check_output
-from ._common import TopicOption, duration_us, require_extra
-from .train import _parse_crop, _selfsup
+from evaedge.fileio import check_output
+from evaedge.commands._common import TopicOption, duration_us, require_extra
+from evaedge.commands.train import _parse_crop, _selfsup
 
 
 def adapt(
@@ -47,9 +47,9 @@ def adapt(
     time-dense contrast-maximisation loss (docs/adapt.md). Resumable; DDP under torchrun."""
     require_extra("train")
     check_output(out, [*recordings, *(mix_synth or []), init])
-    from ..models.checkpoint import read_checkpoint
-    from ..models.config import ModelConfig
-    from .training import run_training
+    from evaedge.models.checkpoint import read_checkpoint
+    from evaedge.models.config import ModelConfig
+    from evaedge.commands.training import run_training
 
     config = ModelConfig.from_dict(read_checkpoint(init)["config"], source=str(init))
     ssl = _selfsup(recordings, ssl_weight, start, end, {"topic": topic} if topic else None, split=split,

@@ -8,8 +8,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from ._common import TopicOption, duration_us
-from ._progress import progress_bar
+from evaedge.commands._common import TopicOption, duration_us
+from evaedge.commands._progress import progress_bar
 
 
 def convert(
@@ -42,10 +42,10 @@ def convert(
     """Convert SOURCE to OUT chunk by chunk (memory stays bounded). The DSEC layout gets
     ms_to_idx and t_offset (kept from a DSEC source, else the first event's time) and the sensor
     size as width/height attributes."""
-    from ..events import open_events
-    from ..events.transform import SpatialTransform, parse_crop
+    from evaedge.events import open_events
+    from evaedge.events.transform import SpatialTransform, parse_crop
 
-    from ..fileio import check_output
+    from evaedge.fileio import check_output
 
     kind = _output_kind(out, to)
     check_output(out, [source])
@@ -74,7 +74,7 @@ def _output_kind(out: Path, to: str | None) -> str:
 
 def time_span(src, start_us: int | None, end_us: int | None) -> tuple[int, int]:
     """Absolute [t0, t1) for --start/--end (durations from the first event); EvaedgeError if empty."""
-    from ..errors import EvaedgeError
+    from evaedge.errors import EvaedgeError
 
     t0 = src.t_start_us + (start_us or 0)
     t1 = src.t_end_us if end_us is None else min(src.t_end_us, src.t_start_us + end_us)
@@ -85,8 +85,8 @@ def time_span(src, start_us: int | None, end_us: int | None) -> tuple[int, int]:
 
 
 def _write(src, out, kind, transform, width, height, t_offset, chunk_us, span=None) -> int:
-    from ..events.bindump import BinDumpWriter
-    from ..events.dsec import DsecWriter
+    from evaedge.events.bindump import BinDumpWriter
+    from evaedge.events.dsec import DsecWriter
 
     writer = DsecWriter(out, width, height, t_offset) if kind == "h5" \
         else BinDumpWriter(out, width, height)

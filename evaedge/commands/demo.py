@@ -27,9 +27,9 @@ def demo(
     picture (events | predicted flow | ground truth | colour key)."""
     from time import perf_counter
 
-    from ..fileio import check_output_dir
-    from ..runtime import Runtime, resolve_model_path
-    from ..runtime.demo import run_demo
+    from evaedge.fileio import check_output_dir
+    from evaedge.runtime import Runtime, resolve_model_path
+    from evaedge.runtime.demo import run_demo
 
     check_output_dir(out, inputs=[model])
     started = perf_counter()

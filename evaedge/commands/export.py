@@ -8,8 +8,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from ..fileio import check_output
-from ._common import require_extra
+from evaedge.fileio import check_output
+from evaedge.commands._common import require_extra
 
 INT8_GOAL = 1.35  # issue 13: int8 must be at least this much faster to be worth shipping
 
@@ -56,8 +56,8 @@ def export(
     fp32 must agree within 1e-4 px, or the export fails with the figure and writes nothing.
     """
     require_extra("export")
-    from ..export import export_step_graph
-    from .inspect import contract_lines, describe
+    from evaedge.export import export_step_graph
+    from evaedge.commands.inspect import contract_lines, describe
 
     from rich.console import Console
 

@@ -9,8 +9,8 @@ from typing import Annotated
 
 import typer
 
-from ..contract import INPUT_BIN, INPUT_RESET, OUTPUT_FLOW, state_input_name, state_output_name
-from ..onnxmacs import format_macs
+from evaedge.contract import INPUT_BIN, INPUT_RESET, OUTPUT_FLOW, state_input_name, state_output_name
+from evaedge.onnx.macs import format_macs
 
 
 def _dims(shape) -> str:
@@ -19,7 +19,7 @@ def _dims(shape) -> str:
 
 def describe(path: str | os.PathLike) -> dict:
     """The contract as plain data; EvaedgeError (one line) for a file that is not a step graph."""
-    from ..runtime import Runtime
+    from evaedge.runtime import Runtime
 
     rt = Runtime(path, threads=1)  # checks the metadata and the graph's I/O against it
     c = rt.contract

@@ -14,9 +14,9 @@ from typing import Annotated
 
 import typer
 
-from ..errors import EvaedgeError
-from ..embedded import ASSETS_DIR
-from ._common import require_extra
+from evaedge.errors import EvaedgeError
+from evaedge.onnx.embedded import ASSETS_DIR
+from evaedge.commands._common import require_extra
 
 PRESET_TABLE = ASSETS_DIR / "presets.json"
 MEASURE_COMMAND = "python scripts/measure_presets.py"
@@ -37,7 +37,7 @@ def models(
     typer.echo(f"MACs: conv multiply-accumulates per bin step (encoder for one bin + SMR levels + "
                f"upsampling), bias excluded; sizes not divisible by 32 are counted padded up. "
                f"Figures {source}.")
-    from ..embedded import embedded_models
+    from evaedge.onnx.embedded import embedded_models
 
     typer.echo(f"embedded (evaedge run --model NAME): {', '.join(embedded_models()) or 'none in this build'}")
 
@@ -55,7 +55,7 @@ def measure_table() -> dict:
     require_extra("train")
     import torch
 
-    from ..models import PRESETS
+    from evaedge.models import PRESETS
 
     return {"measured_by": MEASURE_COMMAND, "torch": torch.__version__.split("+")[0],
             "presets": [measure_preset(name) for name in PRESETS]}
@@ -63,7 +63,7 @@ def measure_table() -> dict:
 
 def measure_preset(name: str) -> dict:
     """One preset's row: its shape and timing settings, parameters and conv MACs per step."""
-    from ..models import EvaFlow, count_macs, count_params, get_preset
+    from evaedge.models import EvaFlow, count_macs, count_params, get_preset
 
     cfg = get_preset(name)
     model = EvaFlow(cfg)
@@ -84,7 +84,7 @@ def read_table(path: Path) -> dict:
 
 
 def write_table(path: Path, table: dict) -> None:
-    from ..fileio import atomic_output
+    from evaedge.fileio import atomic_output
 
     with atomic_output(path) as tmp:
         Path(tmp).write_text(json.dumps(table, indent=2) + "\n")

@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from ._common import SpinOption
+from evaedge.commands._common import SpinOption
 
 
 def profile(
@@ -32,8 +32,8 @@ def profile(
     float32 matmul measured in the same process."""
     from rich.console import Console
 
-    from ..runtime import Runtime, resolve_model_path
-    from ..runtime.profile import profile_model
+    from evaedge.runtime import Runtime, resolve_model_path
+    from evaedge.runtime.profile import profile_model
 
     runtime = Runtime(resolve_model_path(model), threads=threads, spin=spin)
     with Console(stderr=True).status(f"profiling {steps} steps ..."):

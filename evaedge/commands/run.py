@@ -9,10 +9,10 @@ from typing import Annotated, Optional
 
 import typer
 
-from ..fileio import check_output, check_output_dir
-from ..units import MAX_TAU_US, format_duration
-from ._common import SpinOption, TopicOption, duration_us, pixels
-from ._progress import progress_bar
+from evaedge.fileio import check_output, check_output_dir
+from evaedge.units import MAX_TAU_US, format_duration
+from evaedge.commands._common import SpinOption, TopicOption, duration_us, pixels
+from evaedge.commands._progress import progress_bar
 
 
 class Store(str, Enum):  # flowio.STORE_MODES
@@ -85,12 +85,12 @@ def run(
 ) -> None:
     """Stream EVENTS through the model every τ and write the flows (displacement from each window's
     start to each bin centre) to flows.h5."""
-    from ..events import open_events
-    from ..events.rectify import Rectifier
-    from ..runtime import Runtime, resolve_model_path
-    from ..runtime.pipeline import run_recording
-    from ..runtime.live import live_stats, stats_lines, write_stats
-    from ..runtime.profile import StageTimer, make_report
+    from evaedge.events import open_events
+    from evaedge.events.rectify import Rectifier
+    from evaedge.runtime import Runtime, resolve_model_path
+    from evaedge.runtime.pipeline import run_recording
+    from evaedge.runtime.live import live_stats, stats_lines, write_stats
+    from evaedge.runtime.profile import StageTimer, make_report
 
     out = check_output(out or default_flows_path(events), [events, model, rectify_map], force)
     if viz is not None:
@@ -174,7 +174,7 @@ def summary_lines(runtime, result, events) -> list[str]:
 def _progress(source, start_us):
     """A progress bar over the recording's time span, showing the real-time factor; yields
     run_recording's on_progress."""
-    from ..runtime.pipeline import recording_start_us
+    from evaedge.runtime.pipeline import recording_start_us
 
     t0 = recording_start_us(source) if start_us is None else int(start_us)
     with progress_bar("run", max((source.t_end_us - t0) / 1e3, 1e-3), note=True) as bar:

@@ -8,9 +8,9 @@ from typing import Annotated, Optional
 
 import typer
 
-from ..units import format_duration
-from ._common import duration_us
-from ._progress import progress_bar
+from evaedge.units import format_duration
+from evaedge.commands._common import duration_us
+from evaedge.commands._progress import progress_bar
 
 MOTION_HELP = ("linear: constant camera translation; curved: accelerating, turning translation; "
                "rotation: camera rotation and zoom about a point; mixed: independent objects "
@@ -66,8 +66,8 @@ def synth(
     """Render a moving textured scene, simulate an event camera on it, and write OUT_DIR/events.h5
     (DSEC layout) and OUT_DIR/flow_gt.h5 (flow from each window start to every bin centre, with a
     validity mask). Windows start at --t0-us and every (N−1)·τ after, as `evaedge run` lays them out."""
-    from ..events.synth import SynthConfig, randomized_config, synthesize
-    from ..fileio import check_output_dir
+    from evaedge.synth.recording import SynthConfig, randomized_config, synthesize
+    from evaedge.fileio import check_output_dir
 
     check_output_dir(out_dir, ["events.h5", "flow_gt.h5"])
 
@@ -99,7 +99,7 @@ def _window_or_default_model(tau_us: int | None, bins: int | None) -> tuple[int,
     """The given τ and bins, else the default model's, so `synth` → `run` → `eval` lines up."""
     if tau_us is not None and bins is not None:
         return tau_us, bins
-    from ..onnxmeta import default_window
+    from evaedge.onnx.metadata import default_window
 
     model_tau_us, model_bins = default_window()
     return (model_tau_us if tau_us is None else tau_us), (model_bins if bins is None else bins)

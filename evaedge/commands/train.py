@@ -8,9 +8,9 @@ from typing import Annotated, Optional
 
 import typer
 
-from ..contract import DEFAULT_SIZE_MULTIPLE
-from ..fileio import check_output
-from ._common import duration_us, require_extra
+from evaedge.contract import DEFAULT_SIZE_MULTIPLE
+from evaedge.fileio import check_output
+from evaedge.commands._common import duration_us, require_extra
 
 
 class FlowLoss(str, Enum):  # models.train.FLOW_LOSSES (not imported: the CLI starts without torch)
@@ -95,7 +95,7 @@ def train(
     if keep_best and not val:
         raise typer.BadParameter("--keep-best picks by the validation EPE: give --val too")
     check_output(out, [*data, *(val or []), init, init_encoder, distill])
-    from .training import run_training
+    from evaedge.commands.training import run_training
 
     run_training(data=[str(p) for p in data], preset=preset, steps=steps, out=str(out), batch=batch,
                  lr=lr, crop=_parse_crop(crop), bins=bins,
@@ -116,8 +116,8 @@ def _selfsup(recordings, weight, start, end, reader_kwargs=None, *, split=None, 
     """The self-supervised side of the run (None without recordings); shared with `adapt`."""
     if not recordings:
         return None
-    from ..models.realpool import AugmentPolicy
-    from ..models.selfsup_train import SelfSupData
+    from evaedge.models.realpool import AugmentPolicy
+    from evaedge.models.selfsup_train import SelfSupData
 
     if split is not None and end:
         raise typer.BadParameter("give --ssl-split or an end time, not both")

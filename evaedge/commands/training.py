@@ -10,9 +10,9 @@ import torch
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from ..models.config import get_preset
-from ..models.data import load_windows
-from ..models.train import Trainer, TrainOptions, init_distributed
+from evaedge.models.config import get_preset
+from evaedge.models.data import load_windows
+from evaedge.models.train import Trainer, TrainOptions, init_distributed
 
 
 def run_training(*, data, preset, steps, out, batch, lr, crop, bins, tau_us, val, ckpt_every,
@@ -74,7 +74,7 @@ def run_training(*, data, preset, steps, out, batch, lr, crop, bins, tau_us, val
 
 
 def _blend_teacher(console, path, weight, train_set, config):
-    from ..models.distill import blend_teacher_flows, load_teacher
+    from evaedge.models.distill import blend_teacher_flows, load_teacher
 
     teacher = load_teacher(path, config)
     t0 = time.perf_counter()

@@ -3,8 +3,8 @@
 `read_events(path)` loads a whole (small) file; `open_events(path)` gives a chunked EventSource.
 """
 
-from .array import EventArray
-from .source import EventSource
-from .registry import open_events, read_events
+from evaedge.events.array import EventArray
+from evaedge.events.source import EventSource
+from evaedge.events.registry import open_events, read_events
 
 __all__ = ["EventArray", "EventSource", "open_events", "read_events"]

@@ -23,9 +23,9 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 
-from ..errors import EvaedgeError
-from .limits import check_sensor_size, parse_int
-from .scan import Decoded, ScannedSource, read_exact
+from evaedge.errors import EvaedgeError
+from evaedge.events.limits import check_sensor_size, parse_int
+from evaedge.events.scan import Decoded, ScannedSource, read_exact
 
 MAGIC = b"#!AER-DAT4.0\r\n"
 _COMPRESSION = {0: None, 1: "lz4", 2: "lz4", 3: "zstd", 4: "zstd"}

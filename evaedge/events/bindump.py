@@ -27,10 +27,10 @@ import struct
 
 import numpy as np
 
-from ..errors import EvaedgeError
-from ..fileio import AtomicOutput
-from .array import EventArray
-from .scan import Decoded, ScannedSource
+from evaedge.errors import EvaedgeError
+from evaedge.fileio import AtomicOutput
+from evaedge.events.array import EventArray
+from evaedge.events.scan import Decoded, ScannedSource
 
 MAGIC = b"EVEDGEB1"
 HEADER = struct.Struct("<8sIIQ")

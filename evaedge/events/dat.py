@@ -18,11 +18,11 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ..errors import EvaedgeError
-from ..fileio import atomic_output
-from .array import EventArray
-from .prophesee_header import PropheseeHeader, read_header
-from .scan import Decoded, ScannedSource, byte_blocks, read_exact
+from evaedge.errors import EvaedgeError
+from evaedge.fileio import atomic_output
+from evaedge.events.array import EventArray
+from evaedge.events.prophesee_header import PropheseeHeader, read_header
+from evaedge.events.scan import Decoded, ScannedSource, byte_blocks, read_exact
 
 BLOCK_BYTES = 8 << 20
 _TYPES = {0x00: "Event2D", 0x0C: "EventCD"}

@@ -22,11 +22,11 @@ import hdf5plugin  # noqa: F401  (registers the Blosc filter before h5py opens a
 import h5py
 import numpy as np
 
-from ..errors import EvaedgeError
-from ..fileio import AtomicOutput
-from .array import EventArray
-from .limits import H5_ERRORS, check_event_times, check_sensor_size, check_time_offset
-from .source import EventSource
+from evaedge.errors import EvaedgeError
+from evaedge.fileio import AtomicOutput
+from evaedge.events.array import EventArray
+from evaedge.events.limits import H5_ERRORS, check_event_times, check_sensor_size, check_time_offset
+from evaedge.events.source import EventSource
 
 DSEC_WIDTH, DSEC_HEIGHT = 640, 480
 _FIELDS = ("x", "y", "p", "t")

@@ -17,11 +17,11 @@ import warnings
 
 import numpy as np
 
-from ..errors import EvaedgeError
-from ..fileio import atomic_output
-from .array import EventArray
-from .limits import MAX_SENSOR_SIDE
-from .scan import Decoded, ScannedSource, read_exact, seconds_to_monotonic_us
+from evaedge.errors import EvaedgeError
+from evaedge.fileio import atomic_output
+from evaedge.events.array import EventArray
+from evaedge.events.limits import MAX_SENSOR_SIDE
+from evaedge.events.scan import Decoded, ScannedSource, read_exact, seconds_to_monotonic_us
 
 BLOCK_BYTES = 8 << 20
 ECD_SIZE = (240, 180)

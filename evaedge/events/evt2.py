@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .scan import Decoded
+from evaedge.events.scan import Decoded
 
 _HIGH_BITS = 28
 _HALF_HIGH = 1 << (_HIGH_BITS - 1)

@@ -43,7 +43,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .scan import Decoded
+from evaedge.events.scan import Decoded
 
 _HALF_HIGH = 1 << 11
 # unpack vector bits for all events once the vectors' events outnumber ADDR_X words this much

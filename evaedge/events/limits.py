@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import EvaedgeError
+from evaedge.errors import EvaedgeError
 
 MAX_SENSOR_SIDE = 8192
 MAX_ABS_TIME_US = 1 << 62

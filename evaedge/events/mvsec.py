@@ -15,9 +15,9 @@ import hdf5plugin  # noqa: F401  (registers compression filters before h5py open
 import h5py
 import numpy as np
 
-from ..errors import EvaedgeError
-from .limits import H5_ERRORS, MAX_SENSOR_SIDE
-from .scan import Decoded, ScannedSource, seconds_to_monotonic_us
+from evaedge.errors import EvaedgeError
+from evaedge.events.limits import H5_ERRORS, MAX_SENSOR_SIDE
+from evaedge.events.scan import Decoded, ScannedSource, seconds_to_monotonic_us
 
 BLOCK_ROWS = 1 << 20
 MVSEC_SIZE = (346, 260)

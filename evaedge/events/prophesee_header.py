@@ -14,8 +14,8 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass, field
 
-from ..errors import EvaedgeError
-from .limits import check_time_offset, parse_int
+from evaedge.errors import EvaedgeError
+from evaedge.events.limits import check_time_offset, parse_int
 
 _MAX_HEADER_BYTES = 1 << 20
 _MAX_LINE = 1024

@@ -14,14 +14,14 @@ import os
 
 import numpy as np
 
-from ..errors import EvaedgeError
-from ..fileio import atomic_output
-from .array import EventArray
-from .evt2 import Evt2State, decode_evt2, encode_evt2
-from .evt3 import Evt3State, decode_evt3
-from .evt3_encoder import encode_evt3
-from .prophesee_header import PropheseeHeader, read_header
-from .scan import Decoded, ScannedSource, byte_blocks, read_exact
+from evaedge.errors import EvaedgeError
+from evaedge.fileio import atomic_output
+from evaedge.events.array import EventArray
+from evaedge.events.evt2 import Evt2State, decode_evt2, encode_evt2
+from evaedge.events.evt3 import Evt3State, decode_evt3
+from evaedge.events.evt3_encoder import encode_evt3
+from evaedge.events.prophesee_header import PropheseeHeader, read_header
+from evaedge.events.scan import Decoded, ScannedSource, byte_blocks, read_exact
 
 BLOCK_BYTES = 8 << 20
 _CODECS = {"2.0": (4, "<u4", decode_evt2, Evt2State), "3.0": (2, "<u2", decode_evt3, Evt3State)}

@@ -21,7 +21,7 @@ import os
 
 import numpy as np
 
-from ..errors import EvaedgeError
+from evaedge.errors import EvaedgeError
 
 
 class Rectifier:

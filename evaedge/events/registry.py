@@ -20,10 +20,10 @@ from __future__ import annotations
 import importlib
 import os
 
-from ..errors import EvaedgeError
-from .array import EventArray
-from .limits import H5_ERRORS
-from .source import EventSource
+from evaedge.errors import EvaedgeError
+from evaedge.events.array import EventArray
+from evaedge.events.limits import H5_ERRORS
+from evaedge.events.source import EventSource
 
 # kind (from detect_format) -> (module under evaedge.events, reader class); imported on demand so
 # that opening a RAW file never imports h5py. A new format adds one row here and one test in
@@ -85,7 +85,7 @@ def _by_content(path: str, head: bytes) -> str | None:
     if head.startswith((b"\x89MCAP0\r\n", b"SQLite format 3\x00")):
         return "rosbag"
     if head.startswith(b"%"):
-        from .prophesee_header import read_header
+        from evaedge.events.prophesee_header import read_header
         header = read_header(path, head)
         if header.evt_version is not None:
             return "raw"
@@ -93,7 +93,7 @@ def _by_content(path: str, head: bytes) -> str | None:
             return "dat"  # a DAT header; DatReader checks the event type and size after it
         raise EvaedgeError(f"{path}: Prophesee '%' header with neither an '% evt' / '% format' "
                            f"line (RAW) nor '% Version' (DAT)")
-    from .ecd import looks_like_ecd
+    from evaedge.events.ecd import looks_like_ecd
     return "ecd" if looks_like_ecd(head) else None
 
 

@@ -21,9 +21,9 @@ from typing import Any, Iterator
 
 import numpy as np
 
-from ..errors import EvaedgeError
-from .rosbag_codecs import SUPPORTED_ENCODINGS, CodecState, TriggerEvents, decode_packet
-from .scan import Decoded, ScannedSource
+from evaedge.errors import EvaedgeError
+from evaedge.events.rosbag_codecs import SUPPORTED_ENCODINGS, CodecState, TriggerEvents, decode_packet
+from evaedge.events.scan import Decoded, ScannedSource
 
 EVENT_PACKET = "event_camera_msgs/msg/EventPacket"
 # event_camera_msgs msg_ros2/EventPacket.msg, and the two standard types it uses

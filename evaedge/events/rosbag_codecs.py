@@ -24,8 +24,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .evt3 import Evt3State, decode_evt3, decode_evt3_triggers
-from .scan import Decoded
+from evaedge.events.evt3 import Evt3State, decode_evt3, decode_evt3_triggers
+from evaedge.events.scan import Decoded
 
 LIBCAER_ROLLOVER_US = 1 << 31
 _CMP_TIME_HIGH, _CMP_TIME_LOW, _CMP_ADDR_X, _CMP_ADDR_Y, _CMP_VECT_BASE_Y, _CMP_VECT_8 = range(6)

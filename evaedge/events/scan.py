@@ -20,10 +20,10 @@ from typing import Any, Iterator
 
 import numpy as np
 
-from ..errors import EvaedgeError
-from .array import EventArray
-from .limits import MAX_ABS_TIME_US, check_event_times, check_sensor_size
-from .source import EventSource
+from evaedge.errors import EvaedgeError
+from evaedge.events.array import EventArray
+from evaedge.events.limits import MAX_ABS_TIME_US, check_event_times, check_sensor_size
+from evaedge.events.source import EventSource
 
 
 # Formats that store float seconds (ECD text, MVSEC): small backward steps are clamped, a step back

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Iterator
 
-from .array import EventArray
+from evaedge.events.array import EventArray
 
 
 class EventSource:

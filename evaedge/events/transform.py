@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import EvaedgeError
-from .array import EventArray
+from evaedge.errors import EvaedgeError
+from evaedge.events.array import EventArray
 
 
 def parse_crop(text: str) -> tuple[int, int, int, int]:

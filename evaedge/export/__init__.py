@@ -6,6 +6,6 @@
 The contract the graph follows is in evaedge.contract and ../shared/DESIGN.md.
 """
 
-from .pipeline import ExportReport, export_model, export_step_graph
+from evaedge.export.pipeline import ExportReport, export_model, export_step_graph
 
 __all__ = ["ExportReport", "export_model", "export_step_graph"]

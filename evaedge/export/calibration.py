@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..contract import Contract
-from ..errors import EvaedgeError
+from evaedge.contract import Contract
+from evaedge.errors import EvaedgeError
 
 SYNTH_SEED = 7  # fixed: the same calibration data for every export of a model
 STILL_SEED = 8  # the still-camera calibration recording (seeds 1000+ are kept for evaluation)
@@ -13,7 +13,7 @@ STILL_SEED = 8  # the still-camera calibration recording (seeds 1000+ are kept f
 
 def recording_bins(path, contract: Contract, count: int, height: int, width: int) -> np.ndarray:
     """The first `count` bins of the recording at `path`, zero-padded or cropped to height × width."""
-    from ..events import open_events
+    from evaedge.events import open_events
 
     tau = contract.tau_us
     with open_events(path) as source:
@@ -24,7 +24,7 @@ def recording_bins(path, contract: Contract, count: int, height: int, width: int
 
 def synth_bins(contract: Contract, count: int, height: int, width: int) -> np.ndarray:
     """`count` bins of a synth recording (mixed motions, fixed seed) at height × width."""
-    from ..events.synth import generate
+    from evaedge.synth.recording import generate
 
     n = contract.bins_per_window
     windows = -(-(count - 1) // (n - 1))
@@ -36,7 +36,7 @@ def synth_bins(contract: Contract, count: int, height: int, width: int) -> np.nd
 def still_bins(contract: Contract, count: int, height: int, width: int) -> np.ndarray:
     """`count` bins of a still-camera synth recording (objects moving over a still background, whose
     pixels see noise events only): int8 ranges must cover what a still scene feeds the network."""
-    from ..events.synth import generate
+    from evaedge.synth.recording import generate
 
     n = contract.bins_per_window
     windows = -(-(count - 1) // (n - 1))
@@ -47,7 +47,7 @@ def still_bins(contract: Contract, count: int, height: int, width: int) -> np.nd
 
 def _bins(events, t0_us: int, contract: Contract, count: int, height: int, width: int,
           source: str) -> np.ndarray:
-    from ..uvg import unified_voxel_grid
+    from evaedge.uvg import unified_voxel_grid
 
     if len(events.t_us) == 0:
         raise EvaedgeError(f"{source}: no events to calibrate on")

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..errors import EvaedgeError
-from .metadata import file_sha256
+from evaedge.errors import EvaedgeError
+from evaedge.export.metadata import file_sha256
 
 
 def load_for_export(path) -> tuple[object, str]:
@@ -13,7 +13,7 @@ def load_for_export(path) -> tuple[object, str]:
     path = Path(path)
     if not path.is_file():
         raise EvaedgeError(f"{path}: no such checkpoint file")
-    from ..models import load_checkpoint
+    from evaedge.models import load_checkpoint
 
     try:
         model = load_checkpoint(path)

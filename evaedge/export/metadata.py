@@ -7,8 +7,8 @@ from pathlib import Path
 
 import onnx
 
-from .. import __version__
-from ..contract import Contract
+from evaedge import __version__
+from evaedge.contract import Contract
 
 
 def file_sha256(path: str | Path) -> str:

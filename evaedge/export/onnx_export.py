@@ -8,8 +8,8 @@ import warnings
 import onnx
 import torch
 
-from ..errors import EvaedgeError
-from .wrapper import StepGraph
+from evaedge.errors import EvaedgeError
+from evaedge.export.wrapper import StepGraph
 
 MIN_OPSET = 16  # GridSample
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..runtime import Runtime
+from evaedge.runtime import Runtime
 
 FP32_TOLERANCE_PX = 1e-4
 MIN_PARITY_BINS = 20  # DESIGN.md: parity over >= 20 bins

@@ -26,13 +26,13 @@ from pathlib import Path
 import numpy as np
 import onnx
 
-from ..contract import Contract
-from ..errors import EvaedgeError
-from .calibration import recording_bins, still_bins, synth_bins
-from .metadata import write_metadata
-from ..runtime import Runtime
-from .parity import iter_steps, rollout, window_resets
-from .timing import step_latency_ms
+from evaedge.contract import Contract
+from evaedge.errors import EvaedgeError
+from evaedge.export.calibration import recording_bins, still_bins, synth_bins
+from evaedge.export.metadata import write_metadata
+from evaedge.runtime import Runtime
+from evaedge.export.parity import iter_steps, rollout, window_resets
+from evaedge.export.timing import step_latency_ms
 
 OP_TYPES = ("Conv",)
 CALIBRATION_BINS = 60  # measured: MinMax ranges from 1 window were 3-4x worse than from 60 bins

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import onnx
 
-from ..errors import EvaedgeError
+from evaedge.errors import EvaedgeError
 
 BACKENDS = ("onnxslim", "onnxsim", "none")
 

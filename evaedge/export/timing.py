@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from .parity import iter_steps, random_bins, window_resets
+from evaedge.export.parity import iter_steps, random_bins, window_resets
 
 CLOCKS = {"wall": time.perf_counter, "cpu": time.thread_time}
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from ..contract import INPUT_BIN, INPUT_RESET, OUTPUT_FLOW, state_input_name, state_output_name
+from evaedge.contract import INPUT_BIN, INPUT_RESET, OUTPUT_FLOW, state_input_name, state_output_name
 
 
 class StepGraph(nn.Module):

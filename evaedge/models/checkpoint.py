@@ -11,10 +11,10 @@ import os
 
 import torch
 
-from ..errors import EvaedgeError
-from ..fileio import atomic_output
-from .config import ModelConfig
-from .evaflow import EvaFlow
+from evaedge.errors import EvaedgeError
+from evaedge.fileio import atomic_output
+from evaedge.models.config import ModelConfig
+from evaedge.models.evaflow import EvaFlow
 
 FORMAT = "evaedge-checkpoint"
 VERSION = 1

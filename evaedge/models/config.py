@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields
 
-from ..errors import EvaedgeError
+from evaedge.errors import EvaedgeError
 
 LEVELS = (32, 16, 8)  # the paper's SMR levels, coarse to fine (feature strides)
 STRIDES = (2, 4, 8, 16, 32)  # encoder stage strides

@@ -20,8 +20,8 @@ import hdf5plugin  # noqa: F401  (flow_gt.h5 and DSEC files use its filters)
 import h5py
 import numpy as np
 
-from ..errors import EvaedgeError
-from ..events.rectify import Rectifier
+from evaedge.errors import EvaedgeError
+from evaedge.events.rectify import Rectifier
 
 
 @dataclass
@@ -149,7 +149,7 @@ def _dsec_files(path):
 
 
 def _dsec_windows(path, n, tau_us, normalize, progress) -> WindowSet:
-    from .pngflow import read_dsec_flow_png, read_flow_timestamps
+    from evaedge.models.pngflow import read_dsec_flow_png, read_flow_timestamps
 
     events, rect, pngs, stamps_path = _dsec_files(path)
     stamps = read_flow_timestamps(stamps_path)
@@ -173,8 +173,8 @@ def _dsec_windows(path, n, tau_us, normalize, progress) -> WindowSet:
 
 def _uvg_windows(events_path, starts, n, tau_us, normalize, rectifier, progress, label, size=None):
     """UVG bins [K,N,H,W] f16 for windows starting at `starts` (absolute µs)."""
-    from ..events import open_events
-    from ..uvg import unified_voxel_grid
+    from evaedge.events import open_events
+    from evaedge.uvg import unified_voxel_grid
 
     with open_events(events_path) as src:
         height, width = size if size is not None else (src.height, src.width)

@@ -11,11 +11,11 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ..errors import EvaedgeError
-from .checkpoint import load_checkpoint
-from .config import ModelConfig
-from .data import WindowSet
-from .train import pad_to_multiple
+from evaedge.errors import EvaedgeError
+from evaedge.models.checkpoint import load_checkpoint
+from evaedge.models.config import ModelConfig
+from evaedge.models.data import WindowSet
+from evaedge.models.train import pad_to_multiple
 
 
 def load_teacher(path: str, student: ModelConfig):

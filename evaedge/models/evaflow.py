@@ -17,13 +17,13 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..contract import DEFAULT_SIZE_MULTIPLE
-from ..errors import EvaedgeError
-from .config import LEVELS, STRIDES, ModelConfig
-from .layers import (BilinearUpsampler, ConvexUpsampler, ConvGRU, Encoder, FlowHead,
+from evaedge.contract import DEFAULT_SIZE_MULTIPLE
+from evaedge.errors import EvaedgeError
+from evaedge.models.config import LEVELS, STRIDES, ModelConfig
+from evaedge.models.layers import (BilinearUpsampler, ConvexUpsampler, ConvGRU, Encoder, FlowHead,
                      local_correlation, upsample2)
-from .resample import ShuffleBilinear
-from .warp import Warp
+from evaedge.models.resample import ShuffleBilinear
+from evaedge.models.warp import Warp
 
 
 FINE_RADIUS = 1  # the fine correlation's shifts: 3×3 at stride 4, ±4 px

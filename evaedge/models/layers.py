@@ -6,7 +6,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .resample import ShuffleBilinear
+from evaedge.models.resample import ShuffleBilinear
 
 
 SEPARABLE_CHANNEL_BLOCK = 16  # onnxruntime's NCHWc block on AVX-512 (8 on AVX2)

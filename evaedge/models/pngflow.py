@@ -12,7 +12,7 @@ import zlib
 
 import numpy as np
 
-from ..errors import EvaedgeError
+from evaedge.errors import EvaedgeError
 
 _SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _CHANNELS = {0: 1, 2: 3, 4: 2, 6: 4}  # colour type -> samples per pixel (no palette)

@@ -16,11 +16,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import EvaedgeError
-from ..events import open_events
-from ..uvg import unified_voxel_grid
-from . import augment as aug
-from .augment import Events
+from evaedge.errors import EvaedgeError
+from evaedge.events import open_events
+from evaedge.uvg import unified_voxel_grid
+from evaedge.models import augment as aug
+from evaedge.models.augment import Events
 
 
 @dataclass(frozen=True)

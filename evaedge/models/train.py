@@ -16,13 +16,13 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..contract import DEFAULT_SIZE_MULTIPLE
-from ..errors import EvaedgeError
-from .checkpoint import read_checkpoint, save_checkpoint
-from .config import ModelConfig
-from .data import WindowSet
-from .evaflow import EvaFlow
-from .widen import can_widen, widen
+from evaedge.contract import DEFAULT_SIZE_MULTIPLE
+from evaedge.errors import EvaedgeError
+from evaedge.models.checkpoint import read_checkpoint, save_checkpoint
+from evaedge.models.config import ModelConfig
+from evaedge.models.data import WindowSet
+from evaedge.models.evaflow import EvaFlow
+from evaedge.models.widen import can_widen, widen
 
 
 @dataclass(frozen=True)
@@ -227,7 +227,7 @@ class Trainer:
         for group in self.optimizer.param_groups:
             group["lr"] = lr_at(self.step, self.opts, self.elapsed_s)
         if self.real is not None:
-            from .selfsup_train import joint_loss
+            from evaedge.models.selfsup_train import joint_loss
             loss = joint_loss(self.net, self.opts, self.train, self.real, self.rng)
         else:
             bins, gt, valid = sample_batch(self.train, self.opts.batch, self.opts.crop, self.rng)
@@ -271,7 +271,7 @@ class Trainer:
         if self.val is not None and self.rank == 0:
             record["val_epe"] = final_epe(self.scored, self.val)
         if self.real_val is not None and self.rank == 0:
-            from .selfsup_train import heldout_rfwl
+            from evaedge.models.selfsup_train import heldout_rfwl
             record["val_rfwl"] = heldout_rfwl(self.scored, self.real_val)
         self.history.append(record)
         if self.rank == 0:

@@ -12,9 +12,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ..errors import EvaedgeError
-from .config import STRIDES, ModelConfig
-from .evaflow import EvaFlow
+from evaedge.errors import EvaedgeError
+from evaedge.models.config import STRIDES, ModelConfig
+from evaedge.models.evaflow import EvaFlow
 
 WIDENABLE = ("hidden", "head")
 

@@ -6,10 +6,10 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from ..errors import EvaedgeError
-from ..onnxmeta import DEFAULT_MODEL_FILE
-from .session import Runtime
-from .stream import FlowFrame, FlowStream
+from evaedge.errors import EvaedgeError
+from evaedge.onnx.metadata import DEFAULT_MODEL_FILE
+from evaedge.runtime.session import Runtime
+from evaedge.runtime.stream import FlowFrame, FlowStream
 
 __all__ = ["Runtime", "FlowStream", "FlowFrame", "default_model_path", "resolve_model_path"]
 
@@ -21,7 +21,7 @@ def default_model_path() -> Path:
 
 def resolve_model_path(model: str | os.PathLike | None) -> str:
     """`model` (a path, or an embedded model's name: `edge`, `default`), or the embedded default."""
-    from ..embedded import DEFAULT_NAME, embedded_model_path, is_model_name
+    from evaedge.onnx.embedded import DEFAULT_NAME, embedded_model_path, is_model_name
 
     if model is not None and os.fspath(model) != DEFAULT_NAME:
         if is_model_name(model) and not os.path.isfile(model):

@@ -12,13 +12,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ..events import open_events
-from ..events.synth import synthesize
-from ..flowio import read_flow_file
-from ..metrics import evaluate_files, rfwl
-from .pipeline import run_recording
-from .profile import StageTimer, percentiles_ms
-from .session import Runtime
+from evaedge.events import open_events
+from evaedge.synth.recording import synthesize
+from evaedge.io.flowio import read_flow_file
+from evaedge.evaluation.metrics import evaluate_files, rfwl
+from evaedge.runtime.pipeline import run_recording
+from evaedge.runtime.profile import StageTimer, percentiles_ms
+from evaedge.runtime.session import Runtime
 
 
 @dataclass
@@ -78,7 +78,7 @@ def _scores(flows_path, gt_path, bins: int) -> dict:
 
 
 def _zero_flow_epe(gt_path, bins: int) -> float:
-    from ..metrics import epe
+    from evaedge.evaluation.metrics import epe
 
     gt = read_flow_file(gt_path)
     final = np.flatnonzero(gt.bin_index == bins - 1)
@@ -100,8 +100,8 @@ def _mean_rfwl(events_path, flows_path, contract) -> float:
 
 
 def _pictures(out: Path, events_path, flows_path, gt_path, count: int, contract) -> list[str]:
-    from ..flowvideo import png_name
-    from ..viz import events_image, flow_to_color, side_by_side, wheel_image, write_png
+    from evaedge.io.flowvideo import png_name
+    from evaedge.io.viz import events_image, flow_to_color, side_by_side, wheel_image, write_png
 
     pred, gt = read_flow_file(flows_path), read_flow_file(gt_path)
     gt_index = {(int(t), int(w)): k for k, (t, w) in enumerate(zip(gt.t_us, gt.window_start_us))}

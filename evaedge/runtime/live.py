@@ -15,9 +15,9 @@ from time import perf_counter, sleep
 
 import numpy as np
 
-from ..events.array import EventArray
-from ..fileio import atomic_output
-from .timing import percentiles_ms
+from evaedge.events.array import EventArray
+from evaedge.fileio import atomic_output
+from evaedge.runtime.timing import percentiles_ms
 
 
 class SlowRuntime:

@@ -14,13 +14,13 @@ from time import perf_counter
 
 import numpy as np
 
-from ..errors import EvaedgeError
-from ..events.source import skip_empty
-from ..flowio import open_flow_writer
-from .live import EventFeed, ReplayClock
-from .timing import StageTimer, timer_or_null
-from .session import Runtime
-from .stream import FlowFrame, FlowStream
+from evaedge.errors import EvaedgeError
+from evaedge.events.source import skip_empty
+from evaedge.io.flowio import open_flow_writer
+from evaedge.runtime.live import EventFeed, ReplayClock
+from evaedge.runtime.timing import StageTimer, timer_or_null
+from evaedge.runtime.session import Runtime
+from evaedge.runtime.stream import FlowFrame, FlowStream
 
 READ_CHUNK_US = 50_000  # 50 ms per read: ~250k events at DSEC rates, a few MB
 PACKET_US = 1_000  # pushed to the stream 1 ms at a time, like a camera's USB packets
@@ -130,7 +130,7 @@ def _close_writer(writer, result: RunResult) -> None:
 
 
 def _viz_sink(viz_dir, viz_all, stream, result, scale_px, arrow_step):
-    from ..flowvideo import FlowVideo, PngFrames, is_video
+    from evaedge.io.flowvideo import FlowVideo, PngFrames, is_video
 
     if viz_dir is None:
         return None

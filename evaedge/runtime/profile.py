@@ -16,7 +16,7 @@ from time import perf_counter
 
 import numpy as np
 
-from .timing import StageTimer, percentiles_ms  # noqa: F401  (re-exported: older imports)
+from evaedge.runtime.timing import StageTimer, percentiles_ms  # noqa: F401  (re-exported: older imports)
 
 STAGES = ("read", "uvg", "rectify", "inference", "write")
 BESIDE = ("write thread",)  # stages on threads of their own: shown, not in the per-bin total
@@ -118,7 +118,7 @@ class ProfileReport:
 def versions() -> dict:
     import onnxruntime
 
-    from ..uvg_native import resolve_builder
+    from evaedge.native.uvg_native import resolve_builder
 
     return dict(python=platform.python_version(), numpy=np.__version__,
                 onnxruntime=onnxruntime.__version__, machine=platform.machine(),
@@ -155,9 +155,9 @@ def profile_model(runtime, *, steps: int = 100, height: int | None = None, width
     import tempfile
     from pathlib import Path
 
-    from ..events import open_events
-    from ..events.synth import random_recording
-    from .pipeline import run_recording
+    from evaedge.events import open_events
+    from evaedge.synth.recording import random_recording
+    from evaedge.runtime.pipeline import run_recording
 
     h, w = runtime.contract.resolve_size(height or 480, width or 640) if runtime.contract.dynamic \
         else (runtime.contract.height, runtime.contract.width)

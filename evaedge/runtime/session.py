@@ -20,9 +20,10 @@ import os
 import numpy as np
 import onnxruntime as ort
 
-from ..contract import (INPUT_BIN, INPUT_RESET, OUTPUT_FLOW, Contract, state_input_name,
+from evaedge.contract import (INPUT_BIN, INPUT_RESET, OUTPUT_FLOW, Contract, state_input_name,
                         state_output_name)
-from ..errors import ContractError, EvaedgeError
+from evaedge.errors import ContractError, EvaedgeError
+from evaedge.native.spin import SPIN_MODES, spin_mode  # noqa: F401 (re-exported)
 
 State = dict[str, np.ndarray]
 
@@ -45,24 +46,6 @@ def physical_cores() -> int:
     except OSError:
         pass
     return len(cores) or (len(allowed) if allowed else os.cpu_count() or 1)
-
-
-# How onnxruntime's idle worker threads wait: "off" sleeps (woken for each parallel node),
-# "always" busy-waits, also for a while after a step (the next step finds them awake, at a busy
-# core's cost), "step" only while a step runs (force_spinning_stop). The index is the C runtime's
-# allow_spinning.
-SPIN_MODES = ("off", "always", "step")
-
-
-def spin_mode(spin: bool | str | None) -> str:
-    """False/None -> "off", True -> "always", or one of SPIN_MODES as given."""
-    if spin is None or spin is False:
-        return "off"
-    if spin is True:
-        return "always"
-    if spin in SPIN_MODES:
-        return spin
-    raise ValueError(f"spin must be a bool or one of {', '.join(SPIN_MODES)}, got {spin!r}")
 
 
 def session_options(threads: int, spin: bool | str = False) -> ort.SessionOptions:
@@ -194,7 +177,7 @@ class Runtime:
     def stream(self, t0_us: int | None = None, height: int | None = None, width: int | None = None,
                **options):
         """A FlowStream on this runtime (events in, flow frames out); see FlowStream."""
-        from .stream import FlowStream
+        from evaedge.runtime.stream import FlowStream
 
         return FlowStream(self, t0_us, height, width, **options)
 

@@ -1,5 +1,5 @@
 """FlowStream: events in, anytime flow out. Owns the recurrent state and a streaming UVG builder
-(the C one when libevaedge.so is built, else numpy's: the same bins, evaedge/uvg_native.py).
+(the C one when libevaedge.so is built, else numpy's: the same bins, evaedge/native/uvg_native.py).
 
 Window chaining (DESIGN.md): the first bin of a stream is stepped with reset=1 and its flow
 dropped (the incoming state is zero); it starts the window. After N−1 further bins, the last bin of
@@ -40,13 +40,13 @@ from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
-from ..errors import EvaedgeError
-from ..uvg import normalize_bin
-from ..uvg_native import resolve_builder, uvg_stream
-from .timing import timer_or_null
+from evaedge.errors import EvaedgeError
+from evaedge.uvg import normalize_bin
+from evaedge.native.uvg_native import resolve_builder, uvg_stream
+from evaedge.runtime.timing import timer_or_null
 
 if TYPE_CHECKING:  # session.Runtime.stream() builds a FlowStream: a runtime import would be circular
-    from .session import Runtime
+    from evaedge.runtime.session import Runtime
 
 
 STEP_HISTORY = 16  # live mode: steps in the running median that predicts the next step's time

@@ -15,7 +15,7 @@
  * EVENTS.bin, the dump `evaedge convert IN OUT.bin --to bin` writes (evaedge/events/bindump.py),
  * little-endian: b"EVEDGEB1", uint32 width, uint32 height, uint64 count, then count records of
  * 16 bytes: int64 t_us, uint16 x, uint16 y, uint8 p, 3 bytes padding.
- * FLOWS.bin (evaedge.cruntime.read_flow_dump reads it), little-endian: b"EVEFLOW1", uint32 height,
+ * FLOWS.bin (evaedge.native.cruntime.read_flow_dump reads it), little-endian: b"EVEFLOW1", uint32 height,
  * uint32 width, uint64 frames, then per frame int64 t_us, int64 window_start_us and
  * float32 flow[2][height][width] (x plane, then y). Written under FLOWS.bin.tmp, renamed at the end.
  * Windows start at the first event unless --t0-us is given. Exit status 0 on success, 1 on any

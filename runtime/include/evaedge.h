@@ -138,7 +138,7 @@ typedef struct evaedge_events {
   size_t count;
 } evaedge_events;
 
-/** One pass over a chunk's arrays: what a caller checks before pushing it (evaedge.uvg_native
+/** One pass over a chunk's arrays: what a caller checks before pushing it (evaedge.native.uvg_native
  *  uses it instead of four numpy passes). For count == 0, outside is 0, sorted 1, t_min_us 0. */
 typedef struct evaedge_events_summary {
   int64_t t_min_us; /**< the earliest time */

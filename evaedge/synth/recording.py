@@ -22,13 +22,13 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from ..errors import EvaedgeError
-from .array import EventArray
-from .synth_camera import CameraConfig, EventCamera
-from .synth_motion import (MOTIONS, Path, Trajectory, curved_shift, linear_shift, object_trajectory,
+from evaedge.errors import EvaedgeError
+from evaedge.events.array import EventArray
+from evaedge.synth.camera import CameraConfig, EventCamera
+from evaedge.synth.motion import (MOTIONS, Path, Trajectory, curved_shift, linear_shift, object_trajectory,
                            rotation_trajectory, shake_trajectory)
-from .synth_render import Layer, Scene
-from .synth_scene import dead_leaves, random_sprite
+from evaedge.synth.render import Layer, Scene
+from evaedge.synth.scene import dead_leaves, random_sprite
 
 GT_MODES = ("all", "final", "none")
 SHAKE_SHARE = 0.2  # share of --randomize draws that are camera shake
@@ -284,8 +284,8 @@ def synthesize(out_dir, config: SynthConfig | None = None, *,
     """Write out_dir/events.h5 (DSEC layout, t_offset = t0) and out_dir/flow_gt.h5 (flowio layout
     with `valid`), streaming window by window; both appear atomically. `progress(done, total)`
     is called after each window."""
-    from ..flowio import FlowWriter
-    from .dsec import DsecWriter
+    from evaedge.io.flowio import FlowWriter
+    from evaedge.events.dsec import DsecWriter
 
     cfg = _config(config, options)
     out_dir = os.fspath(out_dir)
@@ -314,7 +314,7 @@ def synthesize(out_dir, config: SynthConfig | None = None, *,
 def random_recording(path, *, height: int, width: int, duration_us: int, event_rate: float,
                      seed: int = 0) -> None:
     """A DSEC-layout file of uniform random events, for timing (compute does not depend on the content)."""
-    from .dsec import write_dsec
+    from evaedge.events.dsec import write_dsec
 
     rng = np.random.default_rng(seed)
     n = max(int(event_rate * duration_us / 1e6), 1)

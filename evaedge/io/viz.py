@@ -14,7 +14,7 @@ import zlib
 
 import numpy as np
 
-from .fileio import atomic_output
+from evaedge.fileio import atomic_output
 
 # Segment lengths of the wheel: red-yellow, yellow-green, green-cyan, cyan-blue, blue-magenta,
 # magenta-red (chosen by Baker et al. for perceptually similar steps).

@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import EvaedgeError
-from .fileio import atomic_output
+from evaedge.errors import EvaedgeError
+from evaedge.fileio import atomic_output
 
 FLOW_TOPIC = "/evaedge/flow"
 WINDOW_START_TOPIC = "/evaedge/flow/window_start"
@@ -52,7 +52,7 @@ class FlowBagWriter:
     `path` atomically (a temporary bag folder, whose .mcap is renamed into place)."""
 
     def __init__(self, path, height: int, width: int, attrs: dict | None = None, final_bin: int = 0):
-        from .events.rosbag import typestore
+        from evaedge.events.rosbag import typestore
 
         self.path = os.fspath(path)
         self._final_bin = final_bin  # t − window start of the frames kept (0: all)
@@ -105,7 +105,7 @@ def write_event_bag(path, packets: list[dict], topic: str | None = "/event_camer
     """A rosbag2 folder at `path` with one EventPacket message per dict of `packets` (keys:
     encoding, events (bytes), time_base, width, height, stamp_ns); `other_topics` get one
     std_msgs/Header message each (topic=None: no EventPacket topic). Returns the folder."""
-    from .events.rosbag import EVENT_PACKET, typestore
+    from evaedge.events.rosbag import EVENT_PACKET, typestore
 
     folder = Path(path)
     if folder.exists():

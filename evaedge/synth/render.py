@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .synth_motion import Pose, Trajectory
-from .synth_scene import Sprite
+from evaedge.synth.motion import Pose, Trajectory
+from evaedge.synth.scene import Sprite
 
 _COVER, _CLEAR = 0.99, 0.01  # alpha above: opaque; below: transparent (for the validity mask)
 

@@ -12,8 +12,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from .contract import INPUT_BIN, resolve_dim
-from .errors import EvaedgeError
+from evaedge.contract import INPUT_BIN, resolve_dim
+from evaedge.errors import EvaedgeError
 
 CONV_OPS = ("Conv", "ConvTranspose", "QLinearConv", "ConvInteger")
 MATMUL_OPS = ("MatMul", "Gemm", "QLinearMatMul", "MatMulInteger")

@@ -21,9 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import EvaedgeError
-from .fileio import atomic_output
-from .viz import events_image, flow_to_color, side_by_side, wheel_image, write_png
+from evaedge.errors import EvaedgeError
+from evaedge.fileio import atomic_output
+from evaedge.io.viz import events_image, flow_to_color, side_by_side, wheel_image, write_png
 
 VIDEO_SUFFIXES = (".mp4", ".gif")
 CAPTION_PX = 18

@@ -12,9 +12,9 @@ from __future__ import annotations
 import os
 from typing import BinaryIO
 
-from .contract import Contract
-from .embedded import ASSETS_DIR, DEFAULT_NAME
-from .errors import EvaedgeError
+from evaedge.contract import Contract
+from evaedge.onnx.embedded import ASSETS_DIR, DEFAULT_NAME
+from evaedge.errors import EvaedgeError
 
 _METADATA_PROPS = 14
 _VARINT, _FIXED64, _LENGTH, _FIXED32 = 0, 1, 2, 5

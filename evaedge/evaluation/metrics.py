@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import EvaedgeError
+from evaedge.errors import EvaedgeError
 
 NPE_THRESHOLDS = (1, 3, 5)
 METRIC_NAMES = ("EPE", "AE") + tuple(f"{n}PE" for n in NPE_THRESHOLDS)
@@ -175,7 +175,7 @@ def evaluate_files(flows_path, gt_path) -> dict:
     Returns {"overall": metrics, "per_bin": {bin index: metrics}, "frames", "unmatched_flows",
     "unmatched_gt", "tau_us", paths}. Metrics pool all valid pixels of the matched frames. Frames
     at t_us == window_start_us (zero flow by definition) are left out of both sides."""
-    from .flowio import read_flow_file
+    from evaedge.io.flowio import read_flow_file
 
     pred, gt = read_flow_file(flows_path), read_flow_file(gt_path)
     if pred.flow.shape[-2:] != gt.flow.shape[-2:]:

@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import EvaedgeError
-from .metrics import rfwl
+from evaedge.errors import EvaedgeError
+from evaedge.evaluation.metrics import rfwl
 
 
 def best_global_shift(x, y, t_us, p, *, t0_us: int, t1_us: int, height: int, width: int,
@@ -36,8 +36,8 @@ def best_global_shift(x, y, t_us, p, *, t0_us: int, t1_us: int, height: int, wid
 def events_report(flows_path, events_path, *, vote: str = "nearest", radius: int = 10,
                   min_events: int = 100, reader_kwargs: dict | None = None) -> dict:
     """Per-window and mean RFWL of each bin and the final flow, the zero-flow and peer references."""
-    from .events import open_events
-    from .flowio import read_flow_file
+    from evaedge.events import open_events
+    from evaedge.io.flowio import read_flow_file
 
     flows = read_flow_file(flows_path)
     tau_us = int(flows.attrs["tau_us"])

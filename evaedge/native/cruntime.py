@@ -18,10 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import EvaedgeError
-from .uvg import check_lengths
+from evaedge.errors import EvaedgeError
+from evaedge.uvg import check_lengths
+from evaedge.native.spin import SPIN_MODES, spin_mode
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
+REPO_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_LIBRARY = REPO_ROOT / "runtime" / "build" / "libevaedge.so"
 FLOW_DUMP_MAGIC = b"EVEFLOW1"
 NO_FRAME = 9  # EVAEDGE_NO_FRAME: evaedge_stream_next has used up the accepted events (not an error)
@@ -276,8 +277,6 @@ class _Producer(_Handle):
 def _spin_code(spin: bool | int | str) -> int:
     """The C config's allow_spinning for a Runtime spin mode ("off", "always", "step") or 0/1/2."""
     if isinstance(spin, str):
-        from .runtime.session import SPIN_MODES, spin_mode
-
         return SPIN_MODES.index(spin_mode(spin))
     return int(spin)
 

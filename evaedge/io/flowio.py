@@ -25,8 +25,8 @@ import hdf5plugin  # noqa: F401  (registers Blosc before h5py reads or writes a 
 import h5py
 import numpy as np
 
-from .errors import EvaedgeError
-from .fileio import atomic_output
+from evaedge.errors import EvaedgeError
+from evaedge.fileio import atomic_output
 
 try:  # a standard zlib stream, ~6x faster than zlib's level 1 here
     from isal import isal_zlib as _deflate
@@ -186,7 +186,7 @@ def open_flow_writer(path, height: int, width: int, attrs: dict, store: str = "a
     """The writer for `path`'s kind: a ROS 2 bag for `.mcap` (flowbag.FlowBagWriter, float32, every
     frame unless store="final"), else a flows.h5 FlowWriter."""
     if os.fspath(path).lower().endswith(".mcap"):
-        from .flowbag import FlowBagWriter
+        from evaedge.io.flowbag import FlowBagWriter
         return FlowBagWriter(path, height, width, attrs, final_bin=_final_bin(attrs, store, "float32",
                                                                              os.fspath(path)))
     return FlowWriter(path, height, width, attrs, store=store, dtype=dtype, threaded=threaded)
@@ -203,7 +203,7 @@ def write_flow_file(path, flow, t_us, window_start_us, attrs: dict, valid=None) 
 
 def read_flow_file(path) -> FlowFile:
     """Read a flows/flow_gt file, with one clear error for a missing or malformed one."""
-    from .events.limits import H5_ERRORS
+    from evaedge.events.limits import H5_ERRORS
 
     path = os.fspath(path)
     if not os.path.isfile(path):

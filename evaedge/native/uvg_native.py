@@ -19,8 +19,8 @@ import os
 
 import numpy as np
 
-from .errors import EvaedgeError
-from .uvg import UVGStream, check_late_events, checked_events, first_bin_at_or_after, off_sensor
+from evaedge.errors import EvaedgeError
+from evaedge.uvg import UVGStream, check_late_events, checked_events, first_bin_at_or_after, off_sensor
 
 BUILDERS = ("auto", "c", "numpy")
 _native_ok: bool | None = None  # auto: did the library load (asked once per process)
@@ -30,7 +30,7 @@ def native_available() -> bool:
     """Whether the C builder can be used (libevaedge.so found and loadable)."""
     global _native_ok
     if _native_ok is None:
-        from . import cruntime
+        from evaedge.native import cruntime
         try:
             cruntime.load_library()
             _native_ok = True
@@ -48,7 +48,7 @@ def resolve_builder(builder: str = "auto") -> str:
     if builder == "auto":
         return "c" if native_available() else "numpy"
     if builder == "c" and not native_available():
-        from .cruntime import library_path
+        from evaedge.native.cruntime import library_path
         raise EvaedgeError(f"{library_path()}: the C UVG builder is not built (run scripts/build_c.sh)")
     return builder
 
@@ -67,7 +67,7 @@ class NativeUVGStream:
     builder = "c"
 
     def __init__(self, t0_us: int, tau_us: int, height: int, width: int, normalize: str = "bin"):
-        from .cruntime import CUVGStream
+        from evaedge.native.cruntime import CUVGStream
         self._c = CUVGStream(t0_us, tau_us, height, width, normalize)
         self.t0_us, self.tau_us = int(t0_us), int(tau_us)
         self.height, self.width = int(height), int(width)
@@ -92,7 +92,7 @@ class NativeUVGStream:
         """checked_events' checks and sort, on the arrays handed to C, or None for no events.
         uint16 coordinates (what the readers give) are checked by one C pass (evaedge_events_
         summarize: ~5 µs for 5,000 events, where numpy's four passes and calls took ~35 µs)."""
-        from .cruntime import _EventArrays
+        from evaedge.native.cruntime import _EventArrays
 
         x, y = np.asarray(x), np.asarray(y)
         if x.size == y.size == np.size(t_us) == np.size(p) == 0:
