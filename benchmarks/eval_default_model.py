@@ -23,7 +23,7 @@ from evaedge.synth.recording import synthesize
 from evaedge.evaluation.metrics import npe, rfwl
 from evaedge.models import load_checkpoint
 from evaedge.models.data import load_windows
-from evaedge.models.train import pad_to_multiple
+from evaedge.models.supervised import pad_to_multiple
 
 # (name, motion, seed, seconds, other synth options): seeds disjoint from scripts/train_default.sh.
 # The still-camera sets: objects at the default speed, and slow ones (25 px/s, ~1 px per 50 ms

@@ -9,7 +9,7 @@ from evaedge.errors import EvaedgeError  # noqa: E402
 from evaedge.models import get_preset, load_checkpoint  # noqa: E402
 from evaedge.models.data import load_windows  # noqa: E402
 from evaedge.models.distill import blend_teacher_flows, load_teacher  # noqa: E402
-from evaedge.models.train import pad_to_multiple  # noqa: E402
+from evaedge.models.supervised import pad_to_multiple  # noqa: E402
 
 BINS, TAU_US, H, W = 5, 5000, 64, 96  # the tiny preset's bins; fixtures/synth.py's sensor
 

@@ -18,8 +18,8 @@ from evaedge.errors import EvaedgeError  # noqa: E402
 from evaedge.models import get_preset, load_checkpoint  # noqa: E402
 from evaedge.models.data import WindowSet, load_windows  # noqa: E402
 from evaedge.models.pngflow import read_dsec_flow_png, read_flow_timestamps, read_png16  # noqa: E402
-from evaedge.models.train import (Trainer, TrainOptions, final_epe, flow_loss,  # noqa: E402
-                                  sample_batch)
+from evaedge.models.supervised import final_epe, flow_loss, sample_batch  # noqa: E402
+from evaedge.models.train import Trainer, TrainOptions  # noqa: E402
 
 BINS, TAU_US, H, W = 5, 5000, 64, 96
 

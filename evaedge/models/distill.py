@@ -15,7 +15,7 @@ from evaedge.errors import EvaedgeError
 from evaedge.models.checkpoint import load_checkpoint
 from evaedge.models.config import ModelConfig
 from evaedge.models.data import WindowSet
-from evaedge.models.train import pad_to_multiple
+from evaedge.models.supervised import pad_to_multiple
 
 
 def load_teacher(path: str, student: ModelConfig):

@@ -14,15 +14,16 @@ import numpy as np
 import torch
 
 from evaedge.errors import EvaedgeError
+from evaedge.events import open_events
+from evaedge.evaluation.metrics import rfwl
 from evaedge.models.realdata import RealWindowSet, load_real_windows
 from evaedge.models.realpool import AugmentPolicy, RealEventPool
 from evaedge.models.selfsup import EventBatch, selfsup_loss
+from evaedge.models.supervised import flow_loss, pad_to_multiple, sample_batch
 
 
 def joint_loss(net, opts, synth, real: RealEventPool, rng: np.random.Generator) -> torch.Tensor:
     """L1 on a synth batch (if `synth` has windows) + ssl_weight · the self-supervised loss."""
-    from evaedge.models.train import flow_loss, sample_batch
-
     parts, sup = [], None
     if synth is not None and len(synth):
         sup = sample_batch(synth, opts.batch, opts.crop, rng)
@@ -44,9 +45,6 @@ def joint_loss(net, opts, synth, real: RealEventPool, rng: np.random.Generator) 
 def heldout_rfwl(model, data: RealWindowSet, max_windows: int = 16) -> float:
     """Mean final-bin RFWL (nearest-pixel vote) of the model over up to max_windows held-out windows
     (evenly spread), full sensor, zero-padded to multiples of 32."""
-    from evaedge.evaluation.metrics import rfwl
-    from evaedge.models.train import pad_to_multiple
-
     model.eval()
     picks = np.unique(np.linspace(0, len(data) - 1, min(max_windows, len(data))).astype(int))
     scores = []
@@ -94,7 +92,6 @@ class SelfSupData:
         """((start, end) trained on, (start, end) held out) of one recording, durations in µs."""
         if self.split is None:
             return (self.start_us, self.end_us), (self.heldout_start_us, self.heldout_end_us)
-        from evaedge.events import open_events
         with open_events(path, **(self.reader_kwargs or {})) as src:
             cut = int(self.split * (src.t_end_us - src.t_start_us))
         return (None, cut), (cut, None)

@@ -1,4 +1,5 @@
-"""Training loop: Adam, L1 on the final flow (optionally on every bin), crop + flip, checkpoints.
+"""Training loop: Adam, L1 on the final flow (optionally on every bin), crop + flip, checkpoints
+(the batches and losses: supervised.py).
 
 Runs data-parallel under `torchrun --nproc_per_node N` (DDP; gloo on CPU, nccl on GPU): every
 process samples its own batches, rank 0 writes checkpoints and shows progress.
@@ -14,14 +15,14 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
-from evaedge.contract import DEFAULT_SIZE_MULTIPLE
 from evaedge.errors import EvaedgeError
 from evaedge.models.checkpoint import read_checkpoint, save_checkpoint
 from evaedge.models.config import ModelConfig
 from evaedge.models.data import WindowSet
 from evaedge.models.evaflow import EvaFlow
+from evaedge.models.selfsup_train import heldout_rfwl, joint_loss
+from evaedge.models.supervised import final_epe, flow_loss, sample_batch
 from evaedge.models.widen import can_widen, widen
 
 
@@ -33,7 +34,7 @@ class TrainOptions:
     lr: float = 5e-4
     crop: tuple[int, int] = (128, 160)
     all_bins_loss: bool = False
-    loss: str = "l1"  # FLOW_LOSSES: l1 (|du| + |dv|) or epe (the end-point error itself)
+    loss: str = "l1"  # supervised.FLOW_LOSSES: l1 (|du| + |dv|) or epe (the end-point error itself)
     ckpt_every: int = 500
     val_every: int = 0  # 0: at each checkpoint
     keep_best: bool = False  # also keep the checkpoint of the lowest validation EPE (best_path)
@@ -55,75 +56,6 @@ class TrainOptions:
     distill_weight: float = 0.5  # the teacher's share of the targets (with distill)
     ema: float = 0.0  # > 0: also keep an exponential moving average of the weights (this decay);
     # checkpoints, validation and --keep-best then hold the average (the raw weights resume)
-
-
-# --- batches ----------------------------------------------------------------------------------
-
-def sample_batch(data: WindowSet, batch: int, crop, rng: np.random.Generator):
-    """Random windows, random crop (multiple of 32), horizontal flip with u negated."""
-    h, w = data.size
-    ch, cw = crop
-    if ch > h or cw > w:
-        raise EvaedgeError(f"crop {ch}x{cw} is larger than the data ({h}x{w})")
-    idx = rng.integers(0, len(data), batch)
-    bins, flows, valid = [], [], []
-    for k in idx:
-        y0, x0 = rng.integers(0, h - ch + 1), rng.integers(0, w - cw + 1)
-        b = data.bins[k, :, y0:y0 + ch, x0:x0 + cw].astype(np.float32)
-        f = data.flows[k, :, :, y0:y0 + ch, x0:x0 + cw].astype(np.float32)
-        v = data.valid[k, :, y0:y0 + ch, x0:x0 + cw]
-        if rng.random() < 0.5:
-            b, f, v = b[..., ::-1], f[..., ::-1] * np.array([-1, 1], np.float32)[:, None, None], v[..., ::-1]
-        bins.append(b), flows.append(f), valid.append(v)
-    return (torch.from_numpy(np.ascontiguousarray(np.stack(bins))),
-            torch.from_numpy(np.ascontiguousarray(np.stack(flows))),
-            torch.from_numpy(np.ascontiguousarray(np.stack(valid))))
-
-
-FLOW_LOSSES = ("l1", "epe")
-
-
-def flow_loss(pred, gt, valid, gt_bins, all_bins: bool, kind: str = "l1"):
-    """Mean over valid pixels of the flow error on the last bin or all GT bins: |F − F_gt|_1 (u and
-    v summed: "l1") or |F − F_gt|_2 (the end-point error the benchmarks report: "epe")."""
-    if not all_bins:
-        pred, gt, valid = pred[:, -1:], gt[:, -1:], valid[:, -1:]
-    else:
-        pred = pred[:, list(gt_bins)]
-    diff = pred - gt
-    if kind == "l1":
-        err = diff.abs().sum(dim=2)
-    elif kind == "epe":
-        err = torch.sqrt(diff.square().sum(dim=2) + 1e-8)  # + ε: a finite gradient at zero error
-    else:
-        raise ValueError(f"unknown flow loss {kind!r}: use one of {', '.join(FLOW_LOSSES)}")
-    mask = valid.to(err.dtype)
-    return (err * mask).sum() / mask.sum().clamp(min=1.0)
-
-
-# --- evaluation --------------------------------------------------------------------------------
-
-def pad_to_multiple(bins: torch.Tensor, multiple: int = DEFAULT_SIZE_MULTIPLE) -> torch.Tensor:
-    """Zero-pad H, W (bottom/right) up to multiples of the contract's size multiple, as the runtime does."""
-    h, w = bins.shape[-2:]
-    return F.pad(bins, (0, -w % multiple, 0, -h % multiple))
-
-
-@torch.no_grad()
-def final_epe(model, data: WindowSet, batch: int = 4) -> float:
-    """Mean final-bin EPE over valid pixels of all windows (full frames, padded to the size multiple)."""
-    model.eval()
-    total, count = 0.0, 0
-    h, w = data.size
-    for s in range(0, len(data), batch):
-        bins = torch.from_numpy(data.bins[s:s + batch].astype(np.float32))
-        pred = model(pad_to_multiple(bins))[:, -1, :, :h, :w]
-        gt = torch.from_numpy(data.flows[s:s + batch, -1].astype(np.float32))
-        valid = torch.from_numpy(data.valid[s:s + batch, -1])
-        epe = torch.linalg.vector_norm(pred - gt, dim=1)
-        total += float(epe[valid].sum())
-        count += int(valid.sum())
-    return total / max(count, 1)
 
 
 # --- the loop ----------------------------------------------------------------------------------
@@ -227,7 +159,6 @@ class Trainer:
         for group in self.optimizer.param_groups:
             group["lr"] = lr_at(self.step, self.opts, self.elapsed_s)
         if self.real is not None:
-            from evaedge.models.selfsup_train import joint_loss
             loss = joint_loss(self.net, self.opts, self.train, self.real, self.rng)
         else:
             bins, gt, valid = sample_batch(self.train, self.opts.batch, self.opts.crop, self.rng)
@@ -271,7 +202,6 @@ class Trainer:
         if self.val is not None and self.rank == 0:
             record["val_epe"] = final_epe(self.scored, self.val)
         if self.real_val is not None and self.rank == 0:
-            from evaedge.models.selfsup_train import heldout_rfwl
             record["val_rfwl"] = heldout_rfwl(self.scored, self.real_val)
         self.history.append(record)
         if self.rank == 0:
