@@ -1,15 +1,18 @@
-"""Time-dense RFWL per bin index on real recordings (the paper's Fig. 7 form), with time splits.
+"""Real recordings, scored on their own events: models beside the best global shift and zero flow.
 
-    python benchmarks/real_time_dense.py CKPT [CKPT2 ...] [--split 0.62] [--vote nearest] [--threads 1]
+    python benchmarks/real_time_dense.py CKPT [CKPT ...] [--split 0.62] [--per-bin] [--threads 1]
 
-For each file of ../shared/data/real/ (ROS 2 bags once the reader opens them) and each part of a
-time split (train: the first --split of the recording, held-out: the rest), every window of the
-checkpoint's bins/τ is run through the model (torch, full sensor padded to /32) and scored on its
-own events: per bin j, the RFWL of F(t0 -> t_j) on the events in [t0, t_j]; beside it, the same for
-the final flow interpolated linearly in time (j/(N-1)·F_final, what a final-only estimator gives),
-and for the final bin the best single global integer shift (brute force, |d| <= 10 px) and the
-share of windows the model beats it. RFWL with nearest-pixel votes by default (docs/rfwl.md).
-Several checkpoints: one table each, on the same windows (e.g. before and after `evaedge adapt`).
+For each file of ../shared/data/real/ and each part of its time split (train: the first --split of
+the recording; held-out: the rest; the two ~0.1 s samples whole), every 50 ms window (the
+checkpoint's bins and τ, chained from the first event) is run through each model (torch, full
+sensor padded to /32) and scored with nearest-vote RFWL (docs/rfwl.md) of its final flow, beside:
+- the best global integer shift (|d| <= 10 px, brute force) and zero flow (1 by definition);
+- the collapse figure: share of warped events on the busiest 1 % of pixels (evaluation/motion.py),
+  for the model, the shift and zero flow: a higher RFWL with a far higher share is collapse;
+- magnitude: mean |flow| at the events, and on windows that one shift explains (the shift's RFWL
+  within 5 % of the model's) the model's |flow| over the quarter-pixel-refined shift's |d|;
+- still windows (no shift beats zero flow): the model's RFWL there (1.0 is right).
+--per-bin adds the time-dense rows (RFWL of F(t0 -> t_j) on the events in [t0, t_j]).
 """
 
 from __future__ import annotations
@@ -25,108 +28,139 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from evaedge.errors import EvaedgeError  # noqa: E402
+from evaedge.evaluation.events_report import best_global_shift  # noqa: E402
 from evaedge.evaluation.metrics import rfwl  # noqa: E402
+from evaedge.evaluation.motion import collapse_share, flow_magnitude_at_events, refine_shift  # noqa: E402
+from evaedge.events import open_events  # noqa: E402
 from evaedge.models import load_checkpoint  # noqa: E402
 from evaedge.models.realdata import load_real_windows  # noqa: E402
-from evaedge.evaluation.events_report import best_global_shift  # noqa: E402
 
 REAL = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "shared", "data", "real")
-FILES = ["prophesee-gen3-evt2-faery/evt2.raw", "dvxplorer-aedat4-tonic/sample.aedat4",
-         "ncars-atis-dat-tonic/sample_ncars.dat", "ros2-davis346-mcap", "ros2-evt3-db3"]
-# ~0.1 s samples, too short to split: scored whole; the default model's recipe never trains on them
-# (scripts/split_real.py)
+FILES = ["ros2-davis346-mcap", "dvxplorer-aedat4-tonic/sample.aedat4", "ros2-evt3-db3",
+         "prophesee-gen3-evt2-faery/evt2.raw", "ncars-atis-dat-tonic/sample_ncars.dat"]
+# ~0.1 s samples: their last 38 % is shorter than a window, so they are held out whole
 WHOLE = ["prophesee-gen3-evt2-faery/evt2.raw", "ncars-atis-dat-tonic/sample_ncars.dat"]
+EXPLAINED = 0.95  # a shift "explains" a window when its RFWL is within 5 % of the model's
 
 
 def span_of(path: str) -> tuple[int, int]:
-    from evaedge.events import open_events
     with open_events(path) as src:
         return src.t_start_us, src.t_end_us
 
 
 @torch.no_grad()
-def score_windows(model, windows, tau_us: int, vote: str, radius: int) -> dict:
-    per_bin, interp, final, peer = [], [], [], []
-    for win in windows.windows:
-        n, h, w = win.bins.shape
-        bins = torch.from_numpy(win.bins.astype(np.float32))[None]
-        flows = model(torch.nn.functional.pad(bins, (0, -w % 32, 0, -h % 32)))[0, :, :, :h, :w].numpy()
-        t = win.t_us.astype(np.int64)
-        row, row_i = [], []
-        for j in range(1, n):
-            kw = dict(t0_us=0, t1_us=j * tau_us, height=h, width=w, vote=vote)
-            row.append(rfwl(win.x, win.y, t, win.p, flows[j], **kw))
-            row_i.append(rfwl(win.x, win.y, t, win.p, flows[-1] * j / (n - 1), **kw))
-        per_bin.append(row)
-        interp.append(row_i)
-        final.append(row[-1])
-        peer.append(best_global_shift(win.x, win.y, t, win.p, t0_us=0, t1_us=(n - 1) * tau_us, height=h,
-                                      width=w, radius=radius, vote=vote)[0])
-    per_bin, interp = np.array(per_bin), np.array(interp)
-    final, peer = np.array(final), np.array(peer)
-    still = peer <= 1.0 + 1e-9  # the peer finds no motion
-    return {"windows": len(final), "per_bin": np.nanmean(per_bin, 0), "interp": np.nanmean(interp, 0),
-            "final": float(np.nanmean(final)), "peer": float(np.nanmean(peer)),
-            "beats": float(np.mean(final > peer)),
-            "still_final": float(np.nanmean(final[still])) if still.any() else float("nan"),
-            "still": int(still.sum())}
+def model_flows(model, win) -> np.ndarray:
+    """[N, 2, H, W] flows of one window (full sensor, zero-padded to /32)."""
+    n, h, w = win.bins.shape
+    bins = torch.from_numpy(win.bins.astype(np.float32))[None]
+    return model(torch.nn.functional.pad(bins, (0, -w % 32, 0, -h % 32)))[0, :, :, :h, :w].numpy()
 
 
-def print_summary(rows) -> None:
-    """The held-out parts against issue 11's goals: final >= peer; >= 0.97 on still windows."""
-    print("\nheld-out | model | windows | final | peer | final >= peer | still windows | still final >= 0.97")
-    for rel, name, r in rows:
-        still_ok = "-" if not r["still"] else ("yes" if r["still_final"] >= 0.97 else "NO")
-        print(f"{rel} | {name} | {r['windows']} | {r['final']:.3f} | {r['peer']:.3f} | "
-              f"{'yes' if r['final'] >= r['peer'] else 'NO'} | {r['still']} | {still_ok}")
+def reference(win, tau_us: int) -> dict:
+    """The shift and zero-flow figures of one window (model-free, computed once)."""
+    n, h, w = win.bins.shape
+    kw = dict(t0_us=0, t1_us=(n - 1) * tau_us, height=h, width=w)
+    t = win.t_us.astype(np.int64)
+    score, shift = best_global_shift(win.x, win.y, t, win.p, radius=10, vote="nearest", **kw)
+    shift_flow = np.zeros((2, h, w), np.float32)
+    shift_flow[0], shift_flow[1] = shift
+    fine = refine_shift(win.x, win.y, t, win.p, shift, **kw)[1] if shift != (0, 0) else (0.0, 0.0)
+    return {"shift": score, "shift_px": float(np.hypot(*shift)), "fine_px": float(np.hypot(*fine)),
+            "shift_collapse": collapse_share(win.x, win.y, t, win.p, shift_flow, **kw),
+            "zero_collapse": collapse_share(win.x, win.y, t, win.p, np.zeros_like(shift_flow), **kw)}
+
+
+def score_model(model, win, tau_us: int, per_bin: bool) -> dict:
+    flows = model_flows(model, win)
+    n, h, w = win.bins.shape
+    t = win.t_us.astype(np.int64)
+    kw = dict(t0_us=0, height=h, width=w)
+    final = rfwl(win.x, win.y, t, win.p, flows[-1], t1_us=(n - 1) * tau_us, vote="nearest", **kw)
+    row = {"final": final, "mag": flow_magnitude_at_events(win.x, win.y, flows[-1]),
+           "collapse": collapse_share(win.x, win.y, t, win.p, flows[-1], t1_us=(n - 1) * tau_us, **kw)}
+    if per_bin:
+        row["per_bin"] = [rfwl(win.x, win.y, t, win.p, flows[j], t1_us=j * tau_us, vote="nearest", **kw)
+                          for j in range(1, n)]
+    return row
+
+
+def summarise(rows: list[dict], refs: list[dict]) -> dict:
+    final = np.array([r["final"] for r in rows])
+    shift = np.array([r["shift"] for r in refs])
+    still = shift <= 1.0 + 1e-9
+    explained = np.array([(not s) and r["shift"] >= EXPLAINED * m["final"] and r["fine_px"] > 0
+                          for r, m, s in zip(refs, rows, still)])
+    mags = np.array([m["mag"] for m in rows])
+    fine = np.array([r["fine_px"] for r in refs])
+    return {"windows": len(rows), "final": np.nanmean(final), "shift": np.nanmean(shift),
+            "ratio": np.nanmean(final) / np.nanmean(shift),
+            "collapse": np.nanmean([m["collapse"] for m in rows]),
+            "shift_collapse": np.nanmean([r["shift_collapse"] for r in refs]),
+            "zero_collapse": np.nanmean([r["zero_collapse"] for r in refs]),
+            "mag": np.nanmean(mags), "shift_mag": np.nanmean(fine[~still]) if (~still).any() else 0.0,
+            "explained": int(explained.sum()),
+            "mag_ratio": (mags[explained].sum() / fine[explained].sum()) if explained.any() else np.nan,
+            "still": int(still.sum()), "still_final": np.nanmean(final[still]) if still.any() else np.nan,
+            "per_bin": (np.nanmean([m["per_bin"] for m in rows], 0) if "per_bin" in rows[0] else None)}
+
+
+def print_table(table) -> None:
+    print("\n| recording [part] | windows | model | final RFWL | best global integer shift | final / shift "
+          "| collapse: model / shift / zero | mean \\|flow\\| at events: model / shift | magnitude ratio "
+          "(windows) | still windows: final |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for (rel, part, name), s in table:
+        still = f"{s['still']}: {s['still_final']:.3f}" if s["still"] else "–"
+        print(f"| {rel} [{part}] | {s['windows']} | {name} | {s['final']:.3f} | {s['shift']:.3f} | "
+              f"{s['ratio']:.3f} | {s['collapse']:.3f} / {s['shift_collapse']:.3f} / {s['zero_collapse']:.3f} | "
+              f"{s['mag']:.2f} / {s['shift_mag']:.2f} | {s['mag_ratio']:.2f} ({s['explained']}) | {still} |")
+
+
+def parts_of(rel: str, path: str, split: float) -> dict:
+    if rel in WHOLE:
+        return {"whole": (None, None)}
+    t0, t1 = span_of(path)
+    cut = int((t1 - t0) * split)
+    return {"train": (None, cut), "held-out": (cut, None)}
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("checkpoints", nargs="+")
-    ap.add_argument("--split", type=float, default=0.62,
-                    help="share of each recording in the train part (scripts/split_real.py: 0.62)")
-    ap.add_argument("--vote", default="nearest", choices=("nearest", "bilinear"))
-    ap.add_argument("--radius", type=int, default=10)
+    ap.add_argument("--split", type=float, default=0.62, help="share of each recording in the train part")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--files", nargs="+", default=FILES)
-    ap.add_argument("--whole", nargs="*", default=WHOLE,
-                    help="files scored whole as held-out (not split: never trained on)")
+    ap.add_argument("--per-bin", action="store_true", help="also the time-dense RFWL of every bin")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    models = [(c, load_checkpoint(c)) for c in args.checkpoints]
+    models = [(os.path.basename(c), load_checkpoint(c).eval()) for c in args.checkpoints]
     meta = models[0][1].meta
     n, tau = int(meta["bins"]), int(meta["tau_us"])
     started = time.perf_counter()
-    summary = []
-    print(f"bins {n}, τ {tau} µs, vote {args.vote}; split: train = first {args.split:.0%} of each file")
+    table = []
+    print(f"bins {n}, τ {tau} µs, nearest votes; train = first {args.split:.0%} of each recording")
     for rel in args.files:
         path = os.path.join(REAL, rel)
         if not os.path.exists(path):
             print(f"skip {rel}: absent")
             continue
-        t0, t1 = span_of(path)
-        cut = int((t1 - t0) * args.split)
-        spans = ({"held-out (whole)": (None, None)} if rel in args.whole
-                 else {"train": (None, cut), "held-out": (cut, None)})
-        for part, (start, end) in spans.items():
+        for part, (start, end) in parts_of(rel, path, args.split).items():
             try:
                 windows = load_real_windows([path], bins=n, tau_us=tau, start_us=start, end_us=end,
-                                            min_events=100)
+                                            min_events=100).windows
             except EvaedgeError as exc:
                 print(f"{rel} [{part}]: {exc}")
                 continue
+            refs = [reference(w, tau) for w in windows]
             for name, model in models:
-                r = score_windows(model, windows, tau, args.vote, args.radius)
-                if part.startswith("held-out"):
-                    summary.append((rel, os.path.basename(name), r))
-                print(f"{rel} [{part}, {r['windows']} windows] {os.path.basename(name)}: final {r['final']:.3f}, "
-                      f"peer {r['peer']:.3f}, beats peer {r['beats']:.0%}; still windows ({r['still']}): "
-                      f"{r['still_final']:.3f}")
-                print("   per bin  model: " + " ".join(f"{v:.3f}" for v in r["per_bin"]))
-                print("   per bin interp: " + " ".join(f"{v:.3f}" for v in r["interp"]))
-    print_summary(summary)
-    print(f"{time.perf_counter() - started:.0f} s")
+                s = summarise([score_model(model, w, tau, args.per_bin) for w in windows], refs)
+                table.append(((rel, part, name), s))
+                print(f"{rel} [{part}] {name}: final {s['final']:.3f} shift {s['shift']:.3f} "
+                      f"({s['ratio']:.3f}x), magnitude {s['mag_ratio']:.2f}", flush=True)
+                if s["per_bin"] is not None:
+                    print("   per bin: " + " ".join(f"{v:.3f}" for v in s["per_bin"]))
+    print_table(table)
+    print(f"\n{time.perf_counter() - started:.0f} s")
     return 0
 
 
