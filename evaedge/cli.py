@@ -1,9 +1,11 @@
 """The `evaedge` command line: thin commands over library functions (one module per command).
 
 Every command turns an EvaedgeError (bad input) into one line on stderr and exit code 1; no
-traceback. Command modules keep torch imports inside their functions, so `evaedge --help` and the
-runtime commands never load torch. A bad option value is one `error:` line too (exit 2, as click
-does), a TruncatedFileWarning one `warning:` line, and SIGTERM cleans up like Ctrl-C (exit 143).
+traceback. Every command module is imported at start-up (its options make the help), so each keeps
+its heavy imports (numpy, onnxruntime, torch, rich) inside its function: `evaedge --help` loads
+none of them, and the runtime commands never load torch. A bad option value is one `error:` line
+too (exit 2, as click does), a TruncatedFileWarning one `warning:` line, and SIGTERM cleans up
+like Ctrl-C (exit 143).
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import warnings
 import typer
 from typer.core import TyperGroup
 
+from evaedge import __version__
 from evaedge.errors import EvaedgeError
 
 try:  # typer >= 0.17 vendors click
@@ -84,8 +87,6 @@ app = typer.Typer(cls=_OneLineErrors, no_args_is_help=True, add_completion=False
 
 def _print_version(value: bool) -> None:
     if value:
-        from evaedge import __version__
-
         typer.echo(f"evaedge {__version__}")
         raise typer.Exit()
 
@@ -130,6 +131,7 @@ def _clear_errors(func):
     return wrapper
 
 
+# Every command module loads here, for --help; their heavy imports wait inside the commands.
 for _name, _module, _func in COMMANDS:
     _command = getattr(importlib.import_module(f"evaedge.commands.{_module}"), _func)
     app.command(_name)(_clear_errors(_command))

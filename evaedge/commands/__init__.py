@@ -1,1 +1,2 @@
-"""One module per CLI command; each keeps heavy imports (torch) inside its function."""
+"""One module per CLI command. cli.py imports them all at start-up (for --help), so each keeps
+its heavy imports (numpy, onnxruntime, torch, rich) inside its command function."""

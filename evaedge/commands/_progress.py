@@ -24,6 +24,7 @@ def progress_bar(label: str, total: float, *, unit: str | None = None,
                  note: bool = False) -> Iterator[ProgressBar]:
     """A bar `label [####  ] 42% ETA`; with `unit`, counts `done/total unit` instead of a
     percentage; with `note`, a free text after the bar (e.g. the real-time factor)."""
+    # lazy: rich would slow every CLI start; only a command that draws a bar loads it
     from rich.console import Console
     from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TaskProgressColumn,
                                TextColumn, TimeRemainingColumn)

@@ -8,6 +8,8 @@ from typing import Annotated, Optional
 
 import typer
 
+from evaedge.errors import EvaedgeError
+from evaedge.fileio import check_output
 from evaedge.commands._common import TopicOption, duration_us
 from evaedge.commands._progress import progress_bar
 
@@ -42,10 +44,9 @@ def convert(
     """Convert SOURCE to OUT chunk by chunk (memory stays bounded). The DSEC layout gets
     ms_to_idx and t_offset (kept from a DSEC source, else the first event's time) and the sensor
     size as width/height attributes."""
+    # lazy: the readers (numpy) load when the command runs, not at every CLI start
     from evaedge.events import open_events
     from evaedge.events.transform import SpatialTransform, parse_crop
-
-    from evaedge.fileio import check_output
 
     kind = _output_kind(out, to)
     check_output(out, [source])
@@ -74,8 +75,6 @@ def _output_kind(out: Path, to: str | None) -> str:
 
 def time_span(src, start_us: int | None, end_us: int | None) -> tuple[int, int]:
     """Absolute [t0, t1) for --start/--end (durations from the first event); EvaedgeError if empty."""
-    from evaedge.errors import EvaedgeError
-
     t0 = src.t_start_us + (start_us or 0)
     t1 = src.t_end_us if end_us is None else min(src.t_end_us, src.t_start_us + end_us)
     if t1 <= t0:
@@ -85,6 +84,7 @@ def time_span(src, start_us: int | None, end_us: int | None) -> tuple[int, int]:
 
 
 def _write(src, out, kind, transform, width, height, t_offset, chunk_us, span=None) -> int:
+    # lazy: the writers (numpy, h5py) load when the command runs, not at every CLI start
     from evaedge.events.bindump import BinDumpWriter
     from evaedge.events.dsec import DsecWriter
 

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 from pathlib import Path
+from time import perf_counter
 from typing import Annotated, Optional
 
 import typer
+
+from evaedge.fileio import check_output_dir
 
 
 def demo(
@@ -25,9 +28,7 @@ def demo(
     """Make a short synthetic recording, run the model over it bin by bin, print EPE (final and
     intermediate bins), RFWL, latency and GMAC per step, and write flow PNGs and a side-by-side
     picture (events | predicted flow | ground truth | colour key)."""
-    from time import perf_counter
-
-    from evaedge.fileio import check_output_dir
+    # lazy: the runtime (numpy, onnxruntime) loads when the command runs, not at every CLI start
     from evaedge.runtime import Runtime, resolve_model_path
     from evaedge.runtime.demo import run_demo
 

@@ -9,6 +9,7 @@ from typing import Annotated, Optional
 
 import typer
 
+from evaedge.fileio import atomic_output, check_output
 from evaedge.units import format_duration
 
 _COLUMNS = ("EPE", "AE", "1PE", "3PE", "5PE")
@@ -32,7 +33,7 @@ def evaluate(
     """Score FLOWS against GT: frames are matched by (t_us, window_start_us); metrics pool the valid
     pixels of all matched frames, overall and per bin index (bin k = flow over k·τ). EPE in px,
     AE in degrees (angle between (u, v, 1) vectors), nPE in percent of pixels with error > n px."""
-    from evaedge.fileio import atomic_output, check_output
+    # lazy: the metrics (numpy) load when the command runs, not at every CLI start
     from evaedge.evaluation.metrics import evaluate_files
 
     if json_out is not None:
@@ -40,7 +41,7 @@ def evaluate(
 
     warning = ""
     if events is not None:
-        from evaedge.evaluation.events_report import events_report, format_events_report
+        from evaedge.evaluation.events_report import events_report, format_events_report  # lazy
         report = events_report(flows, events, vote=vote)
         typer.echo(format_events_report(report))
     elif gt is None:

@@ -10,6 +10,7 @@ import typer
 
 from evaedge.fileio import check_output
 from evaedge.commands._common import require_extra
+from evaedge.commands.inspect import contract_lines, describe
 
 INT8_GOAL = 1.35  # issue 13: int8 must be at least this much faster to be worth shipping
 
@@ -47,7 +48,7 @@ def export(
     no_simplify: Annotated[bool, typer.Option(
         "--no-simplify", help="Skip graph simplification (onnxslim).")] = False,
 ) -> None:
-    """Export the per-bin step graph (contract in DESIGN.md) as one ONNX file, and check it.
+    """Export the per-bin step graph (contract in docs/design.md) as one ONNX file, and check it.
 
     Prints node counts before/after simplification, MACs per step counted from the graph, and parity.
 
@@ -56,9 +57,8 @@ def export(
     fp32 must agree within 1e-4 px, or the export fails with the figure and writes nothing.
     """
     require_extra("export")
+    # lazy: torch (the export extra) and rich load only when the command runs
     from evaedge.export import export_step_graph
-    from evaedge.commands.inspect import contract_lines, describe
-
     from rich.console import Console
 
     out = check_output(output or _default_output(checkpoint, precision.value),

@@ -19,6 +19,7 @@ def _dims(shape) -> str:
 
 def describe(path: str | os.PathLike) -> dict:
     """The contract as plain data; EvaedgeError (one line) for a file that is not a step graph."""
+    # lazy: the runtime (numpy, onnxruntime) loads when the command runs, not at every CLI start
     from evaedge.runtime import Runtime
 
     rt = Runtime(path, threads=1)  # checks the metadata and the graph's I/O against it

@@ -15,7 +15,8 @@ from typing import Annotated
 import typer
 
 from evaedge.errors import EvaedgeError
-from evaedge.onnx.embedded import ASSETS_DIR
+from evaedge.fileio import atomic_output
+from evaedge.onnx.embedded import ASSETS_DIR, embedded_models
 from evaedge.commands._common import require_extra
 
 PRESET_TABLE = ASSETS_DIR / "presets.json"
@@ -37,8 +38,6 @@ def models(
     typer.echo(f"MACs: conv multiply-accumulates per bin step (encoder for one bin + SMR levels + "
                f"upsampling), bias excluded; sizes not divisible by 32 are counted padded up. "
                f"Figures {source}.")
-    from evaedge.onnx.embedded import embedded_models
-
     typer.echo(f"embedded (evaedge run --model NAME): {', '.join(embedded_models()) or 'none in this build'}")
 
 
@@ -53,6 +52,7 @@ def format_table(rows: list[dict]) -> str:
 def measure_table() -> dict:
     """Build every preset with torch and count its parameters and MACs per step."""
     require_extra("train")
+    # lazy: torch is the train extra; the CLI starts without it
     import torch
 
     from evaedge.models import PRESETS
@@ -63,7 +63,7 @@ def measure_table() -> dict:
 
 def measure_preset(name: str) -> dict:
     """One preset's row: its shape and timing settings, parameters and conv MACs per step."""
-    from evaedge.models import EvaFlow, count_macs, count_params, get_preset
+    from evaedge.models import EvaFlow, count_macs, count_params, get_preset  # lazy: torch, as above
 
     cfg = get_preset(name)
     model = EvaFlow(cfg)
@@ -84,7 +84,5 @@ def read_table(path: Path) -> dict:
 
 
 def write_table(path: Path, table: dict) -> None:
-    from evaedge.fileio import atomic_output
-
     with atomic_output(path) as tmp:
         Path(tmp).write_text(json.dumps(table, indent=2) + "\n")

@@ -30,6 +30,7 @@ def profile(
     """Run a random recording of STEPS bins through read -> UVG -> model -> flows.h5 and report
     p50/p90/p99/max per stage, end-to-end latency, bins/s, real-time factor and GMAC/s against a
     float32 matmul measured in the same process."""
+    # lazy: rich and the runtime load when the command runs, not at every CLI start
     from rich.console import Console
 
     from evaedge.runtime import Runtime, resolve_model_path

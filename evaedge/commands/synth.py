@@ -8,6 +8,8 @@ from typing import Annotated, Optional
 
 import typer
 
+from evaedge.fileio import check_output_dir
+from evaedge.onnx.metadata import default_window
 from evaedge.units import format_duration
 from evaedge.commands._common import duration_us
 from evaedge.commands._progress import progress_bar
@@ -66,8 +68,8 @@ def synth(
     """Render a moving textured scene, simulate an event camera on it, and write OUT_DIR/events.h5
     (DSEC layout) and OUT_DIR/flow_gt.h5 (flow from each window start to every bin centre, with a
     validity mask). Windows start at --t0-us and every (N−1)·τ after, as `evaedge run` lays them out."""
+    # lazy: the simulator (numpy, h5py) loads when the command runs, not at every CLI start
     from evaedge.synth.recording import SynthConfig, randomized_config, synthesize
-    from evaedge.fileio import check_output_dir
 
     check_output_dir(out_dir, ["events.h5", "flow_gt.h5"])
 
@@ -99,8 +101,6 @@ def _window_or_default_model(tau_us: int | None, bins: int | None) -> tuple[int,
     """The given τ and bins, else the default model's, so `synth` → `run` → `eval` lines up."""
     if tau_us is not None and bins is not None:
         return tau_us, bins
-    from evaedge.onnx.metadata import default_window
-
     model_tau_us, model_bins = default_window()
     return (model_tau_us if tau_us is None else tau_us), (model_bins if bins is None else bins)
 

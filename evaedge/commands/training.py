@@ -12,6 +12,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from evaedge.models.config import get_preset
 from evaedge.models.data import load_windows
+from evaedge.models.distill import blend_teacher_flows, load_teacher
 from evaedge.models.train import Trainer, TrainOptions, init_distributed
 
 
@@ -74,8 +75,6 @@ def run_training(*, data, preset, steps, out, batch, lr, crop, bins, tau_us, val
 
 
 def _blend_teacher(console, path, weight, train_set, config):
-    from evaedge.models.distill import blend_teacher_flows, load_teacher
-
     teacher = load_teacher(path, config)
     t0 = time.perf_counter()
     with Progress(TextColumn("[bold]teacher flows"), BarColumn(), MofNCompleteColumn(),
