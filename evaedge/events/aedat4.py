@@ -220,7 +220,7 @@ def _events_stream(description: str, path: str) -> tuple[int, tuple[int, int] | 
 def _decompressor(path: str, kind: str | None):
     if kind is None:
         return lambda data: data
-    try:
+    try:  # lazy: only the codec a file uses loads, and a missing one is a clear error
         if kind == "lz4":
             import lz4.frame
             return lambda data: lz4.frame.LZ4FrameDecompressor().decompress(

@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import os
 
+import hdf5plugin  # noqa: F401  (DSEC files use its filters)
+import h5py
 import numpy as np
 
 from evaedge.errors import EvaedgeError
@@ -69,8 +71,6 @@ class Rectifier:
 
 
 def _load_map(path: str, dataset: str) -> np.ndarray:
-    import hdf5plugin  # noqa: F401
-    import h5py
     try:
         with h5py.File(path, "r") as f:
             if dataset not in f:

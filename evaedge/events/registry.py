@@ -23,6 +23,7 @@ import os
 from evaedge.errors import EvaedgeError
 from evaedge.events.array import EventArray
 from evaedge.events.limits import H5_ERRORS
+from evaedge.events.prophesee_header import read_header
 from evaedge.events.source import EventSource
 
 # kind (from detect_format) -> (module under evaedge.events, reader class); imported on demand so
@@ -85,7 +86,6 @@ def _by_content(path: str, head: bytes) -> str | None:
     if head.startswith((b"\x89MCAP0\r\n", b"SQLite format 3\x00")):
         return "rosbag"
     if head.startswith(b"%"):
-        from evaedge.events.prophesee_header import read_header
         header = read_header(path, head)
         if header.evt_version is not None:
             return "raw"
@@ -93,12 +93,12 @@ def _by_content(path: str, head: bytes) -> str | None:
             return "dat"  # a DAT header; DatReader checks the event type and size after it
         raise EvaedgeError(f"{path}: Prophesee '%' header with neither an '% evt' / '% format' "
                            f"line (RAW) nor '% Version' (DAT)")
-    from evaedge.events.ecd import looks_like_ecd
+    from evaedge.events.ecd import looks_like_ecd  # lazy: reader modules load on demand (READERS)
     return "ecd" if looks_like_ecd(head) else None
 
 
 def _hdf5_kind(path: str) -> str:
-    import h5py
+    import h5py  # lazy: opening a file that is not HDF5 never imports h5py
     try:
         with h5py.File(path, "r") as f:
             if _is_group(f, "events") and "t" in f["events"]:
@@ -117,7 +117,7 @@ def _hdf5_kind(path: str) -> str:
 
 
 def _is_group(f, name: str) -> bool:
-    import h5py
+    import h5py  # lazy: as in _hdf5_kind
     return name in f and isinstance(f[name], h5py.Group)
 
 

@@ -20,6 +20,11 @@ from pathlib import Path
 from typing import Any, Iterator
 
 import numpy as np
+from rosbags.rosbag2 import Reader
+from rosbags.rosbag2.storage_mcap import McapReader
+from rosbags.rosbag2.storage_sqlite3 import Sqlite3Reader
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from ruamel.yaml import YAML
 
 from evaedge.errors import EvaedgeError
 from evaedge.events.rosbag_codecs import SUPPORTED_ENCODINGS, CodecState, TriggerEvents, decode_packet
@@ -41,8 +46,6 @@ BLOCK_BYTES = 4 << 20  # payload bytes of the messages decoded together as one b
 
 def typestore():
     """A rosbags typestore with EventPacket, Header, Time and sensor_msgs/Image registered."""
-    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
-
     store = get_typestore(Stores.EMPTY)
     types = {}
     for name, text in _DEFINITIONS.items():
@@ -236,9 +239,6 @@ def _open_one(path: Path, make):
 
 
 def _storage_reader(file: Path):
-    from rosbags.rosbag2.storage_mcap import McapReader
-    from rosbags.rosbag2.storage_sqlite3 import Sqlite3Reader
-
     kind = storage_of(file)
     if kind is None:
         raise EvaedgeError(f"{file}: neither an MCAP nor an SQLite (.db3) bag file")
@@ -246,8 +246,6 @@ def _storage_reader(file: Path):
 
 
 def _metadata(folder: Path) -> dict:
-    from ruamel.yaml import YAML
-
     try:
         data = YAML(typ="safe").load((folder / "metadata.yaml").read_text())
         return data["rosbag2_bagfile_information"]
@@ -284,8 +282,6 @@ def _compressed(folder: Path) -> bool:
 
 def _dir_reader(folder: Path):
     """rosbags' own folder reader (zstd file / message compression); needs a storage id."""
-    from rosbags.rosbag2 import Reader
-
     if not _metadata(folder).get("storage_identifier"):
         raise EvaedgeError(f"{folder}: compressed bag whose metadata.yaml names no storage")
     return _FolderStorage(Reader(folder))

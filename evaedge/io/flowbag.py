@@ -20,9 +20,11 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from rosbags.rosbag2 import StoragePlugin, Writer
 
 from evaedge.errors import EvaedgeError
 from evaedge.fileio import atomic_output
+from evaedge.events.rosbag import EVENT_PACKET, typestore
 
 FLOW_TOPIC = "/evaedge/flow"
 WINDOW_START_TOPIC = "/evaedge/flow/window_start"
@@ -30,8 +32,6 @@ FLOW_FRAME_ID = "evaedge_flow"
 
 
 def _open_writer(folder: Path, storage: str):
-    from rosbags.rosbag2 import StoragePlugin, Writer
-
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
     writer = Writer(folder, version=9, storage_plugin=plugin)
     writer.open()
@@ -52,8 +52,6 @@ class FlowBagWriter:
     `path` atomically (a temporary bag folder, whose .mcap is renamed into place)."""
 
     def __init__(self, path, height: int, width: int, attrs: dict | None = None, final_bin: int = 0):
-        from evaedge.events.rosbag import typestore
-
         self.path = os.fspath(path)
         self._final_bin = final_bin  # t − window start of the frames kept (0: all)
         self.height, self.width = height, width
@@ -105,8 +103,6 @@ def write_event_bag(path, packets: list[dict], topic: str | None = "/event_camer
     """A rosbag2 folder at `path` with one EventPacket message per dict of `packets` (keys:
     encoding, events (bytes), time_base, width, height, stamp_ns); `other_topics` get one
     std_msgs/Header message each (topic=None: no EventPacket topic). Returns the folder."""
-    from evaedge.events.rosbag import EVENT_PACKET, typestore
-
     folder = Path(path)
     if folder.exists():
         raise EvaedgeError(f"{folder}: exists already")

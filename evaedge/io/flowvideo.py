@@ -40,7 +40,7 @@ def is_video(path) -> bool:
 
 
 def _pillow():
-    try:
+    try:  # lazy: Pillow is the video extra; a PNG folder needs none
         from PIL import Image, ImageDraw
     except ImportError:
         raise EvaedgeError("--viz video needs Pillow and imageio-ffmpeg: "
@@ -166,7 +166,7 @@ class _Mp4:
     """H.264 through imageio-ffmpeg's bundled ffmpeg (even sizes: yuv420p needs them)."""
 
     def __init__(self, tmp: Path, shape: tuple, fps: float):
-        try:
+        try:  # lazy: imageio-ffmpeg is the video extra
             import imageio_ffmpeg
         except ImportError:
             raise EvaedgeError("--viz .mp4 needs imageio-ffmpeg: pip install 'evaedge[video]'") from None
@@ -189,9 +189,7 @@ class _Gif:
     """Frames kept (palette-quantised) and written once by Pillow at close."""
 
     def __init__(self, tmp: Path, fps: float):
-        from PIL import Image
-
-        self._image, self._tmp, self._frames = Image, tmp, []
+        self._image, self._tmp, self._frames = _pillow()[0], tmp, []
         self._duration_ms = max(20, int(round(1000 / fps)))
 
     def append(self, rgb: np.ndarray) -> None:
