@@ -103,7 +103,7 @@ def main() -> None:
             latencies.append(frame.latency_s)
             second = (frame.t_us - camera.t0_us) // 1_000_000
             per_second[second] = max(per_second.get(second, 0.0), frame.latency_s * 1e3)
-            if frame.bin_index == stream.bins - 1:
+            if frame.bin_index == stream.bins_per_window - 1:
                 speed = np.hypot(frame.flow[0], frame.flow[1]).mean()
                 print(f"  window {frame.window_start_us}..{frame.t_us} us: mean |flow| "
                       f"{speed:.2f} px, latency {frame.latency_s * 1e3:.1f} ms")

@@ -249,7 +249,7 @@ def test_dynamic_model_pads_to_32_and_crops_back(toy_dyn):
     sensor_h, sensor_w = 30, 50
     ev = _events(width=sensor_w, height=sensor_h, duration_us=40_000)
     stream = FlowStream(toy_dyn, 0, sensor_h, sensor_w)
-    assert (stream.model_height, stream.model_width) == (32, 64) and stream.padded
+    assert stream.inputs.model_size == (32, 64) and stream.inputs.padded
     frames = _stream_all(stream, ev, [777])
     bins = _batch_bins(ev, 0, len(frames) + 1, height=sensor_h, width=sensor_w)
     padded = np.zeros((len(bins), 32, 64), np.float32)

@@ -1,16 +1,34 @@
-"""Real-time replay (`evaedge run --realtime`) and the live statistics it reports (`--stats`).
+"""Live mode: the drop policy a FlowStream consults when the model is slower than the camera, the
+real-time replay (`evaedge run --realtime`) and the live statistics it reports (`--stats`).
 
-A recording is handed to the stream as a camera would hand it over: stream time runs with the wall
-clock from the moment the replay starts, events come in packets of `packet_us` that are delivered
-when their packet has ended, and whatever is due when the runtime comes back from a step is pushed
-at once (the camera queue drained), followed by `advance_to` the delivered time (a quiet sensor
-still moves time forward). The FlowStream runs in live mode with this replay's clock, so a bin's
-latency runs from the wall time its support closed (t_j + τ delivered) to its flow.
+The drop policy (`LiveDropPolicy`, `FlowStream(live=True)`): the stream stays live instead of
+queueing. When stepping the oldest ready bin would bring its flow later than `latency_budget_s`
+after the bin completed (default τ + 2 × the median recent step; one step more for the first frame
+of a window, which waits for the step that began the window), the older ready bins are dropped
+(counted in `dropped_bins`) and a new window starts at the newest (reset=1, as at a stream's first
+bin; a late bin alone starts one too, so no late frame comes out). Two refinements keep the first
+frame of a new window fresh: with no window open, a push that completes several bins starts the
+window at its newest once the oldest is τ stale (a window's first bin gives no frame); and when the
+model has been stepping for τ or more since the push arrived, its late bins are all dropped, newest
+included (the camera has delivered newer ones since), and the next push starts the window. No bin
+inside a window is ever skipped, so every frame is exactly the flow from its window_start_us to its
+t_us. The caller must hand over everything that has arrived in one push (drain the camera queue):
+the stream can only drop to the newest bin it has been given. Offline (`live=False`) the stream
+consults `KEEP_EVERY_BIN`, which never drops.
+
+The replay: a recording is handed to the stream as a camera would hand it over: stream time runs
+with the wall clock from the moment the replay starts, events come in packets of `packet_us` that
+are delivered when their packet has ended, and whatever is due when the runtime comes back from a
+step is pushed at once (the camera queue drained), followed by `advance_to` the delivered time (a
+quiet sensor still moves time forward). The FlowStream runs in live mode with this replay's clock,
+so a bin's latency runs from the wall time its support closed (t_j + τ delivered) to its flow.
 """
 
 from __future__ import annotations
 
 import json
+from collections import deque
+from enum import Enum
 from time import perf_counter, sleep
 
 import numpy as np
@@ -18,6 +36,76 @@ import numpy as np
 from evaedge.events.array import EventArray
 from evaedge.fileio import atomic_output
 from evaedge.runtime.timing import percentiles_ms
+
+
+STEP_HISTORY = 16  # steps in the running median that predicts the next step's time
+WARM_UP_STEPS = 2  # untimed steps when a live stream is made (window.WindowChain.warm_up)
+
+
+class Drop(Enum):
+    """What to do with the bins a push has made ready, oldest first."""
+
+    NONE = "none"  # step them all
+    TO_NEWEST = "to_newest"  # skip to the newest and start a window there
+    ALL = "all"  # skip them all: the next push starts a window at its newest bin
+
+
+class LiveDropPolicy:
+    """The live mode's drops (module notes). The stream asks it about a bin by how long ago the
+    bin completed (`stale_s`) and the state of its window (a window.WindowChain); it tells the
+    policy each step's time (`record_step`)."""
+
+    warm_up_steps = WARM_UP_STEPS
+
+    def __init__(self, tau_us: int, latency_budget_s: float | None = None):
+        self.tau_s, self.latency_budget_s = tau_us / 1e6, latency_budget_s
+        self._recent_steps_s: deque[float] = deque(maxlen=STEP_HISTORY)
+
+    def record_step(self, seconds: float) -> None:
+        self._recent_steps_s.append(seconds)
+
+    def behind(self, stale_s: float, window) -> bool:
+        """Would stepping a bin completed `stale_s` ago give its flow later than the budget?"""
+        step_s = float(np.median(self._recent_steps_s)) if self._recent_steps_s else 0.0
+        budget_s = self.latency_budget_s
+        if budget_s is None:
+            budget_s = self.tau_s + 2 * step_s
+        if window.awaiting_first_frame:
+            budget_s += step_s  # a window's first frame may wait for the step that began it: else a
+            # model slower than the budget would restart windows forever and never emit a frame
+        return stale_s + step_s > budget_s
+
+    def late(self, stale_s: float, window) -> bool:
+        """Should the ready bins before the newest go? Stepping the oldest would be too late
+        (`behind`), or no window is open and it completed τ or more ago: a window's first bin
+        gives no frame, so starting the window at the newest bin brings its first frame sooner."""
+        return self.behind(stale_s, window) or (not window.is_open and stale_s >= self.tau_s)
+
+    def ready_bins(self, stale_s: float, busy_s: float, window) -> Drop:
+        """The oldest ready bin completed `stale_s` ago, the push arrived `busy_s` ago. After τ
+        or more of stepping, the camera has delivered newer bins than the push holds: a window
+        started at its newest would be stale before it began."""
+        if not self.late(stale_s, window):
+            return Drop.NONE
+        return Drop.ALL if busy_s >= self.tau_s else Drop.TO_NEWEST
+
+
+class KeepEveryBin:
+    """Offline: every bin is stepped, however late."""
+
+    warm_up_steps = 0
+
+    def record_step(self, seconds: float) -> None:
+        pass
+
+    def late(self, stale_s: float, window) -> bool:
+        return False
+
+    def ready_bins(self, stale_s: float, busy_s: float, window) -> Drop:
+        return Drop.NONE
+
+
+KEEP_EVERY_BIN = KeepEveryBin()
 
 
 class SlowRuntime:

@@ -58,11 +58,11 @@ def recording_start_us(source) -> int:
 
 def run_attrs(runtime: Runtime, stream: FlowStream, source) -> dict:
     attrs = {f"model.{k}": v for k, v in runtime.contract.to_metadata().items()}
-    attrs.update(tau_us=stream.tau_us, bins_per_window=stream.bins, model=os.fspath(runtime.path),
+    attrs.update(tau_us=stream.tau_us, bins_per_window=stream.bins_per_window, model=os.fspath(runtime.path),
                  model_tau_us=runtime.contract.tau_us, events=os.fspath(source.path),
                  height=stream.height, width=stream.width)
-    if stream.rectifier is not None:
-        attrs["rectify_map"] = os.fspath(stream.rectifier.path)
+    if stream.inputs.steps[0] is not stream.inputs.padding:
+        attrs["rectify_map"] = os.fspath(stream.inputs.steps[0].rectifier.path)
     return attrs
 
 
@@ -89,10 +89,10 @@ def run_recording(runtime: Runtime, source, *, out_path=None, tau_us: int | None
     stream = FlowStream(runtime, t0, source.height, source.width, tau_us, bins,
                         backwards="error", timer=timer, rectifier=rectifier, live=realtime,
                         clock=None if replay is None else replay.delivered_s)
-    result = RunResult(t0_us=t0, t_end_us=end, tau_us=stream.tau_us, bins_per_window=stream.bins,
+    result = RunResult(t0_us=t0, t_end_us=end, tau_us=stream.tau_us, bins_per_window=stream.bins_per_window,
                        out_path=None if out_path is None else os.fspath(out_path),
                        sensor=(stream.height, stream.width),
-                       model_input=(stream.model_height, stream.model_width), timer=timer,
+                       model_input=stream.inputs.model_size, timer=timer,
                        realtime=realtime)
     writer = None if out_path is None else open_flow_writer(
         out_path, stream.height, stream.width, run_attrs(runtime, stream, source), store, dtype,
@@ -136,7 +136,7 @@ def _viz_sink(viz_dir, viz_all, stream, result, scale_px, arrow_step):
         return None
     if not is_video(viz_dir):
         return PngFrames(viz_dir, scale_px)
-    frame_us = stream.tau_us if viz_all else (stream.bins - 1) * stream.tau_us
+    frame_us = stream.tau_us if viz_all else stream.window_us
     return FlowVideo(viz_dir, stream.height, stream.width, result.t0_us,
                      fps=min(50.0, 1e6 / frame_us), scale_px=scale_px, arrow_step=arrow_step)
 

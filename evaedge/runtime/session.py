@@ -21,9 +21,10 @@ import numpy as np
 import onnxruntime as ort
 
 from evaedge.contract import (INPUT_BIN, INPUT_RESET, OUTPUT_FLOW, Contract, state_input_name,
-                        state_output_name)
+                              state_output_name)
 from evaedge.errors import ContractError, EvaedgeError
 from evaedge.native.spin import SPIN_MODES, spin_mode  # noqa: F401 (re-exported)
+from evaedge.runtime.stream import FlowStream
 
 State = dict[str, np.ndarray]
 
@@ -177,8 +178,6 @@ class Runtime:
     def stream(self, t0_us: int | None = None, height: int | None = None, width: int | None = None,
                **options):
         """A FlowStream on this runtime (events in, flow frames out); see FlowStream."""
-        from evaedge.runtime.stream import FlowStream
-
         return FlowStream(self, t0_us, height, width, **options)
 
     def _check_bin(self, bin) -> np.ndarray:
