@@ -1,5 +1,7 @@
 """The README works as written: its Python example is examples/quickstart.py verbatim and runs; its
-links and the files its Quick start names exist in the repository (no links outside it)."""
+Quick start uses real commands and options and names files that exist; its links stay inside the
+repository and exist; it lists every command and points at every page of docs/; and it stays a
+short entry point (measured figures live in docs/benchmarks.md)."""
 
 import re
 import subprocess
@@ -13,6 +15,7 @@ README = REPO / "README.md"
 EXAMPLE = REPO / "examples" / "quickstart.py"
 DOCS = [README, *sorted((REPO / "docs").glob("*.md")), REPO / "runtime" / "README.md"]
 MARKER = "<!-- the block below is examples/quickstart.py verbatim"
+MAX_LINES = 150
 
 
 def _python_block_after_marker(text: str) -> str:
@@ -20,6 +23,28 @@ def _python_block_after_marker(text: str) -> str:
     match = re.search(r"```python\n(.*?)```", after, re.S)
     assert match, "no python block after the marker"
     return match.group(1)
+
+
+def _section(title: str) -> str:
+    return README.read_text().split(f"## {title}", 1)[1].split("\n## ", 1)[0]
+
+
+def _quick_start_commands() -> list[list[str]]:
+    block = re.search(r"```bash\n(.*?)```", _section("Quick start"), re.S).group(1)
+    commands = []
+    for line in block.splitlines():
+        for part in line.split("#", 1)[0].split("&&"):
+            if part.split():
+                commands.append(part.split())
+    return commands
+
+
+def _cli():
+    import typer
+
+    from evaedge.cli import app
+
+    return typer.main.get_command(app)
 
 
 def test_readme_python_example_is_the_tested_file():
@@ -55,11 +80,55 @@ def test_readme_starts_with_the_two_scripts_and_says_how_to_get_evaedge():
     assert ". .venv/bin/activate" in text and ". .venv-demo/bin/activate" in text
     for script in ("test.sh", "demo.sh"):
         assert (REPO / "scripts" / script).is_file()
+    ci = [line.split() for line in (REPO / ".ci" / "run").read_text().splitlines()
+          if line.strip() and not line.lstrip().startswith("#")]
+    assert ["./scripts/test.sh"] in [words[:1] for words in ci], ".ci/run must run ./scripts/test.sh"
 
 
 def test_quick_start_names_files_that_exist():
-    quick = README.read_text().split("## Quick start", 1)[1].split("\n## ", 1)[0]
+    quick = _section("Quick start")
     shipped = re.findall(r"\bmodels/[\w.-]+\.pt\b", quick)
     assert shipped, "the Quick start exports no shipped checkpoint"
     for rel in shipped:
         assert (REPO / rel).is_file(), rel
+
+
+def test_quick_start_uses_real_commands_and_options():
+    """Every `evaedge CMD --option` of the Quick start is accepted by that command, and every
+    out/... file it reads was written by an earlier line (so it works as printed, top to bottom)."""
+    cli = _cli()
+    commands = _quick_start_commands()
+    assert len(commands) >= 5 and all(words[0] == "evaedge" for words in commands)
+    written = set()
+    for words in commands:
+        name, args = words[1], words[2:]
+        assert name in cli.commands, f"no command {name!r}"
+        options = {o for p in cli.commands[name].params for o in (*p.opts, *p.secondary_opts)}
+        for arg in args:
+            if arg.startswith("-"):
+                assert arg in options, f"evaedge {name}: no option {arg}"
+        outputs = {args[i + 1] for i, a in enumerate(args[:-1]) if a in ("-o", "--out", "--viz")}
+        if name == "synth":
+            outputs = {args[0], f"{args[0]}/events.h5", f"{args[0]}/flow_gt.h5"}
+        for arg in args:
+            if arg.startswith("out/") and arg not in outputs:
+                assert arg in written, f"evaedge {name}: {arg} is not written by an earlier line"
+        written |= outputs
+
+
+def test_readme_lists_every_command_and_every_doc():
+    commands = _section("Commands")
+    listed = set(re.findall(r"^\| `evaedge (\w+)", commands, re.M))
+    assert listed == set(_cli().commands), "the Commands table and `evaedge --help` differ"
+    text = README.read_text()
+    for doc in sorted((REPO / "docs").glob("*.md")):
+        assert f"(docs/{doc.name})" in text, f"README does not point at docs/{doc.name}"
+
+
+def test_readme_is_a_short_entry_point():
+    text = README.read_text()
+    assert len(text.splitlines()) <= MAX_LINES
+    # measured figures, dated runs and machines belong in docs/benchmarks.md, not here
+    for pattern in (r"\b20\d\d-\d\d-\d\d\b", r"\bissues? \d", r"Xeon|EPYC|GHz|load average",
+                    r"\bgoal\b", r"New in this release", r"\d ?(GMAC/s|M events/s|px|MB)\b"):
+        assert not re.search(pattern, text), f"README: {pattern!r} found"
