@@ -59,11 +59,19 @@ def synth(
         "--refractory", parser=duration_us, metavar="DURATION",
         help="Refractory period after an event, e.g. 100us.")] = "100us",
     t0_us: Annotated[int, typer.Option("--t0-us", help="Absolute start time in µs (the DSEC t_offset).")] = 0,
+    texture: Annotated[Optional[str], typer.Option(
+        "--texture", metavar="leaves|photo|photo-val|mixed",
+        help="Scene textures. leaves: dead leaves (default); photo: photographs (the training list, from "
+             "scikit-image, in the train extra); photo-val: the held-out photographs, for "
+             "validation recordings; mixed: each layer a training photo or dead leaves.")] = None,
+    photo_share: Annotated[float, typer.Option(
+        "--photo-share", help="With --randomize: the share of seeds that draw photo textures (0 to 1; "
+                              "default 0, dead leaves).")] = 0.0,
     randomize: Annotated[bool, typer.Option(
         "--randomize",
         help="Draw motion, sensor (thresholds, mismatch, noise, hot pixels, refractory), speed and texture "
              "from --seed (domain randomisation for training data); --motion, --speed and --spin, when "
-             "given, override the draw; the other sensor options do not apply.")] = False,
+             "given, override the draw (--texture too); the other sensor options do not apply.")] = False,
 ) -> None:
     """Render a moving textured scene, simulate an event camera on it, and write OUT_DIR/events.h5
     (DSEC layout) and OUT_DIR/flow_gt.h5 (flow from each window start to every bin centre, with a
@@ -76,10 +84,10 @@ def synth(
     tau_us, bins = _window_or_default_model(tau_us, bins)
     shape = dict(seconds=seconds, height=height, width=width, seed=seed, tau_us=tau_us, bins=bins,
                  t0_us=t0_us)
-    given = {k: v for k, v in (("motion", motion), ("speed_px_s", speed), ("spin", spin))
-             if v is not None}
+    given = {k: v for k, v in (("motion", motion), ("speed_px_s", speed), ("spin", spin),
+                                ("texture", texture)) if v is not None}
     if randomize:
-        config = randomized_config(**shape, **given)
+        config = randomized_config(**shape, photo_share=photo_share, **given)
     else:
         config = SynthConfig(**shape, **{"motion": "mixed", **given}, objects=objects,
                              contrast=contrast, contrast_std=contrast_std,
@@ -90,7 +98,7 @@ def synth(
         result = synthesize(out_dir, config, progress=on_progress)
     covered_s = result.duration_us / 1e6
     typer.echo(f"wrote {result.events_path}: {result.num_events} events over {covered_s:.3f} s "
-               f"({width}x{height}, motion {motion}, seed {seed})")
+               f"({width}x{height}, motion {motion}, texture {config.texture}, seed {seed})")
     typer.echo(f"wrote {result.flow_path}: {result.num_frames} flow frames, τ = "
                f"{format_duration(tau_us)}, {bins} bins per window")
     typer.echo(f"{result.wall_s:.2f} s: {result.events_per_s / 1e6:.2f} M events/s, "

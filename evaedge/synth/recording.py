@@ -1,7 +1,8 @@
 """Synthetic event recordings with time-dense ground-truth flow (`evaedge synth`).
 
-A layered scene of dead-leaves textures (synth_scene) moves by a closed-form motion (synth_motion);
-it is rendered every τ/10 or finer (synth_render) and fed to an event-camera model (synth_camera).
+A layered scene of dead-leaves or photo textures (synth_scene, synth_photos) moves by a closed-form
+motion (synth_motion); it is rendered every τ/10 or finer (synth_render) and fed to an event-camera
+model (synth_camera).
 Ground truth is the exact forward displacement of the surface point seen at each pixel at the
 window start, at every bin centre t_j = window_start + j·τ (j = 1..N−1); windows start at the
 recording start t0 and every (N−1)·τ after, as `evaedge run` lays them out.
@@ -13,6 +14,7 @@ recording start t0 and every (N−1)·τ after, as `evaedge run` lays them out.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -27,6 +29,7 @@ from evaedge.events.array import EventArray
 from evaedge.synth.camera import CameraConfig, EventCamera
 from evaedge.synth.motion import (MOTIONS, Path, Trajectory, curved_shift, linear_shift, object_trajectory,
                            rotation_trajectory, shake_trajectory)
+from evaedge.synth.photos import TEXTURES, photo_names, photo_patch, photo_texture, require
 from evaedge.synth.render import Layer, Scene
 from evaedge.synth.scene import dead_leaves, random_sprite
 
@@ -58,6 +61,9 @@ class SynthConfig:
     hot_pixel_rate_hz: float = 100.0  # their typical rate
     texture_contrast: float = 0.6  # std of shape brightness (log units)
     texture_density: float = 1.5  # shape coverage of the texture
+    # leaves: dead leaves; photo / photo-val: the train / held-out photographs (synth/photos.py),
+    # background and sprites; mixed: each layer a train photo or dead leaves, at random
+    texture: str = "leaves"
 
     def __post_init__(self):
         _validate(self)
@@ -88,10 +94,13 @@ class SynthConfig:
                 "t0_us": self.t0_us, "synth_config": json.dumps(asdict(self))}
 
 
-def randomized_config(seed: int, **fixed) -> SynthConfig:
+def randomized_config(seed: int, photo_share: float = 0.0, **fixed) -> SynthConfig:
     """A domain-randomised config for training data: motion, sensor (threshold, mismatch, noise,
-    refractory), speed and texture statistics drawn from `seed`; `fixed` fields override the draw
-    (e.g. height, width, seconds, tau_us, bins)."""
+    refractory), speed and texture statistics drawn from `seed`; a share `photo_share` of seeds
+    get texture "photo" (train photographs); `fixed` fields override the draw (e.g. height,
+    width, seconds, tau_us, bins)."""
+    if not 0.0 <= photo_share <= 1.0:
+        raise EvaedgeError(f"synth: photo_share must be in [0, 1] (got {photo_share})")
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x5EED]))
     width = fixed.get("width", SynthConfig.width)
     draw = dict(
@@ -107,6 +116,9 @@ def randomized_config(seed: int, **fixed) -> SynthConfig:
     # exactly the configs (and recordings) they had before shake existed
     if np.random.default_rng(np.random.SeedSequence([seed, 0x5EED, 1])).random() < SHAKE_SHARE:
         draw["motion"] = "shake"
+    # photos too on a stream of their own: with photo_share 0 every seed keeps its config
+    if np.random.default_rng(np.random.SeedSequence([seed, 0x5EED, 2])).random() < photo_share:
+        draw["texture"] = "photo"
     draw.update(fixed)
     return SynthConfig(**draw)
 
@@ -116,6 +128,10 @@ def _validate(cfg: SynthConfig) -> None:
         raise EvaedgeError(f"synth: {msg}")
     if cfg.motion not in MOTIONS:
         bad(f"unknown motion {cfg.motion!r} (choose one of {', '.join(MOTIONS)})")
+    if cfg.texture not in TEXTURES:
+        bad(f"unknown texture {cfg.texture!r} (choose one of {', '.join(TEXTURES)})")
+    if cfg.texture != "leaves":
+        require()  # scikit-image, or one clear line on how to install it
     if not (8 <= cfg.height <= 4096 and 8 <= cfg.width <= 4096):
         bad(f"size {cfg.height}x{cfg.width} out of range (8..4096 per side)")
     if cfg.bins < 2:
@@ -179,8 +195,15 @@ def build_scene(cfg: SynthConfig, rng: np.random.Generator) -> Scene:
     """The layers for cfg.motion: a background texture, plus sprites for "mixed" and "objects"."""
     h, w, speed = cfg.height, cfg.width, cfg.speed
     size = 1 << max(8, math.ceil(math.log2(1.5 * max(h, w))))
-    tex = dead_leaves(rng, size, density=cfg.texture_density, contrast=cfg.texture_contrast)
-    anchor = rng.uniform(0, size, 2)
+    photos = photo_names(cfg.texture)
+
+    def photo() -> bool:  # does this layer show a photograph? ("mixed": a coin flip per layer)
+        return bool(photos) and (cfg.texture != "mixed" or rng.random() < 0.5)
+    if photo():
+        tex = photo_texture(rng, size, cfg.texture_contrast, photos)
+    else:
+        tex = dead_leaves(rng, size, density=cfg.texture_density, contrast=cfg.texture_contrast)
+    anchor = rng.uniform(0, tex.shape[0], 2)
     pivot = np.array([w / 2, h / 2])
     if cfg.motion == "linear":
         traj = Trajectory(anchor, pivot, linear_shift(rng, speed))
@@ -200,7 +223,8 @@ def build_scene(cfg: SynthConfig, rng: np.random.Generator) -> Scene:
         count = int(rng.integers(*((1, 4) if big else (2, 6)))) if cfg.objects is None else cfg.objects
         for _ in range(count):
             radius = min(h, w) * rng.uniform(*((0.12, 0.35) if big else (0.08, 0.2)))
-            sprite = random_sprite(rng, radius, cfg.texture_contrast)
+            patch = functools.partial(photo_patch, names=photos) if photo() else None
+            sprite = random_sprite(rng, radius, cfg.texture_contrast, patch)
             layers.append(Layer(sprite.texture, object_trajectory(rng, h, w, speed, cfg.spin),
                                 sprite))
     return Scene(layers, h, w)

@@ -1,7 +1,8 @@
 """Procedural scenes for the synthetic event camera: periodic log-intensity textures and sprites.
 
 Textures are "dead leaves" (random shapes painted over each other, with power-law sizes), the
-classic model whose edge and scale statistics resemble natural images; event scenes are edge-rich.
+classic model whose edge and scale statistics resemble natural images; event scenes are edge-rich
+(photographs, the other kind, are in photos.py).
 Values are log intensity (what the event camera model thresholds), on a torus of size T×T
 (T a power of two) so a texture can be sampled at any coordinate with a bitwise wrap.
 """
@@ -9,6 +10,7 @@ Values are log intensity (what the event camera model thresholds), on a torus of
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -161,12 +163,17 @@ def rasterize(shape: Shape, size: int, blur: float) -> np.ndarray:
     return np.clip(0.5 - shape.sd(c[None, :], c[:, None]) / blur, 0.0, 1.0).astype(np.float32)
 
 
-def random_sprite(rng: np.random.Generator, radius: float, contrast: float) -> Sprite:
-    """An object of bounding radius about `radius` px with its own texture and brightness."""
+def random_sprite(rng: np.random.Generator, radius: float, contrast: float,
+                  patch: Callable | None = None) -> Sprite:
+    """An object of bounding radius about `radius` px with its own texture and brightness;
+    `patch(rng, size, contrast)` gives that texture (default: dead leaves)."""
     kind = ("ellipse", "rect", "polygon")[rng.integers(3)]
     shape = random_shape(rng, radius, kind)
     size = 1 << int(np.ceil(np.log2(2 * shape.radius + 16)))  # margin: copies stay off-box
-    tex = dead_leaves(rng, size, density=0.8, r_min=1.5, r_max=max(3.0, radius / 2),
-                      contrast=0.7 * contrast)
+    if patch is not None:
+        tex = patch(rng, size, 0.7 * contrast)
+    else:
+        tex = dead_leaves(rng, size, density=0.8, r_min=1.5, r_max=max(3.0, radius / 2),
+                          contrast=0.7 * contrast)
     tex += np.float32(rng.choice([-1, 1]) * rng.uniform(0.4, 1.2) * contrast)
     return Sprite(tex, rasterize(shape, size, float(rng.uniform(0.6, 1.2))), shape)
