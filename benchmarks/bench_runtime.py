@@ -180,6 +180,7 @@ def goal_options(model, args, workdir, threads) -> list[dict]:
 def goal_c(model, args, workdir, threads) -> dict:
     from evaedge.events import open_events
     from evaedge.runtime import Runtime
+    from evaedge.runtime.outputs import flows_output
     from evaedge.runtime.pipeline import run_recording
     from evaedge.synth.recording import random_recording
     from evaedge.runtime.timing import StageTimer
@@ -197,13 +198,14 @@ def goal_c(model, args, workdir, threads) -> dict:
         step_runs.append(float(np.mean(time_ort(rt, bins, rt.contract.bins_per_window, args.warmup))))
         timer = StageTimer()
         with open_events(rec) as source:
-            res = run_recording(rt, source, out_path=workdir / "flows_c.h5", timer=timer)
-        run_runs.append(res.wall_s / res.bins)
-        print(f"  run {res.bins} bins: {run_runs[-1] * 1e3:.1f} ms/bin end to end, pure step "
+            flows = flows_output(workdir / "flows_c.h5", rt, source, timer=timer)
+            res = run_recording(rt, source, [flows], timer=timer)
+        run_runs.append(res.wall_s / res.bins_stepped)
+        print(f"  run {res.bins_stepped} bins: {run_runs[-1] * 1e3:.1f} ms/bin end to end, pure step "
               f"{step_runs[-1] * 1e3:.1f} ms/bin", flush=True)
-    stages = {k: float(np.sum(v)) / res.bins * 1e3 for k, v in timer.samples.items()}
+    stages = {k: float(np.sum(v)) / res.bins_stepped * 1e3 for k, v in timer.samples.items()}
     ratios = [r / s for r, s in zip(run_runs, step_runs)]
-    return dict(size=f"{h}x{w}", bins=res.bins, run_ms_per_bin=run_runs, step_ms_per_bin=step_runs,
+    return dict(size=f"{h}x{w}", bins=res.bins_stepped, run_ms_per_bin=run_runs, step_ms_per_bin=step_runs,
                 ratio=float(np.median(ratios)), ratios=ratios, stage_ms_per_bin_last=stages)
 
 

@@ -24,6 +24,7 @@ from machine import cpu_line  # noqa: E402
 
 from evaedge.events import open_events  # noqa: E402
 from evaedge.runtime import Runtime, resolve_model_path  # noqa: E402
+from evaedge.runtime.outputs import flows_output  # noqa: E402
 from evaedge.runtime.pipeline import run_recording  # noqa: E402
 
 MODES = {"thread": True, "inline": False}
@@ -32,10 +33,11 @@ MODES = {"thread": True, "inline": False}
 def one_run(runtime, rec, out, writer_thread: bool) -> tuple[float, int]:
     with open_events(rec) as source:
         t0 = time.perf_counter()
-        result = run_recording(runtime, source, out_path=out, writer_thread=writer_thread)
+        flows = flows_output(out, runtime, source, threaded=writer_thread)
+        result = run_recording(runtime, source, [flows])
         wall = time.perf_counter() - t0
     os.remove(out)
-    return wall, result.bins
+    return wall, result.bins_stepped
 
 
 def main() -> None:

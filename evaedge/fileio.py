@@ -92,13 +92,10 @@ class AtomicOutput:
         """Commit after the block if `ok` and it raised nothing; else discard."""
         try:
             yield
-        except BaseException:
-            self.discard()
-            raise
-        if ok:
-            self.commit()
-        else:
-            self.discard()
+            if ok:
+                self.commit()
+        finally:
+            self.discard()  # after a commit there is nothing left to remove
 
     def __enter__(self) -> Path:
         return self.tmp

@@ -18,6 +18,7 @@ from evaedge.synth.recording import random_recording
 from evaedge.io.flowio import read_flow_file
 from evaedge.runtime import FlowStream, Runtime
 from evaedge.runtime.live import SlowRuntime, latency_goal_ms, live_stats, max_per_second_ms
+from evaedge.runtime.outputs import flows_output
 from evaedge.runtime.pipeline import run_recording
 from evaedge.runtime.timing import StageTimer
 from evaedge.uvg import unified_voxel_grid
@@ -134,11 +135,12 @@ def test_realtime_run_with_a_slow_model_stays_live(toy, random_rec, tmp_path):
     """30 ms steps against τ = 5 ms: bins are dropped, latency stays bounded and flat."""
     timer = StageTimer()
     with open_events(random_rec) as source:
-        result = run_recording(SlowRuntime(toy, 0.03), source, out_path=tmp_path / "flows.h5",
-                               timer=timer, realtime=True)
+        slow = SlowRuntime(toy, 0.03)
+        flows = flows_output(tmp_path / "flows.h5", slow, source, timer=timer)
+        result = run_recording(slow, source, [flows], timer=timer, realtime=True)
         offline = run_recording(toy, source)
     stats = live_stats(result, timer.samples["inference"], result.dropped_bins)
-    assert stats["dropped_bins"] > 0 and stats["bins_total"] == offline.bins
+    assert stats["dropped_bins"] > 0 and stats["bins_total"] == offline.bins_stepped
     goal = latency_goal_ms(stats)
     assert stats["step_ms"]["p50"] >= 30.0
     assert stats["latency_ms"]["p99"] <= goal, stats
@@ -148,7 +150,7 @@ def test_realtime_run_with_a_slow_model_stays_live(toy, random_rec, tmp_path):
     flows = read_flow_file(tmp_path / "flows.h5")
     with open_events(random_rec) as source:
         ev = source.read_all()
-    n_bins = offline.bins + 2
+    n_bins = offline.bins_stepped + 2
     bins = unified_voxel_grid(ev.x, ev.y, ev.t_us, ev.p, t0_us=result.t0_us, tau_us=TAU, bins=n_bins,
                               height=H, width=W)
     assert_toy_frames_match_their_windows(flows.t_us, flows.window_start_us, flows.flow, bins,
@@ -178,25 +180,29 @@ def test_cli_realtime_stats_keys_and_profile(toy_onnx, random_rec, tmp_path):
 def test_the_run_summary_counts_the_dropped_bins_in_the_time_covered():
     """A live run steps some bins and drops the rest: its line covers the whole recording, and
     says how many bins were dropped (not the stepped bins alone as the time replayed)."""
+    from dataclasses import replace
     from types import SimpleNamespace
 
     from evaedge.commands.run import summary_lines
     from evaedge.runtime.pipeline import RunResult
+    from evaedge.runtime.window import WindowTiming
 
     runtime = SimpleNamespace(contract=SimpleNamespace(tau_us=5000), spin=False)
-    result = RunResult(t0_us=0, t_end_us=10 ** 6, tau_us=5000, bins_per_window=11, out_path="f.h5",
-                       sensor=(260, 346), model_input=(288, 352), frames=29, bins=55,
-                       dropped_bins=145, wall_s=1.05, realtime=True)
-    line = summary_lines(runtime, result, "rec")[2]
+    result = RunResult(t0_us=0, timing=WindowTiming(5000, 11), sensor=(260, 346),
+                       model_input=(288, 352), frame_t_us=[0] * 29, latencies_s=[0.0] * 29,
+                       windows=2, bins_stepped=55, dropped_bins=145, resets=1, wall_s=1.05,
+                       realtime=True)
+    flows = SimpleNamespace(path="f.h5", stored=29)
+    line = summary_lines(runtime, result, "rec", flows)[2]
     assert "1.00 s of events in 1.05 s (real-time factor 0.95x)" in line
     assert "145 of 200 bins dropped" in line
-    assert any("--spin" in text for text in summary_lines(runtime, result, "rec"))  # what to try
+    assert any("--spin" in text for text in summary_lines(runtime, result, "rec", flows))  # what to try
     runtime.spin = True  # already spinning: no hint
-    assert not any("--spin" in text for text in summary_lines(runtime, result, "rec"))
-    result.dropped_bins, result.bins = 0, 200
-    assert "dropped" not in summary_lines(runtime, result, "rec")[2]
+    assert not any("--spin" in text for text in summary_lines(runtime, result, "rec", flows))
+    result = replace(result, dropped_bins=0, bins_stepped=200)
+    assert "dropped" not in summary_lines(runtime, result, "rec", flows)[2]
     runtime.spin = False
-    assert not any("--spin" in text for text in summary_lines(runtime, result, "rec"))
+    assert not any("--spin" in text for text in summary_lines(runtime, result, "rec", flows))
 
 
 def test_the_live_stream_example_runs_and_reports_its_latency():

@@ -14,6 +14,7 @@ from evaedge.events import open_events
 from evaedge.io.flowio import read_flow_file
 from evaedge.evaluation.metrics import evaluate_files
 from evaedge.runtime import Runtime
+from evaedge.runtime.outputs import flows_output
 from evaedge.runtime.pipeline import run_recording
 from evaedge.uvg import unified_voxel_grid
 from fixtures.toy_onnx import expected_toy_flows, save_toy_model
@@ -218,8 +219,9 @@ def test_failure_mid_stream_leaves_no_output(tmp_path, synth_rec, toy_onnx_dynam
     out = tmp_path / "flows.h5"
     with open_events(synth_rec.events_path) as source:
         with pytest.raises(EvaedgeError, match="cannot read events.*truncated or corrupt"):
-            run_recording(Runtime(toy_onnx_dynamic), FailingSource(source), out_path=out,
-                          chunk_us=20_000)
+            runtime = Runtime(toy_onnx_dynamic)
+            flows = flows_output(out, runtime, source)
+            run_recording(runtime, FailingSource(source), [flows], chunk_us=20_000)
     assert not out.exists() and not list(tmp_path.iterdir())
 
 

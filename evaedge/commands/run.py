@@ -10,9 +10,13 @@ from typing import Annotated, Optional
 import typer
 
 from evaedge.fileio import check_output, check_output_dir
-from evaedge.units import MAX_TAU_US, format_duration
+from evaedge.units import format_duration
 from evaedge.commands._common import SpinOption, TopicOption, duration_us, pixels
 from evaedge.commands._progress import progress_bar
+
+
+# the option behind each argument of runtime.window.window_timing
+TIMING_OPTIONS = {"tau_us": "--tau", "bins_per_window": "--bins", "window_us": "--window"}
 
 
 class Store(str, Enum):  # flowio.STORE_MODES
@@ -85,12 +89,16 @@ def run(
 ) -> None:
     """Stream EVENTS through the model every τ and write the flows (displacement from each window's
     start to each bin centre) to flows.h5."""
+    # lazy: the readers and the runtime (numpy, h5py, onnxruntime) load when the command runs, not at
+    # every CLI start
     from evaedge.events import open_events
     from evaedge.events.rectify import Rectifier
     from evaedge.runtime import Runtime, resolve_model_path
-    from evaedge.runtime.pipeline import run_recording
     from evaedge.runtime.live import live_stats, stats_lines, write_stats
+    from evaedge.runtime.outputs import discarded_on_error, flows_output, viz_output
+    from evaedge.runtime.pipeline import recording_start_us, run_recording
     from evaedge.runtime.profile import StageTimer, make_report
+    from evaedge.runtime.window import WindowTimingError, window_timing
 
     out = check_output(out or default_flows_path(events), [events, model, rectify_map], force)
     if viz is not None:
@@ -99,14 +107,21 @@ def run(
     with open_events(events, topic=topic) as source:  # the recording first: its errors name the user's file
         rectifier = None if rectify_map is None else Rectifier(rectify_map)
         runtime = Runtime(resolve_model_path(model), threads=threads, spin=spin)
-        tau, n_bins = resolve_timing(runtime.contract, tau_us, bins, window_us)
-        with _progress(source, start_us) as on_progress:
-            result = run_recording(runtime, source, out_path=out, tau_us=tau, bins=n_bins,
-                                   start_us=start_us, viz_dir=viz, viz_all=viz_all, timer=timer,
-                                   on_progress=on_progress, rectifier=rectifier, realtime=realtime,
-                                   store=store.value, dtype=dtype.value, viz_scale_px=viz_scale,
-                                   viz_arrow_step=viz_arrows)
-    for line in summary_lines(runtime, result, events):
+        try:
+            timing = window_timing(runtime.contract, tau_us, bins, window_us)
+        except WindowTimingError as exc:
+            raise typer.BadParameter(str(exc), param_hint=TIMING_OPTIONS[exc.option]) from None
+        t0 = recording_start_us(source) if start_us is None else start_us
+        flows = flows_output(out, runtime, source, timing, rectifier=rectifier, timer=timer,
+                             store=store.value, dtype=dtype.value)
+        with discarded_on_error([flows]):  # a video that cannot start leaves no flows file behind
+            pictures = None if viz is None else viz_output(viz, source, timing, t0, every_frame=viz_all,
+                                                           scale_px=viz_scale, arrow_step=viz_arrows)
+        outputs = [flows] if pictures is None else [flows, pictures]
+        with _progress(source, t0) as on_progress:
+            result = run_recording(runtime, source, outputs, timing=timing, start_us=t0, timer=timer,
+                                   on_progress=on_progress, rectifier=rectifier, realtime=realtime)
+    for line in summary_lines(runtime, result, events, flows, pictures):
         typer.echo(line)
     live = None if timer is None else live_stats(result, timer.samples.get("inference", []), result.dropped_bins)
     if stats is not None:
@@ -114,26 +129,10 @@ def run(
         typer.echo(f"wrote {stats}")
     if profile:
         h, w = result.model_input
-        report = make_report(runtime, timer, height=h, width=w, tau_us=tau,
-                             latencies_s=result.latencies_s, wall_s=result.wall_s, bins=result.bins)
+        report = make_report(runtime, timer, height=h, width=w, tau_us=timing.tau_us,
+                             latencies_s=result.latencies_s, wall_s=result.wall_s, bins=result.bins_stepped)
         for line in report.lines() + stats_lines(live):
             typer.echo(line)
-
-
-def resolve_timing(contract, tau_us, bins, window_us) -> tuple[int, int]:
-    """(τ, N) from the options and the model's defaults."""
-    tau = contract.tau_us if tau_us is None else tau_us
-    if not 0 < tau <= MAX_TAU_US:
-        raise typer.BadParameter(f"--tau must be positive and at most {format_duration(MAX_TAU_US)}",
-                                 param_hint="--tau")
-    if bins is not None and window_us is not None:
-        raise typer.BadParameter("give --bins or --window, not both")
-    if window_us is None:
-        return tau, bins or contract.bins_per_window
-    if window_us <= 0 or window_us % tau:
-        raise typer.BadParameter(f"--window {format_duration(window_us)} is not a positive "
-                                 f"multiple of τ = {format_duration(tau)}")
-    return tau, window_us // tau + 1
 
 
 def default_flows_path(events: Path) -> Path:
@@ -141,46 +140,46 @@ def default_flows_path(events: Path) -> Path:
     return Path(Path(events).stem + ".flows.h5")
 
 
-def summary_lines(runtime, result, events) -> list[str]:
+def summary_lines(runtime, result, events, flows, pictures=None) -> list[str]:
+    """What `run` prints: the sensor and window, the frames written to `flows` (an
+    outputs.FlowsFileOutput) and the real-time factor, and what `pictures` (the --viz
+    outputs.VizOutput) made."""
     c = runtime.contract
+    tau, bins = result.timing.tau_us, result.timing.bins_per_window
     h, w = result.sensor
     mh, mw = result.model_input
     size = f"{w}x{h}" + ("" if (mh, mw) == (h, w) else f" (padded to {mw}x{mh} for the model)")
     lines = [f"{events}: {size}, window start {result.t0_us} us"]
-    tau_note = "" if result.tau_us == c.tau_us else \
+    tau_note = "" if tau == c.tau_us else \
         f" (model trained with τ = {format_duration(c.tau_us)}: running at another τ)"
-    lines.append(f"τ = {format_duration(result.tau_us)}{tau_note}, {result.bins_per_window} bins per "
-                 f"window ({format_duration((result.bins_per_window - 1) * result.tau_us)})")
-    total_bins = result.bins + result.dropped_bins  # a live run steps some, drops the rest
-    covered_s = total_bins * result.tau_us / 1e6
+    lines.append(f"τ = {format_duration(tau)}{tau_note}, {bins} bins per "
+                 f"window ({format_duration(result.timing.window_us)})")
+    total_bins = result.bins_stepped + result.dropped_bins  # a live run steps some, drops the rest
+    covered_s = total_bins * tau / 1e6
     rtf = covered_s / result.wall_s if result.wall_s else 0.0
-    lines.append(f"wrote {result.out_path}: {result.frames} frames, {result.windows} full windows, "
+    lines.append(f"wrote {flows.path}: {result.frames} frames, {result.windows} full windows, "
                  f"{covered_s:.2f} s of events in {result.wall_s:.2f} s (real-time factor {rtf:.2f}x)"
                  + (f", live: {result.dropped_bins} of {total_bins} bins dropped (steps slower than τ)"
                     if result.dropped_bins else "")
                  + (f", {result.resets - 1} time-jump resets" if result.resets > 1 else "")
-                 + (f"; {result.stored} stored (window-final)" if result.stored != result.frames else ""))
+                 + (f"; {flows.stored} stored (window-final)" if flows.stored != result.frames else ""))
     if result.dropped_bins and not runtime.spin:
         lines.append("hint: on a machine that runs nothing else, --spin (busy-waiting onnxruntime threads) "
                      "steps faster and drops fewer bins (docs/live.md)")
-    if result.pngs:
-        lines.append(f"wrote {len(result.pngs)} PNGs to {Path(result.pngs[0]).parent}")
-    if result.video:
-        lines.append(f"wrote {result.video}: {result.video_frames} video frames")
+    if pictures is not None and pictures.is_video:
+        lines.append(f"wrote {pictures.paths[0]}: {pictures.count} video frames")
+    elif pictures is not None and pictures.paths:
+        lines.append(f"wrote {len(pictures.paths)} PNGs to {Path(pictures.paths[0]).parent}")
     return lines
 
 
 @contextlib.contextmanager
-def _progress(source, start_us):
+def _progress(source, t0_us: int):
     """A progress bar over the recording's time span, showing the real-time factor; yields
     run_recording's on_progress."""
-    from evaedge.runtime.pipeline import recording_start_us
-
-    t0 = recording_start_us(source) if start_us is None else int(start_us)
-    with progress_bar("run", max((source.t_end_us - t0) / 1e3, 1e-3), note=True) as bar:
-        def on_progress(chunk_end_us, result, wall_s):
-            done_ms = (chunk_end_us - t0) / 1e3
+    with progress_bar("run", max((source.t_end_us - t0_us) / 1e3, 1e-3), note=True) as bar:
+        def on_progress(t_us: int, wall_s: float) -> None:
+            done_ms = (t_us - t0_us) / 1e3
             bar.set(done_ms, f"{done_ms / 1e3 / wall_s:.2f}x real time" if wall_s > 0 else "")
 
         yield on_progress
-

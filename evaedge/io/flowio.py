@@ -26,7 +26,9 @@ import h5py
 import numpy as np
 
 from evaedge.errors import EvaedgeError
-from evaedge.fileio import atomic_output
+from evaedge.events.limits import H5_ERRORS
+from evaedge.fileio import AtomicOutput
+from evaedge.io.flowbag import FlowBagWriter
 
 try:  # a standard zlib stream, ~6x faster than zlib's level 1 here
     from isal import isal_zlib as _deflate
@@ -75,9 +77,8 @@ class FlowWriter:
                  store: str = "all", dtype: str = "float32", threaded: bool = True):
         self.path = os.fspath(path)
         self._final_bin = _final_bin(attrs, store, dtype, self.path)
-        self._atomic = atomic_output(self.path)
-        tmp = self._atomic.__enter__()
-        self._file = h5py.File(tmp, "w")
+        self._output = AtomicOutput(self.path)
+        self._file = h5py.File(self._output.tmp, "w")
         self._create_datasets(height, width, dtype, with_valid)
         for key, value in attrs.items():
             self._file.attrs[key] = value
@@ -149,19 +150,20 @@ class FlowWriter:
             self._valid[k] = valid
 
     def close(self, ok: bool = True) -> None:
+        """ok: the file is renamed into place (an error of the writer thread is raised instead);
+        else the temporary file is removed."""
         if self._file is None:
             return
         if self._thread is not None:
             self._queue.put(None)
             self._thread.join()
         error, self._error = self._error, None
-        self._file.close()
-        self._file = None
-        if ok and error is None:
-            self._atomic.__exit__(None, None, None)
-            return
-        self._atomic.__exit__(RuntimeError, RuntimeError(), None)
-        if ok:
+        try:
+            with self._output.committing(ok and error is None), self._file:
+                pass
+        finally:
+            self._file = None
+        if ok and error is not None:
             raise error
 
     def __enter__(self):
@@ -186,7 +188,6 @@ def open_flow_writer(path, height: int, width: int, attrs: dict, store: str = "a
     """The writer for `path`'s kind: a ROS 2 bag for `.mcap` (flowbag.FlowBagWriter, float32, every
     frame unless store="final"), else a flows.h5 FlowWriter."""
     if os.fspath(path).lower().endswith(".mcap"):
-        from evaedge.io.flowbag import FlowBagWriter
         return FlowBagWriter(path, height, width, attrs, final_bin=_final_bin(attrs, store, "float32",
                                                                              os.fspath(path)))
     return FlowWriter(path, height, width, attrs, store=store, dtype=dtype, threaded=threaded)
@@ -203,8 +204,6 @@ def write_flow_file(path, flow, t_us, window_start_us, attrs: dict, valid=None) 
 
 def read_flow_file(path) -> FlowFile:
     """Read a flows/flow_gt file, with one clear error for a missing or malformed one."""
-    from evaedge.events.limits import H5_ERRORS
-
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise EvaedgeError(f"{path}: no such file")

@@ -16,6 +16,7 @@ from evaedge.events import open_events
 from evaedge.synth.recording import synthesize
 from evaedge.io.flowio import read_flow_file
 from evaedge.evaluation.metrics import evaluate_files, rfwl
+from evaedge.runtime.outputs import flows_output
 from evaedge.runtime.pipeline import run_recording
 from evaedge.runtime.profile import StageTimer, percentiles_ms
 from evaedge.runtime.session import Runtime
@@ -52,7 +53,8 @@ def run_demo(runtime: Runtime, out_dir, *, seconds: float = 0.4, height: int = 2
     flows_path = out / "flows.h5"
     with open_events(synth.events_path) as source:
         log(f"running {Path(runtime.path).name} bin by bin ...")
-        result = run_recording(runtime, source, out_path=flows_path, timer=timer)
+        flows = flows_output(flows_path, runtime, source, timer=timer)
+        result = run_recording(runtime, source, [flows], timer=timer)
     scores = _scores(flows_path, synth.flow_path, c.bins_per_window)
     epe_final, epe_intermediate, epe_zero_final = scores["epe"]
     demo = DemoResult(out_dir=out, frames=result.frames, epe_final=epe_final,

@@ -199,10 +199,10 @@ def live_stats(result, step_seconds, dropped_bins: int) -> dict:
             "p50": lat["p50"], "p99": lat["p99"], "max": lat["max"],
             "max_per_second": max_per_second_ms(result.frame_t_us, result.latencies_s, result.t0_us)},
         "step_ms": None if steps is None else {"p50": steps["p50"], "p99": steps["p99"]},
-        "bins_total": int(result.bins + dropped_bins),
+        "bins_total": int(result.bins_stepped + dropped_bins),
         "dropped_bins": int(dropped_bins),
         "frames": int(result.frames),
-        "tau_us": int(result.tau_us),
+        "tau_us": int(result.timing.tau_us),
         "realtime": bool(result.realtime),
     }
 

@@ -157,6 +157,7 @@ def profile_model(runtime, *, steps: int = 100, height: int | None = None, width
 
     from evaedge.events import open_events
     from evaedge.synth.recording import random_recording
+    from evaedge.runtime.outputs import flows_output
     from evaedge.runtime.pipeline import run_recording
 
     h, w = runtime.contract.resolve_size(height or 480, width or 640) if runtime.contract.dynamic \
@@ -168,6 +169,7 @@ def profile_model(runtime, *, steps: int = 100, height: int | None = None, width
         rec = Path(tmp) / "events.h5"
         random_recording(rec, height=h, width=w, duration_us=(steps + 2) * tau, event_rate=event_rate)
         with open_events(rec) as source:
-            result = run_recording(runtime, source, out_path=Path(tmp) / "flows.h5", timer=timer)
+            flows = flows_output(Path(tmp) / "flows.h5", runtime, source, timer=timer)
+            result = run_recording(runtime, source, [flows], timer=timer)
     return make_report(runtime, timer, height=h, width=w, tau_us=tau,
-                       latencies_s=result.latencies_s, wall_s=result.wall_s, bins=result.bins)
+                       latencies_s=result.latencies_s, wall_s=result.wall_s, bins=result.bins_stepped)
