@@ -1,4 +1,5 @@
-"""Durations at the CLI edge: "5ms" -> 5000 µs. Time is int64 microseconds everywhere else.
+"""Units at the CLI edge: durations ("5ms" -> 5000 µs; time is int64 microseconds everywhere
+else) and MAC counts as people read them ("1.23 GMAC").
 
 >>> parse_duration("5ms")
 5000
@@ -13,6 +14,8 @@ Traceback (most recent call last):
 ValueError: duration '5' has no unit: write e.g. 5ms (or 5us, 5s)
 >>> format_duration(5000)
 '5ms'
+>>> format_macs(1_234_000_000)
+'1.23 GMAC'
 """
 
 from __future__ import annotations
@@ -49,3 +52,8 @@ def format_duration(us: int) -> str:
         if us and us % scale == 0:
             return f"{us // scale}{unit}"
     return f"{us}us"
+
+
+def format_macs(macs: int) -> str:
+    """A MAC count in GMAC (from 1e9) or MMAC, two decimals."""
+    return f"{macs / 1e9:.2f} GMAC" if macs >= 1e9 else f"{macs / 1e6:.2f} MMAC"

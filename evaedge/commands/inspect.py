@@ -10,7 +10,7 @@ from typing import Annotated
 import typer
 
 from evaedge.contract import INPUT_BIN, INPUT_RESET, OUTPUT_FLOW, state_input_name, state_output_name
-from evaedge.onnx.macs import format_macs
+from evaedge.units import format_macs
 
 
 def _dims(shape) -> str:

@@ -12,8 +12,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
+import onnx
+import onnxruntime as ort
+
 from evaedge.contract import INPUT_BIN, resolve_dim
 from evaedge.errors import EvaedgeError
+from evaedge.units import format_macs
 
 CONV_OPS = ("Conv", "ConvTranspose", "QLinearConv", "ConvInteger")
 MATMUL_OPS = ("MatMul", "Gemm", "QLinearMatMul", "MatMulInteger")
@@ -55,14 +60,8 @@ class GraphMacs:
         return "; ".join(parts)
 
 
-def format_macs(macs: int) -> str:
-    return f"{macs / 1e9:.2f} GMAC" if macs >= 1e9 else f"{macs / 1e6:.2f} MMAC"
-
-
 def count_graph_macs(model, height: int | None = None, width: int | None = None) -> GraphMacs:
     """MACs of one step of `model` (ModelProto or path) at height × width (default: its fixed size)."""
-    import onnx
-
     if not isinstance(model, onnx.ModelProto):
         model = _load(model)
     height, width = _size(model, height, width)
@@ -76,8 +75,6 @@ def count_graph_macs(model, height: int | None = None, width: int | None = None)
 
 
 def _load(path):
-    import onnx
-
     try:
         return onnx.load(str(path), load_external_data=False)
     except Exception as exc:  # onnx raises DecodeError/ValueError/OSError for bad files
@@ -99,8 +96,6 @@ def _size(model, height, width) -> tuple[int, int]:
 
 def _fix_input_dims(model, height: int, width: int):
     """Copy of `model` whose graph inputs have concrete dims ("W/8" -> width // 8)."""
-    import onnx
-
     fixed = onnx.ModelProto()
     fixed.CopyFrom(model)
     del fixed.graph.value_info[:]
@@ -112,8 +107,6 @@ def _fix_input_dims(model, height: int, width: int):
 
 
 def _inferred_shapes(model) -> dict[str, tuple | None]:
-    import onnx
-
     try:
         inferred = onnx.shape_inference.infer_shapes(model, data_prop=True)
     except Exception:  # shape inference is best effort: the runtime fallback covers the rest
@@ -142,10 +135,6 @@ def _known(shape) -> bool:
 
 def _runtime_shapes(model, names: list[str]) -> dict[str, tuple]:
     """Shapes of intermediate tensors from one onnxruntime run on zeros."""
-    import numpy as np
-    import onnx
-    import onnxruntime as ort
-
     probe = onnx.ModelProto()
     probe.CopyFrom(model)
     graph_outputs = {o.name for o in probe.graph.output}

@@ -9,6 +9,7 @@ small reads whatever the model's size.
 
 from __future__ import annotations
 
+import io
 import os
 from typing import BinaryIO
 
@@ -46,8 +47,6 @@ def _scan_model(f: BinaryIO, size: int, path) -> dict[str, str]:
 
 def _parse_entry(data: bytes, path) -> tuple[str, str]:
     """A StringStringEntryProto: key (1) and value (2), both strings; absent ones are empty."""
-    import io
-
     buf, found = io.BytesIO(data), {1: b"", 2: b""}
     while buf.tell() < len(data):
         field, wire = _read_key(buf, path)
