@@ -3,7 +3,7 @@
     from evaedge.export import export_step_graph
     report = export_step_graph("ckpt.pt", "model.onnx", dynamic=True)
 
-The contract the graph follows is in evaedge.contract and ../shared/DESIGN.md.
+The contract the graph follows is in evaedge.contract and docs/design.md ("The ONNX step contract").
 """
 
 from evaedge.export.pipeline import ExportReport, export_model, export_step_graph

@@ -6,6 +6,9 @@ import numpy as np
 
 from evaedge.contract import Contract
 from evaedge.errors import EvaedgeError
+from evaedge.events import open_events
+from evaedge.synth.recording import generate
+from evaedge.uvg import unified_voxel_grid
 
 SYNTH_SEED = 7  # fixed: the same calibration data for every export of a model
 STILL_SEED = 8  # the still-camera calibration recording (seeds 1000+ are kept for evaluation)
@@ -13,8 +16,6 @@ STILL_SEED = 8  # the still-camera calibration recording (seeds 1000+ are kept f
 
 def recording_bins(path, contract: Contract, count: int, height: int, width: int) -> np.ndarray:
     """The first `count` bins of the recording at `path`, zero-padded or cropped to height × width."""
-    from evaedge.events import open_events
-
     tau = contract.tau_us
     with open_events(path) as source:
         t0 = source.t_start_us
@@ -24,8 +25,6 @@ def recording_bins(path, contract: Contract, count: int, height: int, width: int
 
 def synth_bins(contract: Contract, count: int, height: int, width: int) -> np.ndarray:
     """`count` bins of a synth recording (mixed motions, fixed seed) at height × width."""
-    from evaedge.synth.recording import generate
-
     n = contract.bins_per_window
     windows = -(-(count - 1) // (n - 1))
     rec = generate(seconds=windows * (n - 1) * contract.tau_us / 1e6, height=height, width=width,
@@ -36,8 +35,6 @@ def synth_bins(contract: Contract, count: int, height: int, width: int) -> np.nd
 def still_bins(contract: Contract, count: int, height: int, width: int) -> np.ndarray:
     """`count` bins of a still-camera synth recording (objects moving over a still background, whose
     pixels see noise events only): int8 ranges must cover what a still scene feeds the network."""
-    from evaedge.synth.recording import generate
-
     n = contract.bins_per_window
     windows = -(-(count - 1) // (n - 1))
     rec = generate(seconds=windows * (n - 1) * contract.tau_us / 1e6, height=height, width=width,
@@ -47,8 +44,6 @@ def still_bins(contract: Contract, count: int, height: int, width: int) -> np.nd
 
 def _bins(events, t0_us: int, contract: Contract, count: int, height: int, width: int,
           source: str) -> np.ndarray:
-    from evaedge.uvg import unified_voxel_grid
-
     if len(events.t_us) == 0:
         raise EvaedgeError(f"{source}: no events to calibrate on")
     bins = unified_voxel_grid(events.x, events.y, events.t_us, events.p, t0_us=t0_us,

@@ -6,6 +6,7 @@ from pathlib import Path
 
 from evaedge.errors import EvaedgeError
 from evaedge.export.metadata import file_sha256
+from evaedge.models import load_checkpoint
 
 
 def load_for_export(path) -> tuple[object, str]:
@@ -13,8 +14,6 @@ def load_for_export(path) -> tuple[object, str]:
     path = Path(path)
     if not path.is_file():
         raise EvaedgeError(f"{path}: no such checkpoint file")
-    from evaedge.models import load_checkpoint
-
     try:
         model = load_checkpoint(path)
     except EvaedgeError:

@@ -11,11 +11,12 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
 from evaedge.runtime import Runtime
 
 FP32_TOLERANCE_PX = 1e-4
-MIN_PARITY_BINS = 20  # DESIGN.md: parity over >= 20 bins
+MIN_PARITY_BINS = 20  # the parity check steps at least this many bins (over >= 2 chained windows)
 SECOND_WINDOW_BINS = 5
 
 
@@ -73,8 +74,6 @@ def random_bins(count: int, height: int, width: int, seed: int = 0) -> np.ndarra
 
 def torch_reference(model, bins: np.ndarray, bins_per_window: int) -> np.ndarray:
     """Flows at every bin from fresh `forward` calls over the chained windows (bin 0 left 0)."""
-    import torch
-
     n = bins_per_window
     flows = np.zeros((len(bins), 2) + bins.shape[1:], np.float32)
     with torch.no_grad():

@@ -17,9 +17,12 @@ from evaedge.contract import DEFAULT_SIZE_MULTIPLE, Contract, padded_size
 from evaedge.errors import EvaedgeError
 from evaedge.fileio import atomic_output
 from evaedge.onnx.macs import GraphMacs, count_graph_macs
+from evaedge.models import count_macs
+from evaedge.export.checkpoint import load_for_export
 from evaedge.export.metadata import build_contract, model_meta, write_metadata
 from evaedge.export.onnx_export import MIN_OPSET, export_onnx
 from evaedge.export.parity import FP32_TOLERANCE_PX, ParityReport, check_parity
+from evaedge.export.quantize import quantize_step_graph
 from evaedge.export.simplify import node_count, simplify
 from evaedge.export.wrapper import StepGraph
 
@@ -75,8 +78,6 @@ def _export_size(model, height, width, log) -> tuple[int, int]:
 
 def _check_macs(report: "ExportReport", model) -> None:
     """The graph's count goes into the metadata; it must agree with the PyTorch count."""
-    from evaedge.models import count_macs
-
     report.torch_macs = count_macs(model, report.height, report.width)
     if abs(report.macs.conv_macs - report.torch_macs) > MACS_AGREEMENT * report.torch_macs:
         raise EvaedgeError(f"{report.path}: MACs counted from the graph ({report.macs.conv_macs:,}) "
@@ -111,7 +112,6 @@ def export_model(model, out_path, *, height: int | None = None, width: int | Non
         onnx.save(proto, str(fp32_path))
         _parity(model, fp32_path, report, dynamic, log)
         if precision == "int8":
-            from evaedge.export.quantize import quantize_step_graph
             log("int8: calibrating and quantizing")
             report.int8 = quantize_step_graph(fp32_path, tmp, report.contract, height, width,
                                               calibration=calibration, work_dir=work)
@@ -164,8 +164,6 @@ def export_step_graph(ckpt_path, out_path, *, height: int | None = None, width: 
                       calibration=None, simplifier: str = "onnxslim",
                       log: Callable[[str], None] = lambda _: None) -> ExportReport:
     """Load an evaedge checkpoint and export its per-bin step graph (see export_model)."""
-    from evaedge.export.checkpoint import load_for_export
-
     model, sha = load_for_export(ckpt_path)
     return export_model(model, out_path, height=height, width=width, precision=precision,
                         opset=opset, dynamic=dynamic, calibration=calibration,

@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 import onnx
+from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
 
 from evaedge.contract import Contract
 from evaedge.errors import EvaedgeError
@@ -162,8 +163,6 @@ def still_flow_px(runtime: Runtime, window: np.ndarray) -> float:
 def _quantize(fp32_path, out_path, feeds, op_types, per_channel, exclude=(), *, nodes=None,
               percentile: float | None = PERCENTILE) -> None:
     """`percentile` None: MinMax ranges (the recipe before issue 13)."""
-    from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
-
     method = CalibrationMethod.MinMax if percentile is None else CalibrationMethod.Percentile
     extra = {} if percentile is None else {"CalibPercentile": float(percentile)}
     # quant_pre_process is skipped on purpose: its symbolic shape inference fails on H/W graphs and

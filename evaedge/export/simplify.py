@@ -1,7 +1,7 @@
 """Graph simplification (constant folding, fusion, dead-node removal) with onnxslim or onnxsim.
 
-onnxslim is the default: on this CPU its graphs were never slower than onnxsim's and it handles
-symbolic H/W (benchmarks/bench_export.py measures both).
+onnxslim is the default: its graphs were never slower than onnxsim's where benchmarks/bench_export.py
+measured both, and it handles symbolic H/W.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ def simplify(model: onnx.ModelProto, backend: str = "onnxslim") -> onnx.ModelPro
     """A simplified copy of `model`; I/O names and shapes are kept."""
     if backend == "none":
         return model
+    # lazy: each simplifier takes seconds to import; only the one asked for loads
     if backend == "onnxslim":
         import onnxslim
         return onnxslim.slim(model)
