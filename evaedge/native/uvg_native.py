@@ -1,13 +1,12 @@
 """The streaming UVG on the C builder (libevaedge.so, when it is built), behind UVGStream's calls.
 
 Why: numpy pays a fixed cost per call, and a bin takes some 30 calls (accumulate, sort the touched
-pixels, normalise, emit), so at 346×260 the Python builder spends ~20 frame passes per bin when the
-sensor is silent and ~70-90 at 1 M events/s (benchmarks/bench_uvg_fixed.py); the C builder does
-the same arithmetic in one pass over the events, and writes a bin with few events visiting only
-its pixels that got some, straight into the array handed out: ~4 passes silent and ~20 at
-1 M events/s at 346×260, ~1 and ~10 at 640×480 (loaded 2-core Xeon). Its bins are bit for bit
-those of evaedge.uvg.UVGStream (both follow the arithmetic the uvg module documents; tests hold it),
-so the choice changes speed only.
+pixels, normalise, emit), which dominates at small sensors; the C builder does the same arithmetic
+in one pass over the events, and writes a bin with few events visiting only its pixels that got
+some, straight into the array handed out: several times fewer frame passes per bin
+(benchmarks/bench_uvg_fixed.py measures both; figures in docs/benchmarks.md). Its bins are bit for
+bit those of evaedge.uvg.UVGStream (both follow the arithmetic the uvg module documents; tests hold
+it), so the choice changes speed only.
 
 `uvg_stream(..., builder="auto")` returns the C builder when the library loads and the Python one
 otherwise; EVAEDGE_UVG=numpy|c|auto overrides "auto" (e.g. to compare them).
@@ -26,13 +25,19 @@ BUILDERS = ("auto", "c", "numpy")
 _native_ok: bool | None = None  # auto: did the library load (asked once per process)
 
 
+def _binding():
+    """evaedge.native.cruntime, the ctypes binding of libevaedge.so."""
+    from evaedge.native import cruntime  # lazy: the binding loads only once the C builder is asked for
+
+    return cruntime
+
+
 def native_available() -> bool:
     """Whether the C builder can be used (libevaedge.so found and loadable)."""
     global _native_ok
     if _native_ok is None:
-        from evaedge.native import cruntime
         try:
-            cruntime.load_library()
+            _binding().load_library()
             _native_ok = True
         except (EvaedgeError, OSError):
             _native_ok = False
@@ -48,8 +53,8 @@ def resolve_builder(builder: str = "auto") -> str:
     if builder == "auto":
         return "c" if native_available() else "numpy"
     if builder == "c" and not native_available():
-        from evaedge.native.cruntime import library_path
-        raise EvaedgeError(f"{library_path()}: the C UVG builder is not built (run scripts/build_c.sh)")
+        raise EvaedgeError(f"{_binding().library_path()}: the C UVG builder is not built "
+                           "(run scripts/build_c.sh)")
     return builder
 
 
@@ -67,8 +72,9 @@ class NativeUVGStream:
     builder = "c"
 
     def __init__(self, t0_us: int, tau_us: int, height: int, width: int, normalize: str = "bin"):
-        from evaedge.native.cruntime import CUVGStream
-        self._c = CUVGStream(t0_us, tau_us, height, width, normalize)
+        cruntime = _binding()
+        self._c = cruntime.CUVGStream(t0_us, tau_us, height, width, normalize)
+        self._event_arrays = cruntime._EventArrays
         self.t0_us, self.tau_us = int(t0_us), int(tau_us)
         self.height, self.width = int(height), int(width)
         self.normalize = normalize
@@ -91,9 +97,7 @@ class NativeUVGStream:
     def _checked(self, x, y, t_us, p):
         """checked_events' checks and sort, on the arrays handed to C, or None for no events.
         uint16 coordinates (what the readers give) are checked by one C pass (evaedge_events_
-        summarize: ~5 µs for 5,000 events, where numpy's four passes and calls took ~35 µs)."""
-        from evaedge.native.cruntime import _EventArrays
-
+        summarize), several times faster than numpy's four passes and calls."""
         x, y = np.asarray(x), np.asarray(y)
         if x.size == y.size == np.size(t_us) == np.size(p) == 0:
             return None  # an empty push, whatever its dtypes (e.g. empty lists)
@@ -101,8 +105,8 @@ class NativeUVGStream:
             raise ValueError("the C UVG builder takes integer coordinates (use UVGStream for float ones)")
         if x.dtype != np.uint16 or y.dtype != np.uint16:  # the conversion could wrap: numpy checks
             events = checked_events(self, x, y, t_us, p)
-            return None if events is None else _EventArrays(*events)
-        ev = _EventArrays(x, y, t_us, p)  # not empty: an empty push returned above
+            return None if events is None else self._event_arrays(*events)
+        ev = self._event_arrays(x, y, t_us, p)  # not empty: an empty push returned above
         summary = ev.summary(self.height, self.width)
         if summary.outside:
             raise off_sensor(self.height, self.width)
