@@ -7,6 +7,7 @@ import os
 from pathlib import Path
 
 from evaedge.errors import EvaedgeError
+from evaedge.onnx.embedded import DEFAULT_NAME, embedded_model_path, is_model_name
 from evaedge.onnx.metadata import DEFAULT_MODEL_FILE
 from evaedge.runtime.session import Runtime
 from evaedge.runtime.stream import FlowFrame, FlowStream
@@ -21,8 +22,6 @@ def default_model_path() -> Path:
 
 def resolve_model_path(model: str | os.PathLike | None) -> str:
     """`model` (a path, or an embedded model's name: `edge`, `default`), or the embedded default."""
-    from evaedge.onnx.embedded import DEFAULT_NAME, embedded_model_path, is_model_name
-
     if model is not None and os.fspath(model) != DEFAULT_NAME:
         if is_model_name(model) and not os.path.isfile(model):
             return os.fspath(embedded_model_path(os.fspath(model)))

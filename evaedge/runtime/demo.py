@@ -15,7 +15,9 @@ import numpy as np
 from evaedge.events import open_events
 from evaedge.synth.recording import synthesize
 from evaedge.io.flowio import read_flow_file
-from evaedge.evaluation.metrics import evaluate_files, rfwl
+from evaedge.io.flowvideo import png_name
+from evaedge.io.viz import events_image, flow_to_color, side_by_side, wheel_image, write_png
+from evaedge.evaluation.metrics import epe, evaluate_files, rfwl
 from evaedge.runtime.outputs import flows_output
 from evaedge.runtime.pipeline import run_recording
 from evaedge.runtime.profile import StageTimer, percentiles_ms
@@ -80,8 +82,6 @@ def _scores(flows_path, gt_path, bins: int) -> dict:
 
 
 def _zero_flow_epe(gt_path, bins: int) -> float:
-    from evaedge.evaluation.metrics import epe
-
     gt = read_flow_file(gt_path)
     final = np.flatnonzero(gt.bin_index == bins - 1)
     return float(np.mean([epe(np.zeros_like(gt.flow[k]), gt.flow[k], gt.valid[k]) for k in final]))
@@ -102,9 +102,6 @@ def _mean_rfwl(events_path, flows_path, contract) -> float:
 
 
 def _pictures(out: Path, events_path, flows_path, gt_path, count: int, contract) -> list[str]:
-    from evaedge.io.flowvideo import png_name
-    from evaedge.io.viz import events_image, flow_to_color, side_by_side, wheel_image, write_png
-
     pred, gt = read_flow_file(flows_path), read_flow_file(gt_path)
     gt_index = {(int(t), int(w)): k for k, (t, w) in enumerate(zip(gt.t_us, gt.window_start_us))}
     final = np.flatnonzero(pred.bin_index == contract.bins_per_window - 1)[:count]

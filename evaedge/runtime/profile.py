@@ -11,11 +11,19 @@ from __future__ import annotations
 
 import json
 import platform
+import tempfile
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from time import perf_counter
 
 import numpy as np
+import onnxruntime
 
+from evaedge.events import open_events
+from evaedge.native.uvg_native import resolve_builder
+from evaedge.synth.recording import random_recording
+from evaedge.runtime.outputs import flows_output
+from evaedge.runtime.pipeline import run_recording
 from evaedge.runtime.timing import StageTimer, percentiles_ms  # noqa: F401  (re-exported: older imports)
 
 STAGES = ("read", "uvg", "rectify", "inference", "write")
@@ -116,10 +124,6 @@ class ProfileReport:
 
 
 def versions() -> dict:
-    import onnxruntime
-
-    from evaedge.native.uvg_native import resolve_builder
-
     return dict(python=platform.python_version(), numpy=np.__version__,
                 onnxruntime=onnxruntime.__version__, machine=platform.machine(),
                 uvg_builder=resolve_builder())
@@ -152,14 +156,6 @@ def warm_up(runtime, height: int, width: int, steps: int) -> None:
 def profile_model(runtime, *, steps: int = 100, height: int | None = None, width: int | None = None,
                   event_rate: float = 2e6, warmup: int = 10) -> ProfileReport:
     """The whole pipeline (read, UVG, inference, write) over a random recording of `steps` bins."""
-    import tempfile
-    from pathlib import Path
-
-    from evaedge.events import open_events
-    from evaedge.synth.recording import random_recording
-    from evaedge.runtime.outputs import flows_output
-    from evaedge.runtime.pipeline import run_recording
-
     h, w = runtime.contract.resolve_size(height or 480, width or 640) if runtime.contract.dynamic \
         else (runtime.contract.height, runtime.contract.width)
     tau = runtime.contract.tau_us
