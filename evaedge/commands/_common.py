@@ -6,6 +6,7 @@ from typing import Annotated, Optional
 
 import typer
 
+from evaedge.contract import DEFAULT_SIZE_MULTIPLE
 from evaedge.units import parse_duration
 
 # --topic of the commands that read recordings (run, convert, adapt): a ROS 2 bag's EventPacket topic
@@ -46,3 +47,50 @@ def require_extra(extra: str):
     except ImportError:
         typer.echo(f"error: this command needs PyTorch: pip install 'evaedge[{extra}]'", err=True)
         raise typer.Exit(1) from None
+
+
+def parse_crop(text: str) -> tuple[int, int]:
+    """--crop of train and adapt: "128x160" -> (128, 160), multiples of the model's 32."""
+    try:
+        h, w = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise typer.BadParameter(f"{text!r}: expected HxW, e.g. 128x160") from None
+    m = DEFAULT_SIZE_MULTIPLE
+    if h <= 0 or w <= 0 or h % m or w % m:
+        raise typer.BadParameter(f"{text!r}: crop height and width must be positive multiples of {m}")
+    return h, w
+
+
+def parse_time_scale(text: str) -> tuple[float, float]:
+    """'0.4:1.6' -> (0.4, 1.6); one number: that scale only."""
+    try:
+        parts = [float(v) for v in text.split(":")]
+    except ValueError:
+        parts = []
+    if len(parts) == 1:
+        parts *= 2
+    if len(parts) != 2 or not 0 < parts[0] <= parts[1]:
+        raise typer.BadParameter(f"time scale {text!r}: give S0:S1 with 0 < S0 <= S1, e.g. 0.4:1.6")
+    return parts[0], parts[1]
+
+
+def self_supervised_data(recordings, weight, start, end, reader_kwargs=None, *, split=None,
+                         augment=True, time_scale="0.4:1.6"):
+    """The self-supervised side of a train or adapt run, from their options: a
+    models.selfsup_train.SelfSupData, or None without recordings."""
+    if not recordings:
+        return None
+    # lazy: torch (the train extra) loads only when a command trains, not at every CLI start
+    from evaedge.models.realpool import AugmentPolicy
+    from evaedge.models.selfsup_train import SelfSupData
+
+    if split is not None and end:
+        raise typer.BadParameter("give --ssl-split or an end time, not both")
+    start_us = duration_us(start) if start else None
+    end_us = duration_us(end) if end else None
+    paths = tuple(str(p) for p in recordings)
+    policy = AugmentPolicy(time_scale=parse_time_scale(time_scale)) if augment else AugmentPolicy.none()
+    return SelfSupData(paths, start_us, end_us,
+                       heldout=paths if (end_us is not None or split is not None) else (),
+                       heldout_start_us=end_us, split=split, weight=weight, reader_kwargs=reader_kwargs,
+                       policy=policy)

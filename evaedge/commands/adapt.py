@@ -8,8 +8,7 @@ from typing import Annotated, Optional
 import typer
 
 from evaedge.fileio import check_output
-from evaedge.commands._common import TopicOption, duration_us, require_extra
-from evaedge.commands.train import _parse_crop, _selfsup
+from evaedge.commands._common import TopicOption, duration_us, parse_crop, require_extra, self_supervised_data
 
 
 def adapt(
@@ -47,15 +46,16 @@ def adapt(
     time-dense contrast-maximisation loss (docs/adapt.md). Resumable; DDP under torchrun."""
     require_extra("train")
     check_output(out, [*recordings, *(mix_synth or []), init])
+    # lazy: torch (the train extra) loads only when the command runs, not at every CLI start
     from evaedge.models.checkpoint import read_checkpoint
     from evaedge.models.config import ModelConfig
     from evaedge.commands.training import run_training
 
     config = ModelConfig.from_dict(read_checkpoint(init)["config"], source=str(init))
-    ssl = _selfsup(recordings, ssl_weight, start, end, {"topic": topic} if topic else None, split=split,
-                   augment=augment, time_scale=time_scale)
+    ssl = self_supervised_data(recordings, ssl_weight, start, end, {"topic": topic} if topic else None,
+                               split=split, augment=augment, time_scale=time_scale)
     run_training(data=[str(p) for p in mix_synth or []], preset=config.name, steps=steps, out=str(out),
-                 batch=batch, lr=lr, crop=_parse_crop(crop), bins=None, tau_us=None, val=[],
+                 batch=batch, lr=lr, crop=parse_crop(crop), bins=None, tau_us=None, val=[],
                  ckpt_every=ckpt_every, resume=resume, all_bins_loss=bool(mix_synth), seed=seed,
                  threads=threads, init=str(init), config=config,
                  time_limit_s=duration_us(time_limit) / 1e6 if time_limit else 0.0, ssl=ssl)

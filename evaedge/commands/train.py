@@ -10,23 +10,12 @@ import typer
 
 from evaedge.contract import DEFAULT_SIZE_MULTIPLE
 from evaedge.fileio import check_output
-from evaedge.commands._common import duration_us, require_extra
+from evaedge.commands._common import duration_us, parse_crop, require_extra, self_supervised_data
 
 
 class FlowLoss(str, Enum):  # models.train.FLOW_LOSSES (not imported: the CLI starts without torch)
     l1 = "l1"
     epe = "epe"
-
-
-def _parse_crop(text: str) -> tuple[int, int]:
-    try:
-        h, w = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise typer.BadParameter(f"{text!r}: expected HxW, e.g. 128x160") from None
-    m = DEFAULT_SIZE_MULTIPLE
-    if h <= 0 or w <= 0 or h % m or w % m:
-        raise typer.BadParameter(f"{text!r}: crop height and width must be positive multiples of {m}")
-    return h, w
 
 
 def train(
@@ -95,10 +84,11 @@ def train(
     if keep_best and not val:
         raise typer.BadParameter("--keep-best picks by the validation EPE: give --val too")
     check_output(out, [*data, *(val or []), init, init_encoder, distill])
+    # lazy: torch (the train extra) loads only when the command runs, not at every CLI start
     from evaedge.commands.training import run_training
 
     run_training(data=[str(p) for p in data], preset=preset, steps=steps, out=str(out), batch=batch,
-                 lr=lr, crop=_parse_crop(crop), bins=bins,
+                 lr=lr, crop=parse_crop(crop), bins=bins,
                  tau_us=duration_us(tau) if tau is not None else None,
                  val=[str(p) for p in val or []], ckpt_every=ckpt_every, resume=resume,
                  all_bins_loss=all_bins_loss, seed=seed, threads=threads,
@@ -107,38 +97,7 @@ def train(
                  keep_best=keep_best, ema=ema, loss=loss.value,
                  distill=str(distill) if distill else None, distill_weight=distill_weight,
                  time_limit_s=duration_us(time_limit) / 1e6 if time_limit else 0.0,
-                 ssl=_selfsup(self_supervised, ssl_weight, ssl_start, ssl_end, split=ssl_split,
-                              augment=ssl_augment, time_scale=ssl_time_scale))
+                 ssl=self_supervised_data(self_supervised, ssl_weight, ssl_start, ssl_end,
+                                          split=ssl_split, augment=ssl_augment,
+                                          time_scale=ssl_time_scale))
 
-
-def _selfsup(recordings, weight, start, end, reader_kwargs=None, *, split=None, augment=True,
-             time_scale="0.4:1.6"):
-    """The self-supervised side of the run (None without recordings); shared with `adapt`."""
-    if not recordings:
-        return None
-    from evaedge.models.realpool import AugmentPolicy
-    from evaedge.models.selfsup_train import SelfSupData
-
-    if split is not None and end:
-        raise typer.BadParameter("give --ssl-split or an end time, not both")
-    start_us = duration_us(start) if start else None
-    end_us = duration_us(end) if end else None
-    paths = tuple(str(p) for p in recordings)
-    policy = AugmentPolicy(time_scale=parse_time_scale(time_scale)) if augment else AugmentPolicy.none()
-    return SelfSupData(paths, start_us, end_us,
-                       heldout=paths if (end_us is not None or split is not None) else (),
-                       heldout_start_us=end_us, split=split, weight=weight, reader_kwargs=reader_kwargs,
-                       policy=policy)
-
-
-def parse_time_scale(text: str) -> tuple[float, float]:
-    """'0.4:1.6' -> (0.4, 1.6); one number: that scale only."""
-    try:
-        parts = [float(v) for v in text.split(":")]
-    except ValueError:
-        parts = []
-    if len(parts) == 1:
-        parts *= 2
-    if len(parts) != 2 or not 0 < parts[0] <= parts[1]:
-        raise typer.BadParameter(f"time scale {text!r}: give S0:S1 with 0 < S0 <= S1, e.g. 0.4:1.6")
-    return parts[0], parts[1]
