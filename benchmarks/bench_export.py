@@ -10,7 +10,7 @@ Sections (pick with --sections; all by default):
   warp      the feature warp as one GridSample node vs the gather form, whole-step latency
   full      `export_step_graph` end to end (dsec at 480x640: the 60 s budget)
 
-Latency protocol (ONNX-NOTES.md): warm-up steps, then a real rollout (evolving states, resets at
+Latency protocol: warm-up steps, then a real rollout (evolving states, resets at
 window starts); variants interleaved step by step because the machine is shared; min, p50 and p90
 reported (the minimum is the least disturbed by other load; ratios are given for p50 and min).
 

@@ -9,7 +9,7 @@
 (d) peak RSS of `evaedge run` (a subprocess) with the `dsec` model at 480x640, on a recording and
     on one 10x longer: <= 400 MB both.
 
-Latency protocol (ONNX-NOTES.md): >= 10 warm-up steps, a real rollout (states evolve, resets at
+Latency protocol: >= 10 warm-up steps, a real rollout (states evolve, resets at
 window ends), variants interleaved round by round because the machine is shared; p50 reported.
 
     nice -n 10 python benchmarks/bench_runtime.py --threads 2 --steps 40 --rounds 3 --json bench.json

@@ -11,16 +11,7 @@ process, interleaved with the UVG runs (rounds), medians over rounds. Rate 0 mea
 sensor (one event per bin): the builder's fixed cost per bin. Goal: <= 20 passes per bin.
 One core (numpy's kernels used are single-threaded; OMP_NUM_THREADS=1).
 
-Measured (--bins 100 --repeat 5, 2-core Xeon 2.0 GHz shared with other jobs, load 3.2-3.4, three
-runs, passes/bin): 346x260 silent numpy 28-30, c 5.5-5.7; 1 Mev/s numpy 58-73, c 21-25;
-640x480 silent numpy 5.3-6, c 1.0-1.2; 1 Mev/s numpy 21-25, c 9.5-10 (c before its sparse
-emission: 60-67, 61-68, 49-52, 41-44).
-Quiet machine (nothing else running, load 1.2, --bins 100 --repeat 5, passes/bin): 346x260 silent
-numpy 31.7, c 5.6; 1 Mev/s numpy 82.6, c 29.7; 640x480 silent numpy 7.2, c 1.4; 1 Mev/s numpy 24.1,
-c 9.8 (the goal is not met at 346x260 and 1 Mev/s).
-With the C-side event checks (evaedge_events_summarize; this round, loads 1.2-2.6): 346x260 1 Mev/s
-c 16.6-21.6 (--builders c: 18.0, 18.1, 18.2, 19.5, 21.6, 16.6), 24.0-25.9 when the numpy builder's
-runs interleave (cold caches); silent 3.7-5.2; 640x480 0.9-1.3 silent, 7.0-11.0 at 1 Mev/s.
+Figures, with the CPU and date of each run: docs/benchmarks.md (Streaming UVG).
 """
 
 from __future__ import annotations

@@ -19,7 +19,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 WORK=${1:-out/default}
 STEPS=${STEPS:-20000}
-TIME_LIMIT=${TIME_LIMIT:-2400s}  # the shared 2-core machine: train for a fixed time
+TIME_LIMIT=${TIME_LIMIT:-2400s}  # a fixed training time, whatever the machine's speed
 mkdir -p "$WORK"
 
 # name motion seed seconds noise_rate_hz contrast

@@ -5,8 +5,8 @@ State (named tensors, carried from bin to bin within a window), for levels (32, 
   h32, h16, h8        ConvGRU hidden state per level
   flow32              F(t0 -> t_j) at the coarsest level (in its pixel units): the next bin's prior
 (a config with levels (32, 16, 8, 4) adds ref4 and h4; one with fine_corr = 4 adds ref4 last: bin 0's
-stride-4 features, for the fine correlation cue). Reset (DESIGN.md contract): the flow is
-always computed from the incoming state; with reset = 1 the outgoing state starts a new window at
+stride-4 features, for the fine correlation cue). Reset (the step contract, docs/design.md): the flow
+is always computed from the incoming state; with reset = 1 the outgoing state starts a new window at
 this bin (refs := this bin's features, hidden, flow := 0). That is arithmetic blending, so one
 traced graph serves both cases.
 """

@@ -1,6 +1,7 @@
 """Bilinear ×r upsampling as a fixed 3×3 conv + PixelShuffle: the same numbers as
 F.interpolate(mode="bilinear", align_corners=False), but in onnxruntime a Pad, a Conv and a
-DepthToSpace, which ran several times faster on this CPU than its Resize (edge_design.py)."""
+DepthToSpace, which ran several times faster than its Resize where benchmarks/edge_design.py
+measured both."""
 
 from __future__ import annotations
 

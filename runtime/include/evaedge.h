@@ -6,9 +6,9 @@
  *   the recurrent state shapes, is read from the model's metadata), takes event arrays
  *   (x, y, t_us, p) in chunks of any size, builds Unified Voxel Grid bins exactly as the Python
  *   `evaedge.uvg` does (bin j centred at t0 + j*tau, triangle weight over (t_j - tau, t_j + tau),
- *   per-bin normalisation over the non-zero pixels), chains windows as DESIGN.md says (the first bin
- *   starts a window and its flow is dropped; every N-1 bins one reset step gives the window's final
- *   flow and starts the next window) and hands back one flow frame per bin:
+ *   per-bin normalisation over the non-zero pixels), chains windows as docs/design.md says (the
+ *   first bin starts a window and its flow is dropped; every N-1 bins one reset step gives the
+ *   window's final flow and starts the next window) and hands back one flow frame per bin:
  *   (t_us, window_start_us, flow[2][H][W]), the displacement in pixels from window_start_us to t_us.
  *   Models with dynamic height/width are run at the sensor size padded up to their size multiple
  *   (32) with zeros at the bottom/right; the flow is cropped back to the sensor size.
