@@ -2,25 +2,20 @@
 
 Measuring needs torch (4–10 s to import and count on a small machine), so the figures are measured
 by the code below, run by scripts/measure_presets.py into evaedge/assets/presets.json, and read back
-from that asset; `--measure` measures them again. Only bool options here: typer coerces any other
+from that asset (evaedge/onnx/presets.py); `--measure` measures them again. Only bool options here: typer coerces any other
 value through pydantic, which would add about a second to the start.
 """
 
 from __future__ import annotations
 
 import json
-from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from evaedge.errors import EvaedgeError
-from evaedge.fileio import atomic_output
-from evaedge.onnx.embedded import ASSETS_DIR, embedded_models
+from evaedge.onnx.embedded import embedded_models
+from evaedge.onnx.presets import MEASURE_COMMAND, PRESET_TABLE, format_table, read_table
 from evaedge.commands._common import require_extra
-
-PRESET_TABLE = ASSETS_DIR / "presets.json"
-MEASURE_COMMAND = "python scripts/measure_presets.py"
 
 
 def models(
@@ -39,14 +34,6 @@ def models(
                f"upsampling), bias excluded; sizes not divisible by 32 are counted padded up. "
                f"Figures {source}.")
     typer.echo(f"embedded (evaedge run --model NAME): {', '.join(embedded_models()) or 'none in this build'}")
-
-
-def format_table(rows: list[dict]) -> str:
-    lines = [f"{'preset':<8}{'params':>10}{'GMAC/step':>11}  {'at':<9}{'bins':>5}{'tau':>8}"]
-    for r in rows:
-        lines.append(f"{r['preset']:<8}{r['params'] / 1e6:>9.3f}M{r['macs_per_step'] / 1e9:>11.3f}  "
-                     f"{r['height']}x{r['width']:<5}{r['bins']:>5}{r['tau_us'] / 1000:>6.0f}ms")
-    return "\n".join(lines)
 
 
 def measure_table() -> dict:
@@ -71,18 +58,3 @@ def measure_preset(name: str) -> dict:
             "macs_per_step": count_macs(model, cfg.height, cfg.width), "bins": cfg.bins,
             "tau_us": cfg.tau_us, "upsample": cfg.upsample, "warp": cfg.warp}
 
-
-def read_table(path: Path) -> dict:
-    try:
-        table = json.loads(path.read_text())
-    except (OSError, ValueError) as exc:
-        raise EvaedgeError(f"{path}: cannot read the preset figures ({exc}); measure them with "
-                           f"`{MEASURE_COMMAND}`") from None
-    if not isinstance(table, dict) or not isinstance(table.get("presets"), list):
-        raise EvaedgeError(f"{path}: not a preset table; measure it again with `{MEASURE_COMMAND}`")
-    return table
-
-
-def write_table(path: Path, table: dict) -> None:
-    with atomic_output(path) as tmp:
-        Path(tmp).write_text(json.dumps(table, indent=2) + "\n")
