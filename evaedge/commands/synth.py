@@ -76,7 +76,7 @@ def synth(
     """Render a moving textured scene, simulate an event camera on it, and write OUT_DIR/events.h5
     (DSEC layout) and OUT_DIR/flow_gt.h5 (flow from each window start to every bin centre, with a
     validity mask). Windows start at --t0-us and every (N−1)·τ after, as `evaedge run` lays them out."""
-    # lazy: the simulator (numpy, h5py) loads when the command runs, not at every CLI start
+    # lazy: the simulator (numpy) loads when the command runs, not at every CLI start
     from evaedge.synth.recording import SynthConfig, randomized_config, synthesize
 
     check_output_dir(out_dir, ["events.h5", "flow_gt.h5"])

@@ -308,6 +308,7 @@ def synthesize(out_dir, config: SynthConfig | None = None, *,
     """Write out_dir/events.h5 (DSEC layout, t_offset = t0) and out_dir/flow_gt.h5 (flowio layout
     with `valid`), streaming window by window; both appear atomically. `progress(done, total)`
     is called after each window."""
+    # lazy: the file writers (h5py, rosbags) load only when a recording is written, not for generate()
     from evaedge.io.flowio import FlowWriter
     from evaedge.events.dsec import DsecWriter
 
@@ -338,7 +339,7 @@ def synthesize(out_dir, config: SynthConfig | None = None, *,
 def random_recording(path, *, height: int, width: int, duration_us: int, event_rate: float,
                      seed: int = 0) -> None:
     """A DSEC-layout file of uniform random events, for timing (compute does not depend on the content)."""
-    from evaedge.events.dsec import write_dsec
+    from evaedge.events.dsec import write_dsec  # lazy: as in synthesize
 
     rng = np.random.default_rng(seed)
     n = max(int(event_rate * duration_us / 1e6), 1)
