@@ -1,16 +1,17 @@
 """Runtime: one onnxruntime session for an evaedge step graph, and its pure per-bin `step`.
 
-Session options (measured on this 2-core machine, see ONNX-NOTES.md and benchmarks/bench_runtime.py):
-intra-op threads = physical cores (dsec 256x320: 75 -> 55 ms from 1 to 2 threads), sequential
-execution (the parallel executor gained nothing on this chain-shaped graph), ORT_ENABLE_ALL (the
-NCHWc conv layout: 57 vs 68 ms at EXTENDED), and no spinning between steps: spinning was faster on
-an idle machine but up to 1.5x slower while other processes shared the two cores, and it burns the
-cores between bins that the UVG builder and the writer need.
+Session options (measured by benchmarks/bench_runtime.py and benchmarks/bench_threads.py; the
+thread and spin figures, with each run's CPU, are in docs/benchmarks.md): intra-op threads =
+physical cores (no rule for fewer threads held on every CPU measured), sequential execution (the
+parallel executor gains nothing on this chain-shaped graph), ORT_ENABLE_ALL (its NCHWc conv layout
+beats EXTENDED), and no spinning between steps by default (`spin`): spinning was faster on an idle
+machine but slower while other processes shared the cores, and it burns the cores between bins that
+the UVG builder and the writer need.
 
 A dynamic-size model is run by a session specialised to each input size it meets (onnxruntime's
-free-dimension overrides fix H, W, H/8, ...): its shape arithmetic then folds to constants (the
-embedded edge graph: 703 -> 284 nodes, step 12.6 -> 11.7 ms p50 at 288x352, one thread), with the
-same numbers (max difference 0.0 on the embedded models).
+free-dimension overrides fix H, W, H/8, ...): its shape arithmetic then folds to constants (fewer
+nodes and a faster step: docs/benchmarks.md, "Graph forms of the `edge` step"), with the same
+numbers (max difference 0.0 on the embedded models).
 """
 
 from __future__ import annotations
