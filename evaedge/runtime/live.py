@@ -81,7 +81,7 @@ class LiveDropPolicy:
         gives no frame, so starting the window at the newest bin brings its first frame sooner."""
         return self.behind(stale_s, window) or (not window.is_open and stale_s >= self.tau_s)
 
-    def ready_bins(self, stale_s: float, busy_s: float, window) -> Drop:
+    def what_to_drop(self, stale_s: float, busy_s: float, window) -> Drop:
         """The oldest ready bin completed `stale_s` ago, the push arrived `busy_s` ago. After τ
         or more of stepping, the camera has delivered newer bins than the push holds: a window
         started at its newest would be stale before it began."""
@@ -101,7 +101,7 @@ class KeepEveryBin:
     def late(self, stale_s: float, window) -> bool:
         return False
 
-    def ready_bins(self, stale_s: float, busy_s: float, window) -> Drop:
+    def what_to_drop(self, stale_s: float, busy_s: float, window) -> Drop:
         return Drop.NONE
 
 

@@ -98,15 +98,7 @@ def run_recording(runtime: StepModel, source, outputs=(), *, timing: WindowTimin
         delivery = _Delivery([log, *outputs], on_progress)
         # bin 0 (centred at t0) already sees events from t0 − τ
         chunks = _timed_chunks(source, chunk_us, t0 - timing.tau_us, end, timer)
-        try:
-            if replay is None:
-                _push_in_packets(stream, chunks, delivery)
-            else:
-                _push_live(stream, EventFeed(chunks, source.width, source.height), replay, end,
-                           delivery)
-            delivery.deliver(stream.flush())
-        except TimeOrderError as exc:
-            raise EvaedgeError(f"{source.path}: {exc}") from None
+        _push_all(stream, source, chunks, replay, end, delivery)
         if not log.t_us:
             raise EvaedgeError(f"{source.path}: no flow frame: the events from the window start "
                                f"{t0} us do not span two bins of {timing.tau_us} us")
@@ -137,6 +129,21 @@ class _Delivery:
     def progress(self, t_us: int) -> None:
         if self.on_progress is not None:
             self.on_progress(t_us, self.wall_s())
+
+
+def _push_all(stream: FlowStream, source, chunks, replay: ReplayClock | None, end_us: int,
+              delivery: _Delivery) -> None:
+    """Every chunk into the stream, as fast as the model goes or (with `replay`) as a camera
+    delivers, then the stream's flush; a time-order error names the recording."""
+    try:
+        if replay is None:
+            _push_in_packets(stream, chunks, delivery)
+        else:
+            _push_live(stream, EventFeed(chunks, source.width, source.height), replay, end_us,
+                       delivery)
+        delivery.deliver(stream.flush())
+    except TimeOrderError as exc:
+        raise EvaedgeError(f"{source.path}: {exc}") from None
 
 
 def _push_in_packets(stream: FlowStream, chunks, delivery: _Delivery) -> None:

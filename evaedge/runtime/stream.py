@@ -44,7 +44,8 @@ class FlowStream:
     per window (default: the model's); `backwards`: "reset" (a new segment) or "error"
     (TimeOrderError); `timer`: a StageTimer for the "uvg", "rectify" and "inference" stages;
     `rectifier`: flows in DSEC's rectified frame (inputs.py); `live`, `latency_budget_s`: the live
-    drop policy (live.py); `uvg_builder`: "auto", "c" or "numpy"."""
+    drop policy (live.py); `clock`: when each bin completed (module notes); `uvg_builder`: "auto",
+    "c" or "numpy"."""
 
     def __init__(self, runtime: StepModel, t0_us: int | None = None, height: int | None = None,
                  width: int | None = None, tau_us: int | None = None, bins: int | None = None, *,
@@ -135,7 +136,7 @@ class FlowStream:
         frames = []
         pending = deque(ready)
         while pending:
-            drop = self.drop_policy.ready_bins(self._stale_s(pending[0][0], arrival),
+            drop = self.drop_policy.what_to_drop(self._stale_s(pending[0][0], arrival),
                                                perf_counter() - arrival, self.window)
             if drop is not Drop.NONE:
                 self._drop_ready(pending, keep_newest=drop is Drop.TO_NEWEST)

@@ -1,10 +1,10 @@
 """Windows of N bins every τ: their timing, and their chaining through the model's recurrent state.
 
-Window chaining (DESIGN.md): the first bin of a stream is stepped with reset=1 and its flow
-dropped (the incoming state is zero); it starts the window. After N−1 further bins, the last bin of
-the window is also the first of the next: one reset=1 step gives the window's final flow (from the
-incoming state) and starts the next window. So a frame comes out every τ without a gap, labelled
-(t_us, window_start_us), bin_index 1..N−1.
+Window chaining (docs/design.md, "Windows and anytime output"): the first bin of a stream is
+stepped with reset=1 and its flow dropped (the incoming state is zero); it starts the window. After
+N−1 further bins, the last bin of the window is also the first of the next: one reset=1 step gives
+the window's final flow (from the incoming state) and starts the next window. So a frame comes out
+every τ without a gap, labelled (t_us, window_start_us), bin_index 1..N−1.
 """
 
 from __future__ import annotations
