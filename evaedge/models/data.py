@@ -21,7 +21,10 @@ import h5py
 import numpy as np
 
 from evaedge.errors import EvaedgeError
+from evaedge.events import open_events
 from evaedge.events.rectify import Rectifier
+from evaedge.models.pngflow import read_dsec_flow_png, read_flow_timestamps
+from evaedge.uvg import unified_voxel_grid
 
 
 @dataclass
@@ -149,8 +152,6 @@ def _dsec_files(path):
 
 
 def _dsec_windows(path, n, tau_us, normalize, progress) -> WindowSet:
-    from evaedge.models.pngflow import read_dsec_flow_png, read_flow_timestamps
-
     events, rect, pngs, stamps_path = _dsec_files(path)
     stamps = read_flow_timestamps(stamps_path)
     if len(stamps) != len(pngs):
@@ -173,9 +174,6 @@ def _dsec_windows(path, n, tau_us, normalize, progress) -> WindowSet:
 
 def _uvg_windows(events_path, starts, n, tau_us, normalize, rectifier, progress, label, size=None):
     """UVG bins [K,N,H,W] f16 for windows starting at `starts` (absolute µs)."""
-    from evaedge.events import open_events
-    from evaedge.uvg import unified_voxel_grid
-
     with open_events(events_path) as src:
         height, width = size if size is not None else (src.height, src.width)
         out = np.empty((len(starts), n, height, width), np.float16)

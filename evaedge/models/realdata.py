@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from evaedge.errors import EvaedgeError
+from evaedge.events import open_events
+from evaedge.uvg import unified_voxel_grid
 
 STORED_EVENTS = 150_000  # per window at most (a random subset); batches subsample further
 
@@ -65,9 +67,6 @@ def load_real_windows(paths, *, bins: int, tau_us: int, normalize: str = "bin",
 
 def _recording_windows(path, n, tau_us, normalize, start_us, end_us, min_events, reader_kwargs,
                        progress) -> list[RealWindow]:
-    from evaedge.events import open_events
-    from evaedge.uvg import unified_voxel_grid
-
     window_us = (n - 1) * tau_us
     with open_events(path, **(reader_kwargs or {})) as src:
         if start_us is not None and end_us is not None and end_us <= start_us:
