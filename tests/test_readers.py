@@ -309,7 +309,7 @@ def test_evt2_small_blocks_equal_whole(real_file):
 
 
 def test_dat_matches_struct_reader(real_file):
-    """An independent reader: one struct.unpack per record, masks from FORMATS.md §3.7."""
+    """An independent reader: one struct.unpack per record, the DAT v2 field masks written out."""
     data = real_file("dat").read_bytes()
     start = data.index(b"\n% Date")
     start = data.index(b"\n", start + 1) + 1 + 2

@@ -13,7 +13,7 @@ from evaedge.fileio import check_output
 from evaedge.commands._common import duration_us, parse_crop, require_extra, self_supervised_data
 
 
-class FlowLoss(str, Enum):  # models.train.FLOW_LOSSES (not imported: the CLI starts without torch)
+class FlowLoss(str, Enum):  # models.supervised.FLOW_LOSSES (not imported: the CLI starts without torch)
     l1 = "l1"
     epe = "epe"
 

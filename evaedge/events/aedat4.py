@@ -1,6 +1,6 @@
 """iniVation AEDAT 4.0 (`.aedat4`, DV): the events stream (frames, IMU, triggers are skipped).
 
-Layout (FORMATS.md §3.8, aestream/faery `src/aedat/`): magic `#!AER-DAT4.0\\r\\n`, uint32 L, an
+Layout (aestream/faery `src/aedat/`): magic `#!AER-DAT4.0\\r\\n`, uint32 L, an
 IOHeader flatbuffer (compression enum, file_data_position, XML description naming each stream's
 `typeIdentifier`, `sizeX`, `sizeY`); then packets {int32 stream id, uint32 size, payload}
 compressed as a whole (LZ4 frame or zstd) up to `file_data_position` (the FileDataTable). A

@@ -1,5 +1,5 @@
 """Prophesee DAT (`.dat`, Event2D / EventCD): `%` header, 2 bytes (event type, event size = 8),
-then 8-byte little-endian records {uint32 t_us, uint32 data} (FORMATS.md §3.7, aestream/faery
+then 8-byte little-endian records {uint32 t_us, uint32 data} (aestream/faery
 `src/dat/decoder.rs`). Version 2: x = data & 0x3FFF, y = (data >> 14) & 0x3FFF, p = data >> 28;
 version 1: x = 9 bits, y = 8 bits at bit 9, p = bit 17 (any non-zero value -> 1).
 

@@ -1,5 +1,5 @@
 """Event Camera Dataset (Mueggler et al.) `events.txt`: one event per line, `t x y p`, t in seconds
-(9 decimals, µs resolution), polarity 0/1 (FORMATS.md §3.10). DAVIS240C: 240×180 when the events
+(9 decimals, µs resolution), polarity 0/1. DAVIS240C: 240×180 when the events
 fit, else max+1. Lines starting with `#` at the top are skipped; polarity -1 is read as 0.
 
 Parsed block by block (whole lines) with numpy's C text parser: no per-line Python loop.

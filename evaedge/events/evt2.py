@@ -1,6 +1,6 @@
 """Prophesee EVT 2.0: vectorised decoder (and an encoder for tests and benchmarks).
 
-32-bit little-endian words, type = w >> 28 (FORMATS.md §3.5, aestream/faery `src/evt/decoder.rs`):
+32-bit little-endian words, type = w >> 28 (aestream/faery `src/evt/decoder.rs`):
 0x0 CD_OFF / 0x1 CD_ON: ts_lsb = bits 27-22, x = bits 21-11, y = bits 10-0;
 0x8 EVT_TIME_HIGH: bits 27-0 = t >> 6; 0xA EXT_TRIGGER (timed, not an event); 0xE/0xF ignored.
 

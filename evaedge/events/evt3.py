@@ -1,6 +1,6 @@
 """Prophesee EVT 3.0: vectorised decoder (the encoder for tests is evt3_encoder.py).
 
-16-bit little-endian words, type = w >> 12 (FORMATS.md §3.6; aestream/faery, expelliarmus,
+16-bit little-endian words, type = w >> 12 (aestream/faery, expelliarmus,
 event_camera_codecs): 0x0 ADDR_Y (y = bits 10-0), 0x2 ADDR_X (x = bits 10-0, p = bit 11, one event),
 0x3 VECT_BASE_X (base x, p = bit 11), 0x4 VECT_12 / 0x5 VECT_8 (mask of events at base+0.., then
 base += 12 / 8), 0x6 TIME_LOW (t bits 11-0), 0x8 TIME_HIGH (t bits 23-12), others ignored.
@@ -22,7 +22,7 @@ The decoder is stateful but has no per-event Python loop, and makes few passes o
 - the events with an unknown time, row or column (see below) all lie in a short prefix of the
   block's events: it is compacted in place and the columns returned are views past it.
 
-Time policy (the EVT 3.0 timestamp trap, FORMATS.md §3.6), as faery: time never decreases and
+Time policy (the EVT 3.0 timestamp trap), as faery: time never decreases and
 follows the TIME_HIGH words.
 - Each TIME_HIGH / TIME_LOW word proposes a time; the current time is the running maximum of the
   proposals. A TIME_LOW that steps back by a few µs therefore keeps the previous time (faery) —

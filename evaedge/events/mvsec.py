@@ -1,5 +1,5 @@
 """MVSEC `*_data.hdf5`: `davis/{left,right}/events`, an N×4 float64 array [x, y, t, p], t absolute
-in seconds (ROS time), p ∈ {-1, +1} (FORMATS.md §3.2, tub-rip/event_based_optical_flow
+in seconds (ROS time), p ∈ {-1, +1} (tub-rip/event_based_optical_flow
 `src/data_loader/mvsec.py`). DAVIS 346×260 when the events fit, else max+1.
 
 t_us = round(t · 10^6) (float64 seconds near 1.5e9 keep µs: the spacing of doubles there is

@@ -3,7 +3,7 @@
 Lines that start with `%` until the first line that does not (newer files end it with `% end`).
 Keys seen: `% evt 2.0|3.0`, `% format EVT3;height=720;width=1280`, `% geometry 1280x720`,
 `% Width N` / `% Height N` (DAT), `% Version 2` (DAT), `% plugin_name hal_plugin_gen3_fx3`,
-`% t0 N` (written by faery). Sources: aestream/faery `read_prophesee_header`, FORMATS.md §3.4.
+`% t0 N` (written by faery). Sources: aestream/faery `read_prophesee_header`.
 
 A binary payload may itself start with the byte `%` (0x25). A "line" holding bytes that are not
 printable ASCII, or longer than 1 KiB, is therefore taken as the start of the payload.

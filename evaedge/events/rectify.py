@@ -1,7 +1,7 @@
 """DSEC rectification: from the distorted sensor frame to the rectified frame of the ground truth.
 
 `rectify_map.h5` holds `rectify_map` [H, W, 2] (float): for each distorted pixel (y, x) its
-rectified (x, y) (FORMATS.md §3.1). The official loader (uzh-rpg/DSEC `scripts/dataset/
+rectified (x, y). The official loader (uzh-rpg/DSEC `scripts/dataset/
 sequence.py` `rectify_events` + `representations.py` `VoxelGrid.convert`) looks every event up in
 the map and splats it bilinearly at its rectified, fractional position into the voxel grid.
 

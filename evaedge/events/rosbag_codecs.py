@@ -2,7 +2,7 @@
 
 Each codec is stateful across messages (the stream is split arbitrarily between packets) and
 turns one message's bytes into events in absolute µs. Time follows event_camera_codecs
-(`include/event_camera_codecs/*_decoder.h`, FORMATS.md §3.9):
+(`include/event_camera_codecs/*_decoder.h`):
 - `evt3`: sensor time (µs since the camera started; `time_base` is 0 and unused), decoded by
   evaedge's EVT 3.0 decoder (evt3.py) with its state carried across messages. External-trigger
   words (type 0xA) are decoded on the side (`TriggerEvents`), not mixed into the CD events.
