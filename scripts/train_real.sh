@@ -25,15 +25,15 @@ gen train_curved_111 --motion curved --seed 111 --seconds 2
 gen train_linear_121 --motion linear --seed 121 --seconds 2
 gen train_rotation_131 --motion rotation --seed 131 --seconds 2
 SSL="--self-supervised $REAL/ros2-davis346-mcap --self-supervised $REAL/dvxplorer-aedat4-tonic/sample.aedat4
-  --self-supervised $REAL/ros2-evt3-db3 --ssl-split 0.62 --ssl-weight 2 --ssl-time-scale 0.4:1.6"
+  --self-supervised $REAL/ros2-evt3-db3 --ssl-split 0.62 --ssl-weight 4 --ssl-batch 4 --ssl-time-scale 0.4:1.6"
 VAL="--val $DATA/val_mixed_900 --val $DATA/val_shake_970"
 # shellcheck disable=SC2086
 case "$WHICH" in
   default) evaedge train "$DATA"/train_* $SSL $VAL --preset small --init models/evaflow-small-synth.pt \
-             --steps 100000 --time-limit "${TIME_LIMIT:-5700s}" --batch 4 --crop 128x160 --lr 1e-4 \
+             --steps 100000 --time-limit "${TIME_LIMIT:-5700s}" --batch 2 --crop 128x160 --lr 3e-4 \
              --all-bins-loss --ckpt-every 100 --threads "${THREADS:-1}" --out "$WORK/small-real.pt" --resume ;;
   edge) evaedge train "$DATA"/train_* $SSL $VAL --preset edge --init models/evaflow-edge-synth.pt \
-             --steps 100000 --time-limit "${TIME_LIMIT:-5700s}" --batch 4 --crop 192x256 --lr 1e-4 \
+             --steps 100000 --time-limit "${TIME_LIMIT:-5700s}" --batch 2 --crop 128x160 --lr 3e-4 \
              --all-bins-loss --ckpt-every 100 --threads "${THREADS:-1}" --out "$WORK/edge-real.pt" --resume ;;
   *) echo "usage: $0 [default|edge]" >&2; exit 2 ;;
 esac

@@ -75,7 +75,7 @@ def parse_time_scale(text: str) -> tuple[float, float]:
 
 
 def self_supervised_data(recordings, weight, start, end, reader_kwargs=None, *, split=None,
-                         augment=True, time_scale="0.4:1.6"):
+                         augment=True, time_scale="0.4:1.6", batch=0):
     """The self-supervised side of a train or adapt run, from their options: a
     models.selfsup_train.SelfSupData, or None without recordings."""
     if not recordings:
@@ -92,5 +92,5 @@ def self_supervised_data(recordings, weight, start, end, reader_kwargs=None, *, 
     policy = AugmentPolicy(time_scale=parse_time_scale(time_scale)) if augment else AugmentPolicy.none()
     return SelfSupData(paths, start_us, end_us,
                        heldout=paths if (end_us is not None or split is not None) else (),
-                       heldout_start_us=end_us, split=split, weight=weight, reader_kwargs=reader_kwargs,
-                       policy=policy)
+                       heldout_start_us=end_us, split=split, weight=weight, batch=batch,
+                       reader_kwargs=reader_kwargs, policy=policy)

@@ -78,6 +78,7 @@ def train(
                                               "reversal, turns, mirrors, dropout, noise: docs/adapt.md)")] = True,
     ssl_time_scale: Annotated[str, typer.Option(help="time-scaling range S0:S1 (t -> s·t; s < 1 makes "
                                                 "motion faster)")] = "0.4:1.6",
+    ssl_batch: Annotated[int, typer.Option(min=0, help="real windows per step (0: --batch)")] = 0,
 ) -> None:
     """Train EVA-Flow (L1 on the final flow, Adam, crop + flip); resumable; DDP under torchrun."""
     require_extra("train")
@@ -99,5 +100,5 @@ def train(
                  time_limit_s=duration_us(time_limit) / 1e6 if time_limit else 0.0,
                  ssl=self_supervised_data(self_supervised, ssl_weight, ssl_start, ssl_end,
                                           split=ssl_split, augment=ssl_augment,
-                                          time_scale=ssl_time_scale))
+                                          time_scale=ssl_time_scale, batch=ssl_batch))
 
