@@ -2,7 +2,7 @@
 `evaedge models` prints: evaedge/assets/presets.json. Rerun after changing a preset (a test holds the
 asset to a fresh measurement). Needs the 'train' extra: python scripts/measure_presets.py"""
 
-from evaedge.commands.models import measure_table
+from evaedge.models.preset_figures import measure_table
 from evaedge.onnx.presets import PRESET_TABLE, format_table, write_table
 
 if __name__ == "__main__":

@@ -171,6 +171,6 @@ def test_shipped_figures_cover_every_preset():
 @pytest.mark.parametrize("preset", ["tiny", "small", pytest.param("dsec", marks=pytest.mark.slow)])
 def test_shipped_figures_equal_a_fresh_measurement(preset):
     pytest.importorskip("torch")
-    from evaedge.commands.models import measure_preset
+    from evaedge.models.preset_figures import measure_preset
 
     assert _shipped_rows()[preset] == measure_preset(preset), "rerun: python scripts/measure_presets.py"

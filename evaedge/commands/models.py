@@ -37,24 +37,9 @@ def models(
 
 
 def measure_table() -> dict:
-    """Build every preset with torch and count its parameters and MACs per step."""
+    """Every preset measured with torch (evaedge/models/preset_figures.py)."""
     require_extra("train")
     # lazy: torch is the train extra; the CLI starts without it
-    import torch
+    from evaedge.models.preset_figures import measure_table as measure
 
-    from evaedge.models import PRESETS
-
-    return {"measured_by": MEASURE_COMMAND, "torch": torch.__version__.split("+")[0],
-            "presets": [measure_preset(name) for name in PRESETS]}
-
-
-def measure_preset(name: str) -> dict:
-    """One preset's row: its shape and timing settings, parameters and conv MACs per step."""
-    from evaedge.models import EvaFlow, count_macs, count_params, get_preset  # lazy: torch, as above
-
-    cfg = get_preset(name)
-    model = EvaFlow(cfg)
-    return {"preset": name, "params": count_params(model), "height": cfg.height, "width": cfg.width,
-            "macs_per_step": count_macs(model, cfg.height, cfg.width), "bins": cfg.bins,
-            "tau_us": cfg.tau_us, "upsample": cfg.upsample, "warp": cfg.warp}
-
+    return measure()
