@@ -110,9 +110,10 @@ def main() -> None:
     for frame in stream.flush():  # 5. end of stream (also resets the state)
         frames += 1
     lat = np.array(latencies) * 1e3
+    latency = (f"latency from a bin's completion p50 {np.median(lat):.1f} ms, p99 {np.percentile(lat, 99):.1f} ms"
+               if len(lat) else "no bin was stepped live (the machine could not keep up at all)")
     print(f"{frames} frames, {stream.dropped_bins} of {stream.bins_stepped + stream.dropped_bins} bins "
-          f"dropped to stay live; latency from a bin's completion p50 {np.median(lat):.1f} ms, "
-          f"p99 {np.percentile(lat, 99):.1f} ms")
+          f"dropped to stay live; {latency}")
     print("worst latency per second (ms): " + " ".join(f"{per_second[k]:.0f}" for k in sorted(per_second)))
 
 
