@@ -96,9 +96,10 @@ def _rfwl_at_window_end(ev: Events, flow) -> float:
     a = ev.t_us / WINDOW
     xw, yw = ev.x + (1 - a) * flow[0, ev.y, ev.x], ev.y + (1 - a) * flow[1, ev.y, ev.x]
 
-    def image(x, y):
-        inside = (x >= 0) & (x <= ev.width - 1) & (y >= 0) & (y <= ev.height - 1)
-        pix = np.rint(y[inside]).astype(int) * ev.width + np.rint(x[inside]).astype(int)
+    def image(x, y):  # each event at its nearest pixel, if that pixel is in the image
+        x, y = np.rint(x).astype(int), np.rint(y).astype(int)
+        inside = (x >= 0) & (x < ev.width) & (y >= 0) & (y < ev.height)
+        pix = y[inside] * ev.width + x[inside]
         img = np.bincount(pix, minlength=ev.height * ev.width).astype(float)
         return img / img.sum()
     return image(xw, yw).var() / image(ev.x.astype(float), ev.y.astype(float)).var()

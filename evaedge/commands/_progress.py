@@ -15,6 +15,11 @@ class ProgressBar:
     def set(self, done: float, note: str = "") -> None:
         self._bar.update(self._task, completed=min(done, self.total), note=note)
 
+    def set_total(self, total: float) -> None:
+        """For a total known only once the work has started."""
+        self.total = total
+        self._bar.update(self._task, total=total)
+
     def advance(self, step: float) -> None:
         self._bar.advance(self._task, step)
 

@@ -4,15 +4,22 @@ from __future__ import annotations
 
 import json
 import math
+from enum import Enum
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
 
+from evaedge.commands._progress import progress_bar
 from evaedge.fileio import atomic_output, check_output
 from evaedge.units import format_duration
 
 _COLUMNS = ("EPE", "AE", "1PE", "3PE", "5PE")
+
+
+class Vote(str, Enum):  # evaluation.metrics.VOTES
+    nearest = "nearest"
+    bilinear = "bilinear"
 
 
 def evaluate(
@@ -24,9 +31,8 @@ def evaluate(
     events: Annotated[Optional[Path], typer.Option("--events", metavar="REC", help="Without ground truth: "
                                                    "score FLOWS on the events of REC by RFWL, per bin, beside "
                                                    "zero flow and the best global integer shift.")] = None,
-    vote: Annotated[str, typer.Option("--vote", metavar="nearest|bilinear", help="With --events: how a "
-                                      "warped event votes (nearest does not blur sub-pixel warps; docs/rfwl.md).")]
-    = "nearest",
+    vote: Annotated[Vote, typer.Option("--vote", help="With --events: how a warped event votes (nearest "
+                                       "does not blur sub-pixel warps; docs/rfwl.md).")] = Vote.nearest,
     strict: Annotated[bool, typer.Option("--strict", help="Exit 1 when any frame of either file has no "
                                                           "match (the warning alone otherwise).")] = False,
 ) -> None:
@@ -41,8 +47,8 @@ def evaluate(
 
     warning = ""
     if events is not None:
-        from evaedge.evaluation.events_report import events_report, format_events_report  # lazy
-        report = events_report(flows, events, vote=vote)
+        from evaedge.evaluation.events_report import format_events_report  # lazy, as the metrics
+        report = _events_report(flows, events, vote.value)
         typer.echo(format_events_report(report))
     elif gt is None:
         raise typer.BadParameter("give GT (a ground-truth file) or --events REC", param_hint="GT")
@@ -58,6 +64,18 @@ def evaluate(
         typer.echo(f"wrote {json_out}")
     if warning and strict:
         raise typer.Exit(1)
+
+
+def _events_report(flows: Path, events: Path, vote: str) -> dict:
+    """events_report with a progress bar over the windows."""
+    from evaedge.evaluation.events_report import events_report  # lazy, as the metrics
+
+    with progress_bar("eval --events", 1, unit="windows") as bar:
+        def on_window(done: int, total: int) -> None:
+            bar.set_total(total)
+            bar.set(done)
+
+        return events_report(flows, events, vote=vote, on_window=on_window)
 
 
 def unmatched_warning(report: dict) -> str:

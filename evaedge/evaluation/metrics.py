@@ -10,13 +10,18 @@ over the valid pixels, computed in float64:
 
 Unsupervised, from events alone (paper Sec. 3.4): events with t0 <= t <= t1 are moved to t0 by
 x' = x − (t − t0)/(t1 − t0)·flow(x), the flow (displacement t0 → t1) sampled at the event's integer
-pixel (float coordinates: the nearest pixel), and splatted bilinearly into a count image (polarity
-ignored; events whose warped position leaves the image are dropped). FWL = var(IWE(flow)) /
-var(IWE(0)); RFWL divides each image by its sum first, so events lost at the border do not lower
-it. Both equal 1 for zero flow; a flow that sharpens the image gives > 1.
+pixel (float coordinates: the nearest pixel), and splatted bilinearly (vote="nearest": counted whole
+at the nearest pixel) into a count image (polarity ignored). A vote counts where it lands inside
+the image: an event warped a little past the edge still counts in the edge pixel it rounds to
+(bilinear: in the corners it touches inside), so a hot pixel on the sensor's border is not lost
+from the warped image under a tiny flow; votes that leave the image are dropped. FWL =
+var(IWE(flow)) / var(IWE(0)); RFWL divides each image by its sum first, so events lost at the
+border do not lower it. Both equal 1 for zero flow; a flow that sharpens the image gives > 1.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -100,27 +105,78 @@ def _event_pixels(x, y, height: int, width: int) -> tuple[np.ndarray, np.ndarray
     return (np.clip(xi, 0, width - 1).astype(np.int64), np.clip(yi, 0, height - 1).astype(np.int64))
 
 
+@dataclass(frozen=True)
+class WindowEvents:
+    """The events of [t0, t1] as iwe warps them: float coordinates x, y, the pixel xi, yi their
+    flow is read at, and alpha = (t − t0) / (t1 − t0), the share of the flow each one moves back."""
+
+    x: np.ndarray
+    y: np.ndarray
+    xi: np.ndarray
+    yi: np.ndarray
+    alpha: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.x)
+
+    def warped(self, flow) -> tuple[np.ndarray, np.ndarray]:
+        """Positions at t0 along `flow` [2, H, W] (displacement t0 -> t1), read at each event's pixel."""
+        u = np.asarray(flow[0][self.yi, self.xi], np.float64)
+        v = np.asarray(flow[1][self.yi, self.xi], np.float64)
+        return self.x - self.alpha * u, self.y - self.alpha * v
+
+
+def window_events(x, y, t_us, *, t0_us: int, t1_us: int, height: int, width: int) -> WindowEvents:
+    """The events with t0 <= t <= t1, ready to warp (WindowEvents)."""
+    if t1_us <= t0_us:
+        raise ValueError(f"t1_us ({t1_us}) must be after t0_us ({t0_us})")
+    t = np.asarray(t_us, np.int64)
+    keep = (t >= t0_us) & (t <= t1_us)
+    xs, ys, t = np.asarray(x)[keep], np.asarray(y)[keep], t[keep]
+    xi, yi = _event_pixels(xs, ys, height, width)
+    alpha = (t - t0_us) / float(t1_us - t0_us)
+    return WindowEvents(xs.astype(np.float64), ys.astype(np.float64), xi, yi, alpha)
+
+
 VOTES = ("bilinear", "nearest")
 
 
-def _splat(xw: np.ndarray, yw: np.ndarray, height: int, width: int, vote: str = "bilinear") -> np.ndarray:
-    """Count image of points (float64), bilinear or nearest-pixel votes; points outside
-    [0, W-1]×[0, H-1] are dropped."""
+def axis_votes(v: np.ndarray, size: int, vote: str) -> list[tuple[np.ndarray, np.ndarray | None, np.ndarray]]:
+    """The pixels that points at float coordinates `v` vote for along one axis of `size` pixels:
+    one (pixel, weight, inside) per corner, weight None meaning 1. nearest: the rounded pixel;
+    bilinear: the two pixels around v. A vote counts where its pixel is inside the image, so a
+    point just past the edge still counts in the edge pixel it rounds to or touches."""
     if vote not in VOTES:
         raise ValueError(f"vote must be one of {VOTES}, not {vote!r}")
-    inside = (xw >= 0) & (xw <= width - 1) & (yw >= 0) & (yw <= height - 1)
-    xw, yw = xw[inside], yw[inside]
+    near = (v > -1) & (v < size)  # False for NaN; keeps the integer casts in range
+    v = np.where(near, v, -1.0)
     if vote == "nearest":
-        xi, yi = np.rint(xw).astype(np.int64), np.rint(yw).astype(np.int64)
-        return np.bincount(yi * width + xi, minlength=height * width).astype(np.float64).reshape(height, width)
-    x0, y0 = np.floor(xw).astype(np.int64), np.floor(yw).astype(np.int64)
-    fx, fy = xw - x0, yw - y0
-    img = np.zeros(height * width, np.float64)
-    for dx, wx in ((0, 1 - fx), (1, fx)):
-        for dy, wy in ((0, 1 - fy), (1, fy)):
-            xc, yc = np.minimum(x0 + dx, width - 1), np.minimum(y0 + dy, height - 1)
-            img += np.bincount(yc * width + xc, wx * wy, img.size)  # clipped corners weigh 0
-    return img.reshape(height, width)
+        i = np.rint(v).astype(np.int64)
+        return [(i, None, near & (i >= 0) & (i < size))]
+    i0 = np.floor(v).astype(np.int64)
+    f = v - i0
+    return [(i0, 1 - f, near & (i0 >= 0)), (i0 + 1, f, near & (i0 + 1 < size))]
+
+
+def combine_votes(x_votes, y_votes, width: int) -> tuple[np.ndarray, np.ndarray | None]:
+    """(flat pixel index, weight or None for 1 each) of the votes inside the image, from
+    axis_votes along x and along y."""
+    index, weight = [], []
+    for ix, wx, okx in x_votes:
+        for iy, wy, oky in y_votes:
+            ok = okx & oky
+            index.append(iy[ok] * width + ix[ok])
+            weight.append(None if wx is None else (wx * wy)[ok])
+    if len(index) == 1:
+        return index[0], weight[0]
+    return np.concatenate(index), np.concatenate(weight)
+
+
+def _splat(xw: np.ndarray, yw: np.ndarray, height: int, width: int, vote: str = "bilinear") -> np.ndarray:
+    """Count image of points (float64), bilinear or nearest-pixel votes; votes outside the image
+    are dropped (axis_votes)."""
+    index, weight = combine_votes(axis_votes(xw, width, vote), axis_votes(yw, height, vote), width)
+    return np.bincount(index, weight, height * width).astype(np.float64).reshape(height, width)
 
 
 def iwe(x, y, t_us, p, flow, *, t0_us: int, t1_us: int, height: int, width: int,
@@ -129,16 +185,8 @@ def iwe(x, y, t_us, p, flow, *, t0_us: int, t1_us: int, height: int, width: int,
 
     p is accepted for a uniform signature; polarity is ignored. vote="nearest": each warped event
     counts 1 at its nearest pixel (a sub-pixel warp is not blurred; see docs/rfwl.md)."""
-    if t1_us <= t0_us:
-        raise ValueError(f"t1_us ({t1_us}) must be after t0_us ({t0_us})")
-    t = np.asarray(t_us, np.int64)
-    keep = (t >= t0_us) & (t <= t1_us)
-    xs, ys, t = np.asarray(x)[keep], np.asarray(y)[keep], t[keep]
-    xi, yi = _event_pixels(xs, ys, height, width)
-    alpha = (t - t0_us) / float(t1_us - t0_us)
-    flow = np.asarray(flow, np.float64)
-    xw = xs.astype(np.float64) - alpha * flow[0, yi, xi]
-    yw = ys.astype(np.float64) - alpha * flow[1, yi, xi]
+    events = window_events(x, y, t_us, t0_us=t0_us, t1_us=t1_us, height=height, width=width)
+    xw, yw = events.warped(flow)
     return _splat(xw, yw, height, width, vote)
 
 

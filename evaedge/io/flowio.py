@@ -218,12 +218,74 @@ def read_flow_file(path) -> FlowFile:
                               f["window_start_us"][()].astype(np.int64), valid, dict(f.attrs))
     except H5_ERRORS as exc:
         raise EvaedgeError(f"{path}: cannot read as HDF5 ({exc})") from None
-    tau = result.attrs.get("tau_us")
+    _check_tau(path, result.attrs)
+    return result
+
+
+class FlowFrames:
+    """A flows file opened for reading frame by frame (memory: one frame, not the whole file):
+    t_us, window_start_us, attrs and bin_index as FlowFile's, `frame(k)` float32 [2, H, W].
+    A context manager; `open_flow_frames(path)` opens it with read_flow_file's checks."""
+
+    def __init__(self, path: str, f):
+        self.path, self._file, self._flow = path, f, f["flow"]
+        self.t_us = f["t_us"][()].astype(np.int64)
+        self.window_start_us = f["window_start_us"][()].astype(np.int64)
+        self.attrs = dict(f.attrs)
+        self.size = tuple(self._flow.shape[-2:])
+
+    bin_index = FlowFile.bin_index
+
+    def __len__(self) -> int:
+        return len(self.t_us)
+
+    def frame(self, k: int) -> np.ndarray:
+        try:
+            return np.asarray(self._flow[int(k)], np.float32)
+        except H5_ERRORS as exc:
+            raise EvaedgeError(f"{self.path}: cannot read flow frame {k} ({exc})") from None
+
+    def close(self) -> None:
+        self._file.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def open_flow_frames(path) -> FlowFrames:
+    """A flows file for reading one frame at a time, with read_flow_file's checks and errors."""
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise EvaedgeError(f"{path}: no such file")
+    try:
+        f = h5py.File(path, "r")
+    except H5_ERRORS as exc:
+        raise EvaedgeError(f"{path}: cannot read as HDF5 ({exc})") from None
+    try:
+        missing = [k for k in ("flow", "t_us", "window_start_us") if k not in f]
+        if missing:
+            raise EvaedgeError(f"{path}: not a flows file (missing {', '.join(missing)})")
+        _check_layout(path, f)
+        frames = FlowFrames(path, f)
+        _check_tau(path, frames.attrs)
+    except H5_ERRORS as exc:
+        f.close()
+        raise EvaedgeError(f"{path}: cannot read as HDF5 ({exc})") from None
+    except BaseException:
+        f.close()
+        raise
+    return frames
+
+
+def _check_tau(path: str, attrs: dict) -> None:
+    tau = attrs.get("tau_us")
     if tau is None:
         raise EvaedgeError(f"{path}: flows file has no tau_us attribute")
     if not isinstance(tau, (int, np.integer)) or tau <= 0:
         raise EvaedgeError(f"{path}: tau_us attribute {tau!r} is not a positive integer")
-    return result
 
 
 def _check_layout(path: str, f) -> None:
