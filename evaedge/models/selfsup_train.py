@@ -115,7 +115,8 @@ class SelfSupData:
                 console.print(f"no held-out windows: {exc}")
         heldout = heldout if len(heldout) else None
         seconds = sum(r.span_us for r in pool.recordings) / 1e6
+        augmented = ", augmented" if self.policy != AugmentPolicy.none() else ""
         console.print(f"self-supervised: {seconds:.2f} s of events from {len(pool)} recording(s), "
-                      f"windows drawn at any offset, augmented"
+                      f"windows drawn at any offset{augmented}"
                       + (f"; {len(heldout)} held-out windows" if heldout else ""))
         return pool, heldout
