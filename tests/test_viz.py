@@ -6,8 +6,8 @@ import zlib
 import numpy as np
 import pytest
 
-from evaedge.io.viz import (color_wheel, events_image, flow_to_color, png_bytes, side_by_side,
-                         wheel_image, write_png)
+from evaedge.io.viz import (color_wheel, events_image, faded, flow_to_color, near_events, png_bytes,
+                            side_by_side, wheel_image, write_png)
 
 
 def decode_png(data: bytes) -> np.ndarray:
@@ -70,6 +70,28 @@ def test_flow_colours_follow_direction_and_magnitude():
     beyond = flow_to_color(uniform(2, 0), max_flow=1.0)[0, 0]
     assert tuple(beyond) == tuple(np.floor(0.75 * right).astype(np.uint8))
     assert flow_to_color(np.full((2, 3, 3), np.nan, np.float32)).shape == (3, 3, 3)
+
+
+def test_flow_under_the_still_threshold_is_white_whatever_the_scale():
+    flow = np.zeros((2, 2, 3), np.float32)
+    flow[0] = [[0.05, 0.09, 0.11], [0.5, -0.099, 0.0]]
+    rgb = flow_to_color(flow, max_flow=0.2, still_px=0.1)
+    still = np.hypot(flow[0], flow[1]) < 0.1
+    assert (rgb[still] == 255).all() and (rgb[~still] < 255).any(axis=-1).all()
+    np.testing.assert_array_equal(flow_to_color(flow, max_flow=0.2)[~still], rgb[~still])
+    wheel = wheel_image(21, still=0.3)
+    assert (wheel[10, 8:13] == 255).all() and (wheel[10, 3] < 255).any()  # white within 0.3 r
+
+
+def test_pixels_near_events_and_fading_the_rest():
+    near = near_events(np.array([0, 9]), np.array([0, 5]), 6, 10, radius=1)
+    expected = np.zeros((6, 10), bool)
+    expected[:2, :2] = True
+    expected[4:, 8:] = True
+    np.testing.assert_array_equal(near, expected)
+    rgb = np.zeros((6, 10, 3), np.uint8)
+    out = faded(rgb, near, strength=0.3)
+    assert (out[near] == 0).all() and (out[~near] == 179).all()  # 255 − round(0.3·255)
 
 
 def test_events_image_and_composite():

@@ -52,10 +52,12 @@ def run(
     force: Annotated[bool, typer.Option("--force", help="Replace an existing output file.")] = False,
     viz: Annotated[Optional[Path], typer.Option(
         "--viz",
-        help="A flow video (out.mp4 / out.gif: events | flow colour | colour key, needs evaedge[video]) or a "
-             "folder for flow-colour PNGs, of each window's final flow.")] = None,
+        help="A flow video (out.mp4 / out.gif: events | flow colour | colour key; needs the video extra: "
+             "pip install '.[video]') or a folder for flow-colour PNGs, of each window's final flow. One "
+             "colour scale for all frames; flow under 0.1 px is white; pale where the window has no events.")]
+    = None,
     viz_all: Annotated[bool, typer.Option(
-        "--viz-all", help="With --viz: a PNG for every frame, not only window ends.")] = False,
+        "--viz-all", help="With --viz: a picture for every frame (every bin), not only window ends.")] = False,
     profile: Annotated[bool, typer.Option(
         "--profile", help="Print per-stage latency, throughput and MAC rate.")] = False,
     rectify_map: Annotated[Optional[Path], typer.Option(
@@ -75,10 +77,15 @@ def run(
              "as JSON.")] = None,
     viz_scale: Annotated[Optional[float], typer.Option(
         "--viz-scale", parser=pixels, metavar="PX",
-        help="With --viz: the displacement at full colour, the same in every frame, e.g. 5px (default: from "
-             "the first frame).")] = None,
+        help="With --viz: the displacement at full colour, the same in every frame, e.g. 5px (default: the "
+             "99th percentile of |flow| at the events over all frames, at least 1 px).")] = None,
     viz_arrows: Annotated[int, typer.Option(
-        "--viz-arrows", min=0, metavar="PX", help="With a --viz video: a flow arrow every PX pixels (0: none).")] = 0,
+        "--viz-arrows", min=0, metavar="PX",
+        help="With a --viz video: a flow arrow every PX pixels, scaled so that sub-pixel flow shows (the key "
+             "gives the factor; 0: none).")] = 0,
+    viz_dense: Annotated[bool, typer.Option(
+        "--viz-dense", help="With --viz: the flow at full colour everywhere, also where the window has no "
+                            "events (there the network extrapolates; drawn pale by default).")] = False,
     topic: TopicOption = None,
     store: Annotated[Store, typer.Option(
         "--store",
@@ -93,6 +100,7 @@ def run(
     # every CLI start
     from evaedge.events import open_events
     from evaedge.events.rectify import Rectifier
+    from evaedge.io.flowvideo import is_video
     from evaedge.runtime import Runtime, resolve_model_path
     from evaedge.runtime.live import live_stats, stats_lines, write_stats
     from evaedge.runtime.outputs import discarded_on_error, flows_output, viz_output
@@ -101,7 +109,9 @@ def run(
     from evaedge.runtime.window import WindowTimingError, window_timing
 
     out = check_output(out or default_flows_path(events), [events, model, rectify_map], force)
-    if viz is not None:
+    if viz is not None and is_video(viz):
+        check_output(viz, [events, model, rectify_map, out], force)
+    elif viz is not None:
         check_output_dir(viz, inputs=[events])
     timer = StageTimer() if profile or stats is not None else None
     with open_events(events, topic=topic) as source:  # the recording first: its errors name the user's file
@@ -116,7 +126,8 @@ def run(
                              store=store.value, dtype=dtype.value)
         with discarded_on_error([flows]):  # a video that cannot start leaves no flows file behind
             pictures = None if viz is None else viz_output(viz, source, timing, t0, every_frame=viz_all,
-                                                           scale_px=viz_scale, arrow_step=viz_arrows)
+                                                           scale_px=viz_scale, arrow_step=viz_arrows,
+                                                           dense=viz_dense)
         outputs = [flows] if pictures is None else [flows, pictures]
         with _progress(source, t0) as on_progress:
             result = run_recording(runtime, source, outputs, timing=timing, start_us=t0, timer=timer,
@@ -166,10 +177,32 @@ def summary_lines(runtime, result, events, flows, pictures=None) -> list[str]:
     if result.dropped_bins and not runtime.spin:
         lines.append("hint: on a machine that runs nothing else, --spin (busy-waiting onnxruntime threads) "
                      "steps faster and drops fewer bins (docs/live.md)")
-    if pictures is not None and pictures.is_video:
-        lines.append(f"wrote {pictures.paths[0]}: {pictures.count} video frames")
-    elif pictures is not None and pictures.paths:
-        lines.append(f"wrote {len(pictures.paths)} PNGs to {Path(pictures.paths[0]).parent}")
+    if pictures is not None:
+        lines += picture_lines(pictures)
+    return lines
+
+
+def picture_lines(pictures) -> list[str]:
+    """What `--viz` made (an outputs.VizOutput): the file or PNGs, the colour scale and where it
+    came from, and notes: a still scene, a recording too short for a window, few frames."""
+    from evaedge.io.flowvideo import STILL_PX, SCALE_PERCENTILE  # lazy, as the runtime above
+
+    if not pictures.count:
+        return []
+    made = (f"wrote {pictures.paths[0]}: {pictures.count} video frames" if pictures.is_video else
+            f"wrote {len(pictures.paths)} PNGs to {Path(pictures.paths[0]).parent}")
+    motion = pictures.motion_px
+    source = "--viz-scale" if pictures.scale_given else \
+        f"{SCALE_PERCENTILE:g}th percentile of |flow| at the events: {motion:.3g} px"
+    lines = [f"{made}, colour scale r = {pictures.scale_px:.3g} px ({source})"]
+    if motion is not None and motion < STILL_PX:
+        lines.append(f"note: the model saw almost no motion: {SCALE_PERCENTILE:g} % of its flow at the "
+                     f"events is under {STILL_PX:g} px, drawn white (no motion)")
+    if pictures.note:
+        lines.append(f"note: {pictures.note}")
+    elif pictures.count < 5 and not pictures.every_frame:
+        lines.append(f"hint: one picture per window ({format_duration(pictures.timing.window_us)}); "
+                     f"--viz-all draws one per bin ({format_duration(pictures.timing.tau_us)})")
     return lines
 
 

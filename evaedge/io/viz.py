@@ -37,12 +37,14 @@ def color_wheel() -> np.ndarray:
 _WHEEL = color_wheel()
 
 
-def flow_to_color(flow: np.ndarray, max_flow: float | None = None) -> np.ndarray:
-    """flow float [2,H,W] (x, y displacement) -> uint8 RGB [H,W,3]."""
+def flow_to_color(flow: np.ndarray, max_flow: float | None = None, still_px: float = 0.0) -> np.ndarray:
+    """flow float [2,H,W] (x, y displacement) -> uint8 RGB [H,W,3]; flow shorter than `still_px`
+    is drawn white, as no motion."""
     u, v = np.asarray(flow[0], np.float64), np.asarray(flow[1], np.float64)
     finite = np.isfinite(u) & np.isfinite(v)
     u, v = np.where(finite, u, 0), np.where(finite, v, 0)
     rad = np.hypot(u, v)
+    still = rad < still_px
     scale = float(max_flow) if max_flow else float(rad.max())
     scale = scale if scale > 0 else 1.0
     u, v, rad = u / scale, v / scale, rad / scale
@@ -55,16 +57,38 @@ def flow_to_color(flow: np.ndarray, max_flow: float | None = None) -> np.ndarray
     col = ((1 - f) * _WHEEL[k0] + f * _WHEEL[k1]) / 255
     inside = (rad <= 1)[..., None]
     col = np.where(inside, 1 - rad[..., None] * (1 - col), col * 0.75)  # out of range: darker
+    col[still] = 1.0
     return np.floor(255 * col).astype(np.uint8)
 
 
-def wheel_image(size: int = 64) -> np.ndarray:
-    """A legend: the colour of every displacement within one radius (white at the centre)."""
+def wheel_image(size: int = 64, still: float = 0.0) -> np.ndarray:
+    """A legend: the colour of every displacement within one radius (white at the centre; white
+    too within `still` of a radius, the share flow_to_color's still_px makes of the scale)."""
     r = np.linspace(-1, 1, size)
     u, v = np.meshgrid(r, r)
-    img = flow_to_color(np.stack([u, v]), max_flow=1.0)
+    img = flow_to_color(np.stack([u, v]), max_flow=1.0, still_px=still)
     img[np.hypot(u, v) > 1] = 255
     return img
+
+
+def near_events(x, y, height: int, width: int, radius: int = 2) -> np.ndarray:
+    """bool [H,W]: the pixels within `radius` (a square) of an event."""
+    hit = np.zeros((height + 1, width + 1), np.int32)
+    keep = (np.asarray(x) < width) & (np.asarray(y) < height)
+    hit[np.asarray(y)[keep].astype(np.int64) + 1, np.asarray(x)[keep].astype(np.int64) + 1] = 1
+    total = hit.cumsum(0).cumsum(1)  # summed-area table: a box count in four lookups
+    y0 = np.clip(np.arange(height) - radius, 0, height)
+    y1 = np.clip(np.arange(height) + radius + 1, 0, height)
+    x0 = np.clip(np.arange(width) - radius, 0, width)
+    x1 = np.clip(np.arange(width) + radius + 1, 0, width)
+    box = (total[y1][:, x1] - total[y0][:, x1] - total[y1][:, x0] + total[y0][:, x0])
+    return box > 0
+
+
+def faded(rgb: np.ndarray, keep: np.ndarray, strength: float = 0.3) -> np.ndarray:
+    """uint8 RGB with the pixels outside `keep` moved towards white: `strength` of their colour left."""
+    pale = 255 - np.rint((255 - rgb.astype(np.float64)) * strength)
+    return np.where(keep[..., None], rgb, pale.astype(np.uint8))
 
 
 def events_image(x, y, p, height: int, width: int) -> np.ndarray:

@@ -10,12 +10,16 @@ from __future__ import annotations
 
 import contextlib
 import os
+from dataclasses import replace
 from time import perf_counter
+
+import numpy as np
 
 from evaedge.io.flowio import open_flow_writer
 from evaedge.io.flowvideo import FlowVideo, PngFrames, is_video
 from evaedge.runtime.timing import timer_or_null
 from evaedge.runtime.window import FlowFrame, StepModel, WindowTiming, window_timing
+from evaedge.units import format_duration
 
 MAX_VIDEO_FPS = 50.0
 
@@ -48,33 +52,64 @@ class FlowsFileOutput:
 
 
 class VizOutput:
-    """Frames into a `--viz` sink (flowvideo.FlowVideo or PngFrames): each window's final frame,
-    or every frame; a video also gets the events of the frame's window, read from `source`."""
+    """Frames into a `--viz` sink (flowvideo.FlowVideo or PngFrames) with the events of each
+    frame's window, read from `source`: each window's final frame, or every frame. A recording too
+    short for one window gets its last anytime frame instead, with a note (`note` says so too)."""
 
-    def __init__(self, sink, source, bins_per_window: int, every_frame: bool = False):
-        self.sink, self.source = sink, source
-        self.final_index, self.every_frame = bins_per_window - 1, every_frame
-        self.count = 0  # frames the sink took
+    def __init__(self, sink, source, timing: WindowTiming, every_frame: bool = False):
+        self.sink, self.source, self.timing = sink, source, timing
+        self.final_index, self.every_frame = timing.bins_per_window - 1, every_frame
+        self.note = ""
+        self._anytime: FlowFrame | None = None  # the last frame, while no window has ended
 
     @property
     def is_video(self) -> bool:
-        return self.sink.needs_events
+        return isinstance(self.sink, FlowVideo)
 
     @property
     def paths(self) -> list[str]:
         """The video, or the PNGs written."""
         return self.sink.paths
 
+    @property
+    def count(self) -> int:
+        """Frames the sink took."""
+        return self.sink.count
+
+    @property
+    def scale_px(self) -> float | None:
+        """The colour scale (known once closed, when it comes from the frames)."""
+        return self.sink.scale_px
+
+    @property
+    def scale_given(self) -> bool:
+        return self.sink.scale_given
+
+    @property
+    def motion_px(self) -> float | None:
+        """flowvideo.SCALE_PERCENTILE of |flow| at the events of the frames drawn."""
+        return self.sink.motion_px
+
     def add(self, frame: FlowFrame) -> None:
         if not (self.every_frame or frame.bin_index == self.final_index):
+            if self.sink.count == 0:
+                self._anytime = replace(frame, flow=np.array(frame.flow))  # the stream may reuse it
             return
-        events = self.source.read(frame.window_start_us, frame.t_us + 1) if self.sink.needs_events \
-            else None  # a PNG folder ignores the events
-        self.sink.add(frame, events)
-        self.count += 1
+        self._anytime = None
+        self._draw(frame)
 
     def close(self, ok: bool = True) -> None:
+        if ok and self.sink.count == 0 and self._anytime is not None:
+            frame, self._anytime = self._anytime, None
+            self.note = (f"the recording is shorter than one window "
+                         f"({format_duration(self.timing.window_us)}): its last anytime frame, bin "
+                         f"{frame.bin_index} of {self.final_index}")
+            self._draw(frame, self.note)
         self.sink.close(ok=ok)
+
+    def _draw(self, frame: FlowFrame, note: str = "") -> None:
+        events = self.source.read(frame.window_start_us, frame.t_us + 1)
+        self.sink.add(frame, events, note)
 
 
 def flows_output(path, runtime: StepModel, source, timing: WindowTiming | None = None, *,
@@ -89,17 +124,17 @@ def flows_output(path, runtime: StepModel, source, timing: WindowTiming | None =
 
 
 def viz_output(path, source, timing: WindowTiming, t0_us: int, *, every_frame: bool = False,
-               scale_px: float | None = None, arrow_step: int = 0) -> VizOutput:
-    """A .mp4 / .gif video (flowvideo.FlowVideo: `scale_px`, `arrow_step`) or else a PNG folder
-    at `path`, of each window's final frame (or every frame) of a run starting at `t0_us`."""
+               scale_px: float | None = None, arrow_step: int = 0, dense: bool = False) -> VizOutput:
+    """A .mp4 / .gif video (flowvideo.FlowVideo: `scale_px`, `arrow_step`, `dense`) or else a PNG
+    folder at `path`, of each window's final frame (or every frame) of a run starting at `t0_us`."""
     if is_video(path):
         frame_us = timing.tau_us if every_frame else timing.window_us
         sink = FlowVideo(path, source.height, source.width, t0_us,
                          fps=min(MAX_VIDEO_FPS, 1e6 / frame_us), scale_px=scale_px,
-                         arrow_step=arrow_step)
+                         arrow_step=arrow_step, dense=dense)
     else:
-        sink = PngFrames(path, scale_px)
-    return VizOutput(sink, source, timing.bins_per_window, every_frame)
+        sink = PngFrames(path, source.height, source.width, scale_px, dense=dense)
+    return VizOutput(sink, source, timing, every_frame)
 
 
 def run_attrs(runtime: StepModel, source, timing: WindowTiming, rectifier=None) -> dict:
