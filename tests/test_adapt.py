@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 
 import numpy as np
 import pytest
@@ -16,6 +17,7 @@ from evaedge.models.checkpoint import save_checkpoint  # noqa: E402
 from evaedge.models.evaflow import EvaFlow  # noqa: E402
 from evaedge.models.realdata import load_real_windows  # noqa: E402
 from evaedge.models.realpool import RealEventPool  # noqa: E402
+from evaedge.models.selfsup_train import HeldoutVerdict  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -75,6 +77,47 @@ def test_adapt_two_steps_writes_a_loadable_checkpoint(recording, tiny_ckpt, tmp_
     assert "val_rfwl" in model.meta["history"][-1] and np.isfinite(model.meta["history"][-1]["val_rfwl"])
     before = load_checkpoint(tiny_ckpt).state_dict()
     assert any(not torch.equal(v, before[k]) for k, v in model.state_dict().items())
+
+
+def test_adapt_gives_its_verdict_and_exports_the_runtime_model(recording, tiny_ckpt, tmp_path):
+    """One line before the first step and one at the end: the held-out RFWL, its change, the
+    global shift's and zero flow's; --export leaves an ONNX step graph `run` takes."""
+    out, onnx_out = tmp_path / "adapted.pt", tmp_path / "adapted.onnx"
+    result = CliRunner().invoke(app, ["adapt", str(recording / "events.h5"), "--init", str(tiny_ckpt),
+                                      "--out", str(out), "--steps", "2", "--crop", "64x96", "--batch", "1",
+                                      "--end", "0.1s", "--ckpt-every", "1", "--export", str(onnx_out)])
+    assert result.exit_code == 0, result.output
+    start = re.search(r"held-out RFWL (\d\.\d{3}) at step 0; global shift (\d\.\d{3}), zero flow 1\.000",
+                      result.output)
+    end = re.search(r"held-out RFWL (\d\.\d{3}) → (\d\.\d{3}), ([+-]\d+\.\d) %; global shift (\d\.\d{3}), "
+                    r"zero flow 1\.000: (sharper|no sharper) than at the start, (and above|still below) the "
+                    r"global shift", result.output)
+    assert start and end, result.output
+    assert end.group(1) == start.group(1) and end.group(4) == start.group(2)  # the shift scored once
+    history = load_checkpoint(out).meta["history"]
+    assert float(end.group(2)) == pytest.approx(history[-1]["val_rfwl"], abs=5e-4)
+    assert onnx_out.exists() and "wrote " + str(onnx_out) in result.output
+    ran = CliRunner().invoke(app, ["run", str(recording / "events.h5"), "--model", str(onnx_out),
+                                   "-o", str(tmp_path / "flows.h5")])
+    assert ran.exit_code == 0, ran.output
+
+
+def test_the_verdict_line_reads_as_the_issue_asked():
+    verdict = HeldoutVerdict(start=1.583, shift=1.821).finished(1.674, 300)
+    assert verdict.line() == ("held-out RFWL 1.583 → 1.674, +5.7 %; global shift 1.821, zero flow 1.000: "
+                              "sharper than at the start, still below the global shift")
+    assert HeldoutVerdict(start=1.583, shift=1.821).line() == ("held-out RFWL 1.583 at step 0; global shift "
+                                                                "1.821, zero flow 1.000")
+    assert "above the global shift" in HeldoutVerdict(1.7, 1.6).finished(1.9, 10).line()
+
+
+def test_adapt_checks_the_export_path_before_training(recording, tiny_ckpt, tmp_path):
+    folder = tmp_path / "models"
+    folder.mkdir()
+    result = CliRunner().invoke(app, ["adapt", str(recording / "events.h5"), "--init", str(tiny_ckpt),
+                                      "--out", str(tmp_path / "a.pt"), "--steps", "1", "--export", str(folder)])
+    assert result.exit_code == 1 and f"error: {folder}: is a directory" in result.output, result.output
+    assert not (tmp_path / "a.pt").exists()
 
 
 @pytest.mark.parametrize("args, words", [

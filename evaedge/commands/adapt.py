@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -9,6 +10,7 @@ import typer
 
 from evaedge.fileio import check_output
 from evaedge.commands._common import TopicOption, duration_us, parse_crop, require_extra, self_supervised_data
+from evaedge.commands.export import export_checkpoint
 
 
 def adapt(
@@ -41,11 +43,17 @@ def adapt(
     augment: Annotated[bool, typer.Option(help="augment the windows (time scaling and reversal, turns, "
                                           "mirrors, dropout, noise: docs/adapt.md)")] = True,
     time_scale: Annotated[str, typer.Option(help="time-scaling range S0:S1 (s < 1 makes motion faster)")] = "0.4:1.6",
+    export: Annotated[Optional[Path], typer.Option(
+        "--export", metavar="OUT.onnx", help="finish by exporting the adapted checkpoint as `evaedge export "
+        "OUT_CKPT --dynamic -o OUT.onnx` does (any sensor size; extra `export`), for `evaedge run --model`")] = None,
 ) -> None:
     """Fine-tune a checkpoint on your own camera's unlabelled events with the self-supervised,
     time-dense contrast-maximisation loss (docs/adapt.md). Resumable; DDP under torchrun."""
-    require_extra("train")
-    check_output(out, [*recordings, *(mix_synth or []), init])
+    require_extra("export" if export else "train")
+    inputs = [*recordings, *(mix_synth or []), init]
+    check_output(out, inputs)
+    if export is not None:  # checked now: a bad path must not surface after the training
+        check_output(export, [*inputs, out])
     # lazy: torch (the train extra) loads only when the command runs, not at every CLI start
     from evaedge.models.checkpoint import read_checkpoint
     from evaedge.models.config import ModelConfig
@@ -59,3 +67,5 @@ def adapt(
                  ckpt_every=ckpt_every, resume=resume, all_bins_loss=bool(mix_synth), seed=seed,
                  threads=threads, init=str(init), config=config,
                  time_limit_s=duration_us(time_limit) / 1e6 if time_limit else 0.0, ssl=ssl)
+    if export is not None and int(os.environ.get("RANK", "0")) == 0:  # under torchrun: one export
+        export_checkpoint(out, export, dynamic=True)

@@ -57,12 +57,21 @@ def export(
     fp32 must agree within 1e-4 px, or the export fails with the figure and writes nothing.
     """
     require_extra("export")
-    # lazy: torch (the export extra) and rich load only when the command runs
+    out = check_output(output or _default_output(checkpoint, precision.value),
+                       [checkpoint, calibration])
+    export_checkpoint(checkpoint, out, height=height, width=width, precision=precision.value, opset=opset,
+                      dynamic=dynamic, calibration=calibration, simplify=not no_simplify)
+
+
+def export_checkpoint(checkpoint: Path, out: Path, *, height: int | None = None, width: int | None = None,
+                      precision: str = "fp32", opset: int = 17, dynamic: bool = False,
+                      calibration: Path | None = None, simplify: bool = True) -> None:
+    """What `evaedge export` does once its output is checked (`adapt --export` too): the export
+    with a spinner and a line per stage, then the report and the contract."""
+    # lazy: torch (the export extra) and rich load only when an export runs
     from evaedge.export import export_step_graph
     from rich.console import Console
 
-    out = check_output(output or _default_output(checkpoint, precision.value),
-                       [checkpoint, calibration])
     console = Console(stderr=True)
     with console.status("loading the checkpoint") as status:
         def log(message: str) -> None:  # one line per stage, and a spinner while it runs
@@ -70,9 +79,9 @@ def export(
             status.update(message)
 
         report = export_step_graph(
-            checkpoint, out, height=height, width=width, precision=precision.value, opset=opset,
+            checkpoint, out, height=height, width=width, precision=precision, opset=opset,
             dynamic=dynamic, calibration=calibration,
-            simplifier="none" if no_simplify else "onnxslim", log=log)
+            simplifier="onnxslim" if simplify else "none", log=log)
     for line in _report_lines(report):
         typer.echo(line)
     lines = contract_lines(describe(out))

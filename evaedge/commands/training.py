@@ -13,6 +13,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from evaedge.models.config import get_preset
 from evaedge.models.data import load_windows
 from evaedge.models.distill import blend_teacher_flows, load_teacher
+from evaedge.models.selfsup_train import HeldoutVerdict, heldout_rfwl, heldout_shift_rfwl
 from evaedge.models.train import Trainer, TrainOptions, init_distributed
 
 
@@ -56,6 +57,7 @@ def run_training(*, data, preset, steps, out, batch, lr, crop, bins, tau_us, val
         console.print(f"fine-tuning from the weights of {init}")
     if not trainer.step and init_encoder:
         console.print(f"encoder from {init_encoder}" + (" (frozen)" if freeze_encoder else ""))
+    verdict = _heldout_start(console, trainer, real_val) if real_val is not None and rank == 0 else None
     columns = (TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(),
                TextColumn("loss {task.fields[loss]:.4f}  {task.fields[rate]:.1f} samples/s"),
                TimeRemainingColumn())
@@ -70,8 +72,28 @@ def run_training(*, data, preset, steps, out, batch, lr, crop, bins, tau_us, val
 
         trainer.run(on_step)
     console.print(f"wrote {out} (step {trainer.step}, {trainer.elapsed_s:.0f} s of training)")
+    if verdict is not None:
+        console.print(_heldout_end(trainer, real_val, verdict).line(), highlight=False, soft_wrap=True)
     if world > 1:
         torch.distributed.destroy_process_group()
+
+
+def _heldout_start(console, trainer, real_val) -> HeldoutVerdict:
+    """The held-out RFWL before this run's first step, beside the global shift's (computed once:
+    it does not change with the model), printed as one line."""
+    with console.status("scoring the held-out windows before training"):
+        verdict = HeldoutVerdict(start=heldout_rfwl(trainer.scored, real_val),
+                                 shift=heldout_shift_rfwl(real_val), start_step=trainer.step)
+    console.print(verdict.line(), highlight=False, soft_wrap=True)
+    return verdict
+
+
+def _heldout_end(trainer, real_val, verdict: HeldoutVerdict) -> HeldoutVerdict:
+    """The verdict with the run's last held-out RFWL (its last checkpoint's, else scored now)."""
+    last = trainer.history[-1] if trainer.history else {}
+    if last.get("step") == trainer.step and "val_rfwl" in last:
+        return verdict.finished(last["val_rfwl"], trainer.step)
+    return verdict.finished(heldout_rfwl(trainer.scored, real_val), trainer.step)
 
 
 def _blend_teacher(console, path, weight, train_set, config):

@@ -8,13 +8,14 @@ each parameter used once per step: loss = L1(synth) + ssl_weight · selfsup(real
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
 
 from evaedge.errors import EvaedgeError
 from evaedge.events import open_events
+from evaedge.evaluation.events_report import best_global_shift
 from evaedge.evaluation.metrics import rfwl
 from evaedge.models.realdata import RealWindowSet, load_real_windows
 from evaedge.models.realpool import AugmentPolicy, RealEventPool
@@ -41,14 +42,18 @@ def joint_loss(net, opts, synth, real: RealEventPool, rng: np.random.Generator) 
     return loss
 
 
+def _heldout_picks(data: RealWindowSet, max_windows: int) -> np.ndarray:
+    """The held-out windows scored: up to max_windows, evenly spread."""
+    return np.unique(np.linspace(0, len(data) - 1, min(max_windows, len(data))).astype(int))
+
+
 @torch.no_grad()
 def heldout_rfwl(model, data: RealWindowSet, max_windows: int = 16) -> float:
     """Mean final-bin RFWL (nearest-pixel vote) of the model over up to max_windows held-out windows
     (evenly spread), full sensor, zero-padded to multiples of 32."""
     model.eval()
-    picks = np.unique(np.linspace(0, len(data) - 1, min(max_windows, len(data))).astype(int))
     scores = []
-    for k in picks:
+    for k in _heldout_picks(data, max_windows):
         win = data.windows[int(k)]
         n, h, w = win.bins.shape
         bins = torch.from_numpy(win.bins.astype(np.float32))[None]
@@ -60,6 +65,52 @@ def heldout_rfwl(model, data: RealWindowSet, max_windows: int = 16) -> float:
             scores.append(score)
     model.train()
     return float(np.mean(scores)) if scores else float("nan")
+
+
+def heldout_shift_rfwl(data: RealWindowSet, max_windows: int = 16, radius: int = 10) -> float:
+    """Mean RFWL of the best global integer shift (evaluation/events_report.py) on the windows
+    heldout_rfwl scores: the learning-free peer an adapted model should beat. It does not depend on
+    the model: compute it once."""
+    scores = []
+    for k in _heldout_picks(data, max_windows):
+        win = data.windows[int(k)]
+        n, h, w = win.bins.shape
+        score, _ = best_global_shift(win.x, win.y, win.t_us.astype(np.int64), win.p, t0_us=0,
+                                     t1_us=(n - 1) * data.tau_us, height=h, width=w, radius=radius)
+        if np.isfinite(score):
+            scores.append(score)
+    return float(np.mean(scores)) if scores else float("nan")
+
+
+@dataclass(frozen=True)
+class HeldoutVerdict:
+    """The held-out RFWL at the start of a run (`start`, at `start_step`) and at its end, beside
+    the global shift's and zero flow's (1.0) on the same windows."""
+
+    start: float
+    shift: float
+    start_step: int = 0
+    end: float | None = None
+    end_step: int | None = None
+
+    def finished(self, end: float, end_step: int) -> "HeldoutVerdict":
+        return replace(self, end=end, end_step=end_step)
+
+    def line(self) -> str:
+        """'held-out RFWL 1.583 → 1.674, +5.7 %; global shift 1.821, zero flow 1.000: ...'."""
+        steps = "" if self.start_step == 0 else f" (from step {self.start_step})"
+        references = f"global shift {self.shift:.3f}, zero flow 1.000"
+        if self.end is None:
+            return f"held-out RFWL {self.start:.3f} at step {self.start_step}; {references}"
+        change = 100 * (self.end - self.start) / self.start
+        return (f"held-out RFWL {self.start:.3f} → {self.end:.3f}, {change:+.1f} %{steps}; {references}: "
+                f"{self._judgement()}")
+
+    def _judgement(self) -> str:
+        trend = "sharper than at the start" if self.end > self.start else "no sharper than at the start"
+        if self.end > self.shift:
+            return f"{trend}, and above the global shift"
+        return f"{trend}, still below the global shift"
 
 
 @dataclass(frozen=True)
