@@ -7,3 +7,9 @@ class EvaedgeError(Exception):
 
 class ContractError(EvaedgeError):
     """An ONNX model whose step contract is missing or does not match."""
+
+
+def install_hint(extra: str) -> str:
+    """How to install an optional extra, the one wording every message uses (evaedge installs from
+    its clone: README, Install)."""
+    return f"pip install '.[{extra}]' in the evaedge clone"

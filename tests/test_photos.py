@@ -150,7 +150,7 @@ def test_bad_texture_options_are_clear_errors():
 def test_photo_without_scikit_image_says_how_to_install(monkeypatch):
     for name in ("skimage", "skimage.data", "skimage.transform"):  # importing them now fails
         monkeypatch.setitem(sys.modules, name, None)
-    with pytest.raises(EvaedgeError, match=r"pip install 'evaedge\[train\]'"):
+    with pytest.raises(EvaedgeError, match=r"pip install '\.\[train\]' in the evaedge clone"):
         small_config(texture="photo")
     small_config(texture="leaves")  # dead leaves need nothing more
 

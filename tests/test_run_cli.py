@@ -123,6 +123,16 @@ def test_profile_command_json(toy_onnx):
     assert report["spin"] is False
 
 
+def test_profile_of_a_dynamic_model_says_the_size_it_chose(toy_onnx_dynamic):
+    result = runner.invoke(app, ["profile", str(toy_onnx_dynamic), "--steps", "3", "--warmup", "1",
+                                 "--threads", "1"])
+    assert result.exit_code == 0, result.output
+    assert "takes any size: profiling at 640x480" in result.stderr and "--height H --width W" in result.stderr
+    sized = runner.invoke(app, ["profile", str(toy_onnx_dynamic), "--steps", "3", "--warmup", "1",
+                                "--height", "64", "--width", "96"])
+    assert sized.exit_code == 0 and "profiling at" not in sized.stderr and "input 64x96" in sized.stdout
+
+
 def test_profile_and_run_with_spinning_threads(tmp_path, synth_rec, toy_onnx, toy_onnx_dynamic):
     """--spin reaches the runtime (the report says so) and changes no flow."""
     result = runner.invoke(app, ["profile", str(toy_onnx), "--steps", "4", "--warmup", "1", "--spin"])

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import importlib
 from typing import Annotated, Optional
 
 import typer
 
 from evaedge.contract import DEFAULT_SIZE_MULTIPLE
+from evaedge.errors import install_hint
 from evaedge.units import parse_duration
 
 # --topic of the commands that read recordings (run, convert, adapt): a ROS 2 bag's EventPacket topic
@@ -40,13 +42,18 @@ def pixels(text: str) -> float:
     return px
 
 
+# what each extra must bring for a command to start (the simplifier is checked where it loads)
+EXTRA_MODULES = {"train": (("torch", "PyTorch"),), "export": (("torch", "PyTorch"), ("onnx", "onnx"))}
+
+
 def require_extra(extra: str):
     """Import guard for torch-backed commands: one line that says what to install."""
-    try:
-        import torch  # noqa: F401
-    except ImportError:
-        typer.echo(f"error: this command needs PyTorch: pip install 'evaedge[{extra}]'", err=True)
-        raise typer.Exit(1) from None
+    for module, name in EXTRA_MODULES.get(extra, (("torch", "PyTorch"),)):
+        try:
+            importlib.import_module(module)
+        except ImportError:
+            typer.echo(f"error: this command needs {name}: {install_hint(extra)}", err=True)
+            raise typer.Exit(1) from None
 
 
 def parse_crop(text: str) -> tuple[int, int]:

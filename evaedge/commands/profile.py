@@ -9,6 +9,8 @@ import typer
 
 from evaedge.commands._common import SpinOption
 
+DEFAULT_HEIGHT, DEFAULT_WIDTH = 480, 640  # a dynamic model's size when none is given (runtime.profile)
+
 
 def profile(
     model: Annotated[Optional[Path], typer.Argument(
@@ -20,9 +22,9 @@ def profile(
     spin: SpinOption = False,
     json_out: Annotated[bool, typer.Option("--json", help="Print the report as JSON (for scripts).")] = False,
     height: Annotated[Optional[int], typer.Option(
-        "--height", help="Input height for a dynamic model (default 480).")] = None,
+        "--height", help=f"Input height for a dynamic model (default {DEFAULT_HEIGHT}).")] = None,
     width: Annotated[Optional[int], typer.Option(
-        "--width", help="Input width for a dynamic model (default 640).")] = None,
+        "--width", help=f"Input width for a dynamic model (default {DEFAULT_WIDTH}).")] = None,
     event_rate: Annotated[float, typer.Option(
         "--event-rate", help="Events per second in the generated recording.")] = 2e6,
     warmup: Annotated[int, typer.Option("--warmup", min=0, help="Untimed steps first.")] = 10,
@@ -37,8 +39,13 @@ def profile(
     from evaedge.runtime.profile import profile_model
 
     runtime = Runtime(resolve_model_path(model), threads=threads, spin=spin)
+    if runtime.contract.dynamic and (height is None or width is None):
+        h, w = runtime.contract.resolve_size(height or DEFAULT_HEIGHT, width or DEFAULT_WIDTH)
+        typer.echo(f"note: {runtime.path} takes any size: profiling at {w}x{h} (the default for the "
+                   f"side not given; --height H --width W for your sensor)", err=True)
     with Console(stderr=True).status(f"profiling {steps} steps ..."):
-        report = profile_model(runtime, steps=steps, height=height, width=width,
+        report = profile_model(runtime, steps=steps, height=height or DEFAULT_HEIGHT,
+                               width=width or DEFAULT_WIDTH,
                                event_rate=event_rate, warmup=warmup)
     if json_out:
         typer.echo(report.to_json())

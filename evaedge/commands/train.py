@@ -64,7 +64,7 @@ def train(
                                                       "(e.g. 2700s); the learning-rate "
                                                       "schedule then follows the clock")] = None,
     self_supervised: Annotated[Optional[list[Path]], typer.Option(
-        "--self-supervised", help="unlabelled recordings (any format `evaedge inspect` reads; repeat the "
+        "--self-supervised", help="unlabelled recordings (any format `evaedge run` reads; repeat the "
         "option) trained with the self-supervised contrast loss beside the synth L1 (docs/adapt.md)")] = None,
     ssl_weight: Annotated[float, typer.Option(help="weight of the self-supervised loss")] = 1.0,
     ssl_start: Annotated[Optional[str], typer.Option(help="use the --self-supervised recordings from this "

@@ -24,7 +24,7 @@ a note or the panels' names. A PNG folder gets each frame's flow panel, named li
 
 MP4 goes through the ffmpeg that ships in the `imageio-ffmpeg` wheel (H.264, yuv420p; frames are
 padded to even sizes); GIF through Pillow, which also draws the text. Both are the optional extra
-`video` (`pip install '.[video]'`). The file is written under a temporary name and renamed when the
+`video` (errors.install_hint). The file is written under a temporary name and renamed when the
 run succeeds.
 """
 
@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from evaedge.errors import EvaedgeError
+from evaedge.errors import EvaedgeError, install_hint
 from evaedge.fileio import atomic_output
 from evaedge.io.viz import (events_image, faded, flow_to_color, near_events, side_by_side, wheel_image,
                             write_png)
@@ -51,7 +51,7 @@ NEAR_EVENTS_PX = 3  # flow within this many pixels of an event is drawn at full 
 ARROW_SPAN = 0.9  # an arrow of scale_px is this share of the arrow spacing
 MIN_ARROW_PX = 2.0  # shorter arrows would be dots: left out
 _GAP = 6
-_INSTALL_HINT = "pip install '.[video]' (in the clone; 'evaedge[video]' from an index)"
+_INSTALL_HINT = install_hint("video")
 
 
 def png_name(index: int, t_us: int) -> str:

@@ -13,7 +13,7 @@ import functools
 
 import numpy as np
 
-from evaedge.errors import EvaedgeError
+from evaedge.errors import EvaedgeError, install_hint
 
 # Natural photographs in scikit-image's wheel (skimage.data), split once: validation scenes use
 # only VAL_PHOTOS, which no training scene ever shows. VAL holds one of each kind the train list
@@ -44,7 +44,7 @@ def require() -> None:
         import skimage.data  # noqa: F401  (optional dependency: only photo textures need it)
         import skimage.transform  # noqa: F401
     except ImportError:
-        raise EvaedgeError("synth: photo textures need scikit-image: pip install 'evaedge[train]' "
+        raise EvaedgeError(f"synth: photo textures need scikit-image: {install_hint('train')} "
                            "(or pip install scikit-image)") from None
 
 
