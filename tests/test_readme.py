@@ -132,3 +132,14 @@ def test_readme_is_a_short_entry_point():
     for pattern in (r"\b20\d\d-\d\d-\d\d\b", r"\bissues? \d", r"Xeon|EPYC|GHz|load average",
                     r"\bgoal\b", r"New in this release", r"\d ?(GMAC/s|M events/s|px|MB)\b"):
         assert not re.search(pattern, text), f"README: {pattern!r} found"
+
+
+def test_the_demo_script_writes_into_a_folder_git_ignores():
+    """demo.sh's output (and `evaedge demo`'s default folder) never shows up as untracked files."""
+    script = (REPO / "scripts" / "demo.sh").read_text()
+    folder = re.search(r"evaedge demo --out (\S+)", script).group(1)
+    if not (REPO / ".git").exists():
+        pytest.skip("not a git clone")
+    for path in (f"{folder}/side_by_side.png", "evaedge-demo/side_by_side.png"):
+        done = subprocess.run(["git", "check-ignore", "-q", path], cwd=REPO)
+        assert done.returncode == 0, f"{path} is not ignored by .gitignore"
