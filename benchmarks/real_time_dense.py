@@ -6,7 +6,7 @@ For each file of ../shared/data/real/ and each part of its time split (train: th
 the recording; held-out: the rest; the two ~0.1 s samples whole), every 50 ms window (the
 checkpoint's bins and τ, chained from the first event) is run through each model (torch, full
 sensor padded to /32) and scored with nearest-vote RFWL (docs/rfwl.md) of its final flow, beside:
-- the best global integer shift (|d| <= 10 px, brute force) and zero flow (1 by definition);
+- the best global integer shift (every |d| <= 10 px scored) and zero flow (1 by definition);
 - the collapse figure: share of warped events on the busiest 1 % of pixels (evaluation/motion.py),
   for the model, the shift and zero flow: a higher RFWL with a far higher share is collapse;
 - magnitude: mean |flow| at the events, and on windows that one shift explains (the shift's RFWL
