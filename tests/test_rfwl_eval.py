@@ -261,6 +261,22 @@ def test_eval_scores_the_full_windows_run_counts(tmp_path, synth_recording):
     assert f"of {full} full windows scored" in printed.output and "1 partial" in printed.output
 
 
+def test_full_windows_groups_frames_by_window_in_bin_order():
+    """Frames in any order; a window cut short by a time jump counts as partial, not full."""
+    from types import SimpleNamespace
+
+    from evaedge.evaluation.events_report import full_windows
+    from evaedge.io.flowio import FlowFile
+
+    starts = np.array([0, 0, 0, 100, 100, 500, 500, 500, 0, 500])  # N = 4 bins of 10 µs
+    t = np.array([10, 30, 0, 110, 120, 510, 520, 530, 20, 500])
+    fake = SimpleNamespace(t_us=t, window_start_us=starts, attrs={"tau_us": 10, "bins_per_window": 4})
+    fake.bin_index = FlowFile.bin_index.fget(fake)
+    full, partial = full_windows(fake)
+    assert [(start, list(t[frames])) for start, frames in full] == [(0, [10, 20, 30]), (500, [510, 520, 530])]
+    assert partial == 1
+
+
 def test_eval_events_shows_progress_on_a_terminal(tmp_path, monkeypatch):
     flows_path, events_path = _files(tmp_path, 1.0)
     monkeypatch.setenv("FORCE_COLOR", "1")  # rich then treats stderr as a terminal

@@ -100,15 +100,16 @@ def best_global_shift(x, y, t_us, p, *, t0_us: int, t1_us: int, height: int, wid
 def full_windows(flows) -> tuple[list[tuple[int, np.ndarray]], int]:
     """The windows `run` counts as full, each (start, its frame indices in bin order; bin 0 left
     out), and how many partial windows there are (no frame at the last bin)."""
-    bins = flows.bin_index
+    bins, starts = flows.bin_index, flows.window_start_us
     last = int(flows.attrs.get("bins_per_window", int(bins.max(initial=0)) + 1)) - 1
+    frames = np.flatnonzero(bins > 0)
+    frames = frames[np.lexsort((bins[frames], starts[frames]))]  # by window, then bin
+    cuts = np.flatnonzero(np.diff(starts[frames])) + 1
     full, partial = [], 0
-    for start in np.unique(flows.window_start_us):
-        frames = np.flatnonzero((flows.window_start_us == start) & (bins > 0))
-        frames = frames[np.argsort(bins[frames], kind="stable")]
-        if len(frames) and bins[frames[-1]] == last:
-            full.append((int(start), frames))
-        elif len(frames):
+    for window in np.split(frames, cuts) if len(frames) else []:
+        if bins[window[-1]] == last:
+            full.append((int(starts[window[0]]), window))
+        else:
             partial += 1
     return full, partial
 
