@@ -172,18 +172,19 @@ def _mean(values) -> float:
 
 def format_events_report(report: dict) -> str:
     m = report["mean"]
+    lines = [f"{report['flows']} on the events of {report['events']}: {len(report['windows'])} of "
+             f"{report['full_windows']} full windows scored, RFWL with {report['vote']} votes "
+             f"(zero flow = 1.000)"]
     left_out = []
+    if report["partial_windows"]:
+        left_out.append(f"{report['partial_windows']} partial window(s), cut short by the recording's end "
+                        f"or a time jump")
     if report["few_events"]:
         left_out.append(f"{report['few_events']} with fewer than {report['min_events']} events")
-    if report["partial_windows"]:
-        left_out.append(f"{report['partial_windows']} partial (cut short by the recording's end or a "
-                        f"time jump)")
-    lines = [f"{report['flows']} on the events of {report['events']}: {len(report['windows'])} of "
-             f"{report['full_windows']} full windows scored"
-             + (f" ({'; '.join(left_out)} left out)" if left_out else "")
-             + f", RFWL with {report['vote']} votes (zero flow = 1.000)",
-             f"final flow {m['final']:.3f}   best global integer shift {m['peer']:.3f}   "
-             f"model beats the shift in {100 * report['beats_peer']:.0f}% of windows",
-             "per bin (events in [t0, t_j] warped by F(t0 -> t_j)): "
-             + "  ".join(f"{b}: {v:.3f}" for b, v in m["per_bin"].items())]
+    if left_out:
+        lines.append("left out: " + "; ".join(left_out))
+    lines += [f"final flow {m['final']:.3f}   best global integer shift {m['peer']:.3f}   "
+              f"model beats the shift in {100 * report['beats_peer']:.0f}% of windows",
+              "per bin (events in [t0, t_j] warped by F(t0 -> t_j)): "
+              + "  ".join(f"{b}: {v:.3f}" for b, v in m["per_bin"].items())]
     return "\n".join(lines)
