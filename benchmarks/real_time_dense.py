@@ -10,7 +10,8 @@ sensor padded to /32) and scored with nearest-vote RFWL (docs/rfwl.md) of its fi
 - the collapse figure: share of warped events on the busiest 1 % of pixels (evaluation/motion.py),
   for the model, the shift and zero flow: a higher RFWL with a far higher share is collapse;
 - magnitude: mean |flow| at the events, and on windows that one shift explains (the shift's RFWL
-  within 5 % of the model's) the model's |flow| over the quarter-pixel-refined shift's |d|;
+  within 5 % of the model's and at least 1.05) the model's |flow| over the quarter-pixel-refined
+  shift's |d|;
 - still windows (no shift beats zero flow): the model's RFWL there (1.0 is right).
 --per-bin adds the time-dense rows (RFWL of F(t0 -> t_j) on the events in [t0, t_j]).
 """
@@ -40,7 +41,8 @@ FILES = ["ros2-davis346-mcap", "dvxplorer-aedat4-tonic/sample.aedat4", "ros2-evt
          "prophesee-gen3-evt2-faery/evt2.raw", "ncars-atis-dat-tonic/sample_ncars.dat"]
 # ~0.1 s samples: their last 38 % is shorter than a window, so they are held out whole
 WHOLE = ["prophesee-gen3-evt2-faery/evt2.raw", "ncars-atis-dat-tonic/sample_ncars.dat"]
-EXPLAINED = 0.95  # a shift "explains" a window when its RFWL is within 5 % of the model's
+EXPLAINED = 0.95  # a shift "explains" a window when its RFWL is within 5 % of the model's ...
+MOVING = 1.05  # ... and finds motion (on noise a shift scoring ~1.0 points anywhere)
 
 
 def span_of(path: str) -> tuple[int, int]:
@@ -88,8 +90,8 @@ def summarise(rows: list[dict], refs: list[dict]) -> dict:
     final = np.array([r["final"] for r in rows])
     shift = np.array([r["shift"] for r in refs])
     still = shift <= 1.0 + 1e-9
-    explained = np.array([(not s) and r["shift"] >= EXPLAINED * m["final"] and r["fine_px"] > 0
-                          for r, m, s in zip(refs, rows, still)])
+    explained = np.array([r["shift"] >= max(EXPLAINED * m["final"], MOVING) and r["fine_px"] > 0
+                          for r, m in zip(refs, rows)])
     mags = np.array([m["mag"] for m in rows])
     fine = np.array([r["fine_px"] for r in refs])
     return {"windows": len(rows), "final": np.nanmean(final), "shift": np.nanmean(shift),
