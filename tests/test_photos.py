@@ -17,7 +17,7 @@ from evaedge.evaluation.metrics import rfwl
 from evaedge.synth.motion import MOTIONS
 from evaedge.synth.photos import TRAIN_PHOTOS, VAL_PHOTOS, log_photo, photo_texture
 from evaedge.synth.recording import SynthConfig, generate, randomized_config, scene_for
-from fixtures.synth import small_config
+from fixtures.synth import brightness_errors, small_config
 
 needs_skimage = pytest.mark.skipif(importlib.util.find_spec("skimage") is None,
                                    reason="photo textures need scikit-image (the train extra)")
@@ -66,24 +66,6 @@ def test_sprite_photo_seams_lie_outside_the_objects():
 
 # ---- ground truth and events ----
 
-def _brightness_errors(cfg):
-    """As test_synth.test_flow_carries_brightness: the scene point seen at x at the window start
-    keeps its log intensity at x + flow at every checked bin centre (valid pixels)."""
-    gt, scene = generate(cfg).gt, scene_for(cfg)
-    ys, xs = (a.ravel().astype(np.float64) for a in np.mgrid[0:cfg.height, 0:cfg.width])
-    start = scene.render(0.0).ravel()
-    assert np.allclose(scene.render_points(0.0, xs, ys), start, atol=1e-4)
-    out = []
-    for k in (4, 9, 14, 19):
-        t_s = (gt.t_us[k] - gt.window_start_us[k]) * 1e-6
-        valid = gt.valid[k].ravel()
-        fx, fy = (gt.flow[k, c].ravel().astype(np.float64) for c in (0, 1))
-        err = np.abs(scene.render_points(t_s, xs + fx, ys + fy) - start)[valid]
-        moved = np.mean(np.abs(scene.render(t_s).ravel() - start)[valid])
-        out.append((valid.mean(), np.median(err), np.percentile(err, 99.5), moved))
-    return scene, out
-
-
 @needs_skimage
 @pytest.mark.parametrize("motion, texture", [(m, "photo") for m in MOTIONS] +
                          [("mixed", "photo-val"), ("linear", "photo-val"), ("mixed", "mixed")])
@@ -92,7 +74,7 @@ def test_photo_flow_carries_brightness(motion, texture):
     # 0.002 beside an acute polygon sprite corner (render.py's 2-texel sprite box is a shade small
     # there, on dead leaves too; a render change, outside the photos)
     seed = 2 if texture == "mixed" else 7
-    scene, checks = _brightness_errors(_photo_config(motion=motion, texture=texture, seed=seed))
+    scene, checks = brightness_errors(_photo_config(motion=motion, texture=texture, seed=seed))
     if texture != "mixed":
         assert scene.layers[0].texture.shape == (512, 512)  # a mirrored photo torus, not leaves
     for valid, median, p995, _ in checks:

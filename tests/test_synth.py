@@ -15,7 +15,7 @@ from evaedge.errors import EvaedgeError
 from evaedge.synth.recording import SynthConfig, generate, iter_chunks, scene_for
 from evaedge.synth.camera import CameraConfig, EventCamera
 from evaedge.synth.motion import MOTIONS
-from fixtures.synth import SYNTH_T0_US, small_config
+from fixtures.synth import SYNTH_T0_US, brightness_errors, small_config
 
 
 def _arrays(rec):
@@ -182,21 +182,12 @@ def test_flow_carries_brightness(motion):
     """The ground truth is exact: the scene point seen at x at the window start has the same log
     intensity at x + flow at every bin centre (valid pixels), unlike at x (no motion)."""
     cfg = small_config(motion=motion, seconds=0.1, bins=21, height=96, width=128)
-    gt = generate(cfg).gt
-    scene = scene_for(cfg)
-    ys, xs = (a.ravel().astype(np.float64) for a in np.mgrid[0:cfg.height, 0:cfg.width])
-    start = scene.render(0.0).ravel()
-    assert np.allclose(scene.render_points(0.0, xs, ys), start, atol=1e-4)
+    _, checks = brightness_errors(cfg)
     moved = []
-    for k in (4, 9, 14, 19):
-        t_s = (gt.t_us[k] - gt.window_start_us[k]) * 1e-6
-        valid = gt.valid[k].ravel()
-        fx, fy = (gt.flow[k, c].ravel().astype(np.float64) for c in (0, 1))
-        there = scene.render_points(t_s, xs + fx, ys + fy)
-        err = np.abs(there - start)[valid]
-        assert valid.mean() > 0.5
-        assert np.median(err) < 1e-4 and np.percentile(err, 99.5) < 0.01, (k, err.max())
-        moved.append(np.mean(np.abs(scene.render(t_s).ravel() - start)[valid]))
+    for k, (valid_share, median, p995, change) in zip((4, 9, 14, 19), checks):
+        assert valid_share > 0.5
+        assert median < 1e-4 and p995 < 0.01, (k, p995)
+        moved.append(change)
     assert max(moved) > 0.02  # the scene did move: a zero flow would not pass
 
 
