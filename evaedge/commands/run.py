@@ -102,10 +102,9 @@ def run(
     from evaedge.events.rectify import Rectifier
     from evaedge.io.flowvideo import is_video
     from evaedge.runtime import Runtime, resolve_model_path
-    from evaedge.runtime.live import live_stats, stats_lines, write_stats
     from evaedge.runtime.outputs import discarded_on_error, flows_output, viz_output
     from evaedge.runtime.pipeline import recording_start_us, run_recording
-    from evaedge.runtime.profile import StageTimer, make_report
+    from evaedge.runtime.profile import StageTimer
     from evaedge.runtime.window import WindowTimingError, window_timing
 
     out = check_output(out or default_flows_path(events), [events, model, rectify_map], force)
@@ -134,7 +133,17 @@ def run(
                                    on_progress=on_progress, rectifier=rectifier, realtime=realtime)
     for line in summary_lines(runtime, result, events, flows, pictures):
         typer.echo(line)
-    live = None if timer is None else live_stats(result, timer.samples.get("inference", []), result.dropped_bins)
+    if timer is not None:
+        _timing_report(runtime, timer, result, timing, stats, profile)
+
+
+def _timing_report(runtime, timer, result, timing, stats: Path | None, profile: bool) -> None:
+    """--stats: the live figures to a JSON file; --profile: the stage table and live lines."""
+    # lazy: the runtime (onnxruntime) loads when the command runs, not at every CLI start
+    from evaedge.runtime.live import live_stats, stats_lines, write_stats
+    from evaedge.runtime.profile import make_report
+
+    live = live_stats(result, timer.samples.get("inference", []), result.dropped_bins)
     if stats is not None:
         write_stats(stats, live)
         typer.echo(f"wrote {stats}")
