@@ -40,10 +40,6 @@ class RealWindowSet:
     def __len__(self) -> int:
         return len(self.windows)
 
-    @property
-    def min_size(self) -> tuple[int, int]:
-        return (min(w.bins.shape[1] for w in self.windows), min(w.bins.shape[2] for w in self.windows))
-
 
 def load_real_windows(paths, *, bins: int, tau_us: int, normalize: str = "bin",
                       start_us: int | None = None, end_us: int | None = None,

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -65,10 +65,6 @@ class RealEventPool:
     @property
     def window_us(self) -> int:
         return (self.bins - 1) * self.tau_us
-
-    @property
-    def min_size(self) -> tuple[int, int]:
-        return (min(r.events.height for r in self.recordings), min(r.events.width for r in self.recordings))
 
     def add(self, path: str, start_us: int | None = None, end_us: int | None = None,
             reader_kwargs: dict | None = None) -> None:
@@ -125,7 +121,7 @@ class RealEventPool:
         t = rec.events.t_us
         a, b = np.searchsorted(t, [t0 - before, t0 + after])
         ev = rec.events.subset(slice(a, b))
-        ev = aug.time_scale(Events(ev.x, ev.y, ev.t_us - t0, ev.p, ev.height, ev.width), s, 0)
+        ev = aug.time_scale(replace(ev, t_us=ev.t_us - t0), s, 0)
         if rng.random() < self.policy.reverse:
             ev, _ = aug.reverse(ev, 0, self.window_us)
         return ev

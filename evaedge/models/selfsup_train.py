@@ -149,15 +149,16 @@ class SelfSupData:
 
     def load(self, console, config, crop) -> tuple[RealEventPool, RealWindowSet | None]:
         """(the training pool, held-out windows or None), crop checked against every sensor."""
+        spans = {path: self._spans(path) for path in dict.fromkeys(self.recordings + self.heldout)}
         pool = RealEventPool(bins=config.bins, tau_us=config.tau_us, normalize=config.normalization,
                              policy=self.policy)
         for path in self.recordings:
-            (start, end), _ = self._spans(path)
+            (start, end), _ = spans[path]
             pool.add(path, start, end, self.reader_kwargs)
         pool.check_crop(crop)
         heldout = RealWindowSet(tau_us=config.tau_us)
         for path in self.heldout:  # a recording too short to leave a held-out part is only trained on
-            _, (start, end) = self._spans(path)
+            _, (start, end) = spans[path]
             try:
                 heldout.windows += load_real_windows(
                     [path], bins=config.bins, tau_us=config.tau_us, normalize=config.normalization,

@@ -54,7 +54,6 @@ class FlowStream:
                  uvg_builder: str = "auto"):
         self.runtime = runtime
         self.timing = window_timing(runtime.contract, tau_us, bins)
-        self.tau_us, self.bins_per_window = self.timing.tau_us, self.timing.bins_per_window
         _check_streamable(runtime, backwards)
         self.height, self.width = _sensor_size(runtime, height, width)
         self.timer = timer_or_null(timer)
@@ -70,6 +69,14 @@ class FlowStream:
         self.frames_emitted = 0
         self.resets = 0
         self.reset(t0_us)
+
+    @property
+    def tau_us(self) -> int:
+        return self.timing.tau_us
+
+    @property
+    def bins_per_window(self) -> int:
+        return self.timing.bins_per_window
 
     @property
     def window_us(self) -> int:
