@@ -25,7 +25,8 @@ import numpy as np
 
 from evaedge.errors import EvaedgeError
 from evaedge.events.limits import check_sensor_size, parse_int
-from evaedge.events.scan import Decoded, ScannedSource, read_exact
+from evaedge.events.scan import Decoded, ScannedSource, into, native_columns, read_exact
+from evaedge.native import decoders
 
 MAGIC = b"#!AER-DAT4.0\r\n"
 _COMPRESSION = {0: None, 1: "lz4", 2: "lz4", 3: "zstd", 4: "zstd"}
@@ -37,10 +38,14 @@ MAX_PACKET_BYTES = 256 << 20
 
 
 class Aedat4Reader(ScannedSource):
-    """An open AEDAT 4.0 file; one pass on open indexes the event packets."""
+    """An open AEDAT 4.0 file; one pass on open indexes the event packets (keep_all: see
+    ScannedSource)."""
 
-    def __init__(self, path: str | os.PathLike):
+    supports_keep_all = True
+
+    def __init__(self, path: str | os.PathLike, keep_all: bool = False):
         self.path = os.fspath(path)
+        self.keep_all = keep_all
         self._read_header()
         self._decompress = _decompressor(self.path, self.compression)
         self._index()
@@ -71,11 +76,12 @@ class Aedat4Reader(ScannedSource):
         self.stream_id, self.declared_size = _events_stream(self.description, self.path)
         self.size_origin = "AEDAT 4.0 description (sizeX, sizeY)"
 
-    def _packets(self):
-        """(offset of payload, size) of each packet of the events stream, in file order."""
+    def _packets(self, warn: bool = True):
+        """(offset of payload, size, the compressed payload) of each packet of the events stream,
+        in file order (one open file, read in sequence)."""
         end = os.path.getsize(self.path)
         if self.file_data_position > 0:
-            if self.file_data_position > end:
+            if self.file_data_position > end and warn:
                 self._warn_truncated("ends before its file data table")
             end = min(end, self.file_data_position)
         with open(self.path, "rb") as f:
@@ -84,26 +90,31 @@ class Aedat4Reader(ScannedSource):
                 f.seek(pos)
                 stream, size = struct.unpack("<iI", f.read(8))
                 if pos + 8 + size > end:
-                    self._warn_truncated(f"ends inside a packet at byte {pos}")
+                    if warn:
+                        self._warn_truncated(f"ends inside a packet at byte {pos}")
                     return
                 if stream == self.stream_id:
-                    yield pos + 8, size
+                    yield pos + 8, size, f.read(size)
                 pos += 8 + size
-            if pos < end:
+            if pos < end and warn:
                 self._warn_truncated(f"ends inside a packet header at byte {pos}")
 
     def _scan(self):
         t_max = -1  # running maximum before each packet, kept in its handle
-        for offset, size in self._packets():
+        for offset, size, data in self._packets():
             handle = (offset, size, t_max)
-            dec = self._decode(handle, scanning=True)
+            dec = self._decode(handle, scanning=True, data=data, out=self._room())
             t_max = max(t_max, int(dec.t_us[-1])) if len(dec) else t_max
             yield handle, dec
 
-    def _decode(self, handle, scanning: bool = False) -> Decoded:
-        offset, size, t_before = handle
+    def _bound(self) -> int:
+        """The events the packets announce: each one's start is decompressed to read its count."""
+        return sum(_announced_events(self._decompress, data) for _, _, data in
+                   self._packets(warn=False))
+
+    def _payload(self, offset: int, data: bytes) -> bytes:
         try:
-            payload = self._decompress(read_exact(self.path, offset, size))
+            payload = self._decompress(data)
         except EvaedgeError:
             raise
         except Exception as exc:  # lz4 / zstandard raise their own types on corrupt data
@@ -112,7 +123,29 @@ class Aedat4Reader(ScannedSource):
         if len(payload) > MAX_PACKET_BYTES:
             raise EvaedgeError(f"{self.path}: packet at byte {offset} decompresses to more than "
                                f"{MAX_PACKET_BYTES >> 20} MiB (corrupt)")
+        return payload
+
+    def _decode(self, handle, scanning: bool = False, data: bytes | None = None,
+                out: Decoded | None = None) -> Decoded:
+        offset, size, t_before = handle
+        payload = self._payload(offset, read_exact(self.path, offset, size) if data is None else data)
         ev = _event_packet(payload, self.path, offset)
+        if decoders.available():
+            return self._decode_native(ev, t_before, scanning, offset, out)
+        return into(out, self._decode_numpy(ev, t_before, scanning, offset))
+
+    def _decode_native(self, ev: np.ndarray, t_before: int, scanning: bool, offset: int,
+                       out: Decoded | None) -> Decoded:
+        columns, report = decoders.decode_aedat4(ev, t_before, native_columns(out))
+        if scanning and report.max_back_us > _MAX_BACKSTEP_US:
+            self._refuse_backstep(report.max_back_us)
+        if ev.size and min(report.min_x, report.min_y) < 0:
+            self._refuse_negative(offset)
+        if report.max_on > 1:
+            self._refuse_polarity(report.max_on, offset)
+        return Decoded(*columns)
+
+    def _decode_numpy(self, ev: np.ndarray, t_before: int, scanning: bool, offset: int) -> Decoded:
         t = ev["t"].astype(np.int64)
         if t.size:
             t[0] = max(t[0], t_before)
@@ -121,20 +154,28 @@ class Aedat4Reader(ScannedSource):
                 self._check_backstep(ev["t"], t)
         x, y = ev["x"], ev["y"]
         if x.size and (int(x.min()) < 0 or int(y.min()) < 0):
-            raise EvaedgeError(f"{self.path}: negative event coordinate in the packet at byte "
-                               f"{offset}")
+            self._refuse_negative(offset)
         on = ev["on"]
         if on.size and int(on.max()) > 1:
-            raise EvaedgeError(f"{self.path}: polarity byte {int(on.max())} (not 0 or 1) in the "
-                               f"packet at byte {offset}")
+            self._refuse_polarity(int(on.max()), offset)
         return Decoded(x.astype(np.uint16), y.astype(np.uint16), t, on.astype(np.uint8))
 
     def _check_backstep(self, raw: np.ndarray, t: np.ndarray) -> None:
         """Clamping a few µs is a recovery; a jump back of more than 1 s is not one recording."""
         back = int((t - raw).max())
         if back > _MAX_BACKSTEP_US:
-            raise EvaedgeError(f"{self.path}: event time steps back by {back} µs "
-                               f"(more than 1 s: not one recording?)")
+            self._refuse_backstep(back)
+
+    def _refuse_backstep(self, back: int):
+        raise EvaedgeError(f"{self.path}: event time steps back by {back} µs "
+                           f"(more than 1 s: not one recording?)")
+
+    def _refuse_negative(self, offset: int):
+        raise EvaedgeError(f"{self.path}: negative event coordinate in the packet at byte {offset}")
+
+    def _refuse_polarity(self, value: int, offset: int):
+        raise EvaedgeError(f"{self.path}: polarity byte {value} (not 0 or 1) in the packet at byte "
+                           f"{offset}")
 
 
 class _Table:
@@ -186,13 +227,30 @@ def _event_packet(payload: bytes, path: str, offset: int) -> np.ndarray:
         raise EvaedgeError(f"{path}: packet at byte {offset} of the events stream is not an "
                            f"EventPacket (identifier {payload[8:12]!r})")
     try:
-        vec = _root_table(payload, 4, path).indirect(0)
-        if not vec:
-            return np.zeros(0, _EVENT)
-        (n,) = struct.unpack_from("<I", payload, vec)
-        return np.frombuffer(payload, _EVENT, count=n, offset=vec + 4)
+        vec, n = _event_vector(payload, path)
+        return np.frombuffer(payload, _EVENT, count=n, offset=vec + 4) if vec else np.zeros(0, _EVENT)
     except (struct.error, ValueError, EvaedgeError):
         raise EvaedgeError(f"{path}: corrupt EventPacket at byte {offset}") from None
+
+
+def _event_vector(payload: bytes, path: str) -> tuple[int, int]:
+    """(position, length) of an EventPacket's elements vector; (0, 0) when it has none."""
+    vec = _root_table(payload, 4, path).indirect(0)
+    return (vec, struct.unpack_from("<I", payload, vec)[0]) if vec else (0, 0)
+
+
+_HEAD_BYTES = 64  # a DV packet's flatbuffer header and vector length lie in its first bytes
+
+
+def _announced_events(decompress, data: bytes) -> int:
+    """The events a packet announces (its vector's length), read from the start of its payload;
+    0 when that fails (decoding the packet then says what is wrong with it)."""
+    for limit in (_HEAD_BYTES, MAX_PACKET_BYTES + 1):
+        try:
+            return _event_vector(decompress(data, limit), "")[1]
+        except Exception:  # too short a head (read more), or a corrupt packet
+            continue
+    return 0
 
 
 def _events_stream(description: str, path: str) -> tuple[int, tuple[int, int] | None]:
@@ -218,16 +276,17 @@ def _events_stream(description: str, path: str) -> tuple[int, tuple[int, int] | 
 
 
 def _decompressor(path: str, kind: str | None):
+    """decompress(data, limit): at most `limit` bytes of the packet's payload."""
     if kind is None:
-        return lambda data: data
+        return lambda data, limit=None: data
     try:  # lazy: only the codec a file uses loads, and a missing one is a clear error
         if kind == "lz4":
             import lz4.frame
-            return lambda data: lz4.frame.LZ4FrameDecompressor().decompress(
-                data, max_length=MAX_PACKET_BYTES + 1)
+            return lambda data, limit=MAX_PACKET_BYTES + 1: lz4.frame.LZ4FrameDecompressor().decompress(
+                data, max_length=limit)
         import zstandard
-        return lambda data: zstandard.ZstdDecompressor().stream_reader(data).read(
-            MAX_PACKET_BYTES + 1)
+        return lambda data, limit=MAX_PACKET_BYTES + 1: zstandard.ZstdDecompressor().stream_reader(
+            data).read(limit)
     except ImportError:
         lib = "lz4" if kind == "lz4" else "zstandard"
         raise EvaedgeError(f"{path}: AEDAT 4.0 {kind.upper()} packets need the '{lib}' package, a "

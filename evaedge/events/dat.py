@@ -22,7 +22,9 @@ from evaedge.errors import EvaedgeError
 from evaedge.fileio import atomic_output
 from evaedge.events.array import EventArray
 from evaedge.events.prophesee_header import PropheseeHeader, read_header
-from evaedge.events.scan import Decoded, ScannedSource, byte_blocks, read_exact
+from evaedge.events.scan import (Decoded, ScannedSource, astuple, byte_blocks, into, native_columns,
+                                 read_exact)
+from evaedge.native import decoders
 
 BLOCK_BYTES = 8 << 20
 _TYPES = {0x00: "Event2D", 0x0C: "EventCD"}
@@ -39,7 +41,19 @@ class DatState:
         return replace(self)
 
 
-def decode_dat(records: np.ndarray, version: int, state: DatState) -> tuple[Decoded, DatState]:
+def decode_dat(records: np.ndarray, version: int, state: DatState,
+               out: Decoded | None = None) -> tuple[Decoded, DatState]:
+    """Decode {t, data} records; with `out` (room for every record) the events are written into
+    its head. The native decoder when the library is there, else decode_dat_numpy (the same)."""
+    if decoders.available():
+        columns, values = decoders.decode_dat(records, version, astuple(state), native_columns(out))
+        return Decoded(*columns), DatState(*values)
+    dec, new = decode_dat_numpy(records, version, state)
+    return into(out, dec), new
+
+
+def decode_dat_numpy(records: np.ndarray, version: int, state: DatState) -> tuple[Decoded, DatState]:
+    """decode_dat in numpy (the fallback without the native library)."""
     raw = records["t"].astype(np.int64)
     data = records["data"]
     new = state.copy()
@@ -61,11 +75,15 @@ def decode_dat(records: np.ndarray, version: int, state: DatState) -> tuple[Deco
 
 
 class DatReader(ScannedSource):
-    """An open Prophesee DAT file; one decoding pass on open builds the time index."""
+    """An open Prophesee DAT file; one decoding pass on open builds the time index (keep_all:
+    see ScannedSource)."""
+
+    supports_keep_all = True
 
     def __init__(self, path: str | os.PathLike, block_bytes: int = BLOCK_BYTES,
-                 header: PropheseeHeader | None = None):
+                 header: PropheseeHeader | None = None, keep_all: bool = False):
         self.path = os.fspath(path)
+        self.keep_all = keep_all
         self.header = header or read_header(self.path)
         self.version = self.header.dat_version or 2
         if self.version not in (1, 2):
@@ -97,8 +115,11 @@ class DatReader(ScannedSource):
         state = DatState()
         for offset, data in byte_blocks(self.path, self._start, end, self._block_bytes, 8):
             handle = (offset, len(data), state)
-            dec, state = decode_dat(np.frombuffer(data, _RECORD), self.version, state)
+            dec, state = decode_dat(np.frombuffer(data, _RECORD), self.version, state, self._room())
             yield handle, dec
+
+    def _bound(self) -> int:
+        return (os.path.getsize(self.path) - self._start) // 8  # every record is an event
 
     def _decode(self, handle) -> Decoded:
         offset, nbytes, state = handle

@@ -1,4 +1,5 @@
-"""Prophesee EVT 2.0: vectorised decoder (and an encoder for tests and benchmarks).
+"""Prophesee EVT 2.0: the decoder (native, or vectorised numpy) and an encoder for tests and
+benchmarks.
 
 32-bit little-endian words, type = w >> 28 (aestream/faery `src/evt/decoder.rs`):
 0x0 CD_OFF / 0x1 CD_ON: ts_lsb = bits 27-22, x = bits 21-11, y = bits 10-0;
@@ -19,7 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from evaedge.events.scan import Decoded
+from evaedge.events.scan import Decoded, astuple, into, native_columns
+from evaedge.native import decoders
 
 _HIGH_BITS = 28
 _HALF_HIGH = 1 << (_HIGH_BITS - 1)
@@ -41,8 +43,20 @@ class Evt2State:
         return self.last_high + (self.wraps << _HIGH_BITS) if self.last_high >= 0 else -1
 
 
-def decode_evt2(words: np.ndarray, state: Evt2State) -> tuple[Decoded, Evt2State]:
-    """Decode uint32 words; returns the CD events and the state after the last word."""
+def decode_evt2(words: np.ndarray, state: Evt2State,
+                out: Decoded | None = None) -> tuple[Decoded, Evt2State]:
+    """Decode uint32 words; returns the CD events and the state after the last word. With `out`
+    (room for one event per word) the events are written into its head. The native decoder when
+    the library is there, else decode_evt2_numpy (the same events)."""
+    if decoders.available():
+        columns, values = decoders.decode_evt2(words, astuple(state), native_columns(out))
+        return Decoded(*columns), Evt2State(*values)
+    dec, new = decode_evt2_numpy(words, state)
+    return into(out, dec), new
+
+
+def decode_evt2_numpy(words: np.ndarray, state: Evt2State) -> tuple[Decoded, Evt2State]:
+    """decode_evt2 in numpy (the fallback without the native library)."""
     w = np.asarray(words, dtype="<u4")
     typ = w >> 28
     is_th = typ == 8

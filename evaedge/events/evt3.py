@@ -1,11 +1,14 @@
-"""Prophesee EVT 3.0: vectorised decoder (the encoder for tests is evt3_encoder.py).
+"""Prophesee EVT 3.0: the decoder (native, or vectorised numpy; the encoder for tests is
+evt3_encoder.py).
 
 16-bit little-endian words, type = w >> 12 (aestream/faery, expelliarmus,
 event_camera_codecs): 0x0 ADDR_Y (y = bits 10-0), 0x2 ADDR_X (x = bits 10-0, p = bit 11, one event),
 0x3 VECT_BASE_X (base x, p = bit 11), 0x4 VECT_12 / 0x5 VECT_8 (mask of events at base+0.., then
 base += 12 / 8), 0x6 TIME_LOW (t bits 11-0), 0x8 TIME_HIGH (t bits 23-12), others ignored.
 
-The decoder is stateful but has no per-event Python loop, and makes few passes over the words
+The native decoder (runtime/src/decode.c) is a state machine over the words; the numpy one,
+the fallback without the native library, gives the same events. It is stateful but has no
+per-event Python loop, and makes few passes over the words
 (numpy's cumulative sums and boolean masks are slow; flatnonzero, take and repeat are not):
 - the words split into ADDR_X..VECT_8 words and control words (the others). Time and row are
   forward fills over the control words only: the time after the first k control words is a
@@ -43,7 +46,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from evaedge.events.scan import Decoded
+from evaedge.events.scan import Decoded, astuple, into, native_columns
+from evaedge.native import decoders
 
 _HALF_HIGH = 1 << 11
 # unpack vector bits for all events once the vectors' events outnumber ADDR_X words this much
@@ -72,8 +76,30 @@ class Evt3State:
 Changes = dict[str, int]
 
 
-def decode_evt3(words: np.ndarray, state: Evt3State) -> tuple[Decoded, Evt3State]:
-    """Decode uint16 words; returns the CD events and the state after the last word."""
+def decode_evt3(words: np.ndarray, state: Evt3State,
+                out: Decoded | None = None) -> tuple[Decoded, Evt3State]:
+    """Decode uint16 words; returns the CD events and the state after the last word. With `out`
+    (columns with room for evt3_bound(words) events) the events are written into its head. The
+    native decoder when the library is there, else decode_evt3_numpy (the same events)."""
+    if decoders.available():
+        columns, values = decoders.decode_evt3(words, astuple(state), native_columns(out))
+        return Decoded(*columns), Evt3State(*values)
+    dec, new = decode_evt3_numpy(words, state)
+    return into(out, dec), new
+
+
+def evt3_bound(words: np.ndarray) -> int:
+    """How many CD events the words hold at most (ADDR_X words plus the vectors' set bits)."""
+    if decoders.available():
+        return decoders.evt3_bound(words)
+    w = np.asarray(words, dtype="<u2")
+    kind = w >> 12
+    masks = w[kind == VECT_12] & 0xFFF, w[kind == VECT_8] & 0xFF
+    return int(np.count_nonzero(kind == ADDR_X) + sum(int(_POPCOUNT[m].sum()) for m in masks))
+
+
+def decode_evt3_numpy(words: np.ndarray, state: Evt3State) -> tuple[Decoded, Evt3State]:
+    """decode_evt3 in numpy (the fallback without the native library)."""
     w = np.asarray(words, dtype="<u2")
     # the address words (ADDR_X, VECT_BASE_X, VECT_12, VECT_8; uint16: smaller types wrap round)
     # vs the control words (all others)

@@ -18,7 +18,7 @@ from evaedge.errors import EvaedgeError
 from evaedge.fileio import atomic_output
 from evaedge.events.array import EventArray
 from evaedge.events.evt2 import Evt2State, decode_evt2, encode_evt2
-from evaedge.events.evt3 import Evt3State, decode_evt3
+from evaedge.events.evt3 import Evt3State, decode_evt3, evt3_bound
 from evaedge.events.evt3_encoder import encode_evt3
 from evaedge.events.prophesee_header import PropheseeHeader, read_header
 from evaedge.events.scan import Decoded, ScannedSource, byte_blocks, read_exact
@@ -28,11 +28,15 @@ _CODECS = {"2.0": (4, "<u4", decode_evt2, Evt2State), "3.0": (2, "<u2", decode_e
 
 
 class RawReader(ScannedSource):
-    """An open Prophesee RAW file; one decoding pass on open builds the time index."""
+    """An open Prophesee RAW file; one decoding pass on open builds the time index (keep_all:
+    see ScannedSource)."""
+
+    supports_keep_all = True
 
     def __init__(self, path: str | os.PathLike, block_bytes: int = BLOCK_BYTES,
-                 header: PropheseeHeader | None = None):
+                 header: PropheseeHeader | None = None, keep_all: bool = False):
         self.path = os.fspath(path)
+        self.keep_all = keep_all
         self.header = header or read_header(self.path)
         self.version = self.header.evt_version
         if self.version not in _CODECS:
@@ -55,20 +59,31 @@ class RawReader(ScannedSource):
             self.declared_size = self.header.plugin_geometry
             self.size_origin = f"plugin name '{self.header.keys.get('plugin_name')}'"
 
-    def _scan(self):
+    def _payload_end(self) -> int:
+        """End of the last whole word (a file cut inside a word keeps its complete words)."""
         end = os.path.getsize(self.path)
-        payload = end - self.header.length
-        if payload % self._unit:
-            end -= payload % self._unit
+        return end - (end - self.header.length) % self._unit
+
+    def _scan(self):
+        end = self._payload_end()
+        if end != os.path.getsize(self.path):
             self._warn_truncated(f"ends inside an EVT {self.version} word "
-                                 f"({payload % self._unit} stray bytes)")
+                                 f"({os.path.getsize(self.path) - end} stray bytes)")
         state = self._state0
         for offset, data in byte_blocks(self.path, self.header.length, end, self._block_bytes,
                                         self._unit):
             handle = (offset, len(data), state)
-            dec, state = self._decoder(np.frombuffer(data, self._dtype), state)
+            dec, state = self._decoder(np.frombuffer(data, self._dtype), state, self._room())
             yield handle, self._shift(dec)
         self.dropped_events = state.dropped
+
+    def _bound(self) -> int:
+        words = (self._payload_end() - self.header.length) // self._unit
+        if self.version == "2.0":
+            return words  # one CD event per word at most
+        return sum(evt3_bound(np.frombuffer(data, self._dtype)) for _, data in
+                   byte_blocks(self.path, self.header.length, self._payload_end(), self._block_bytes,
+                               self._unit))
 
     def _decode(self, handle) -> Decoded:
         offset, nbytes, state = handle
@@ -77,7 +92,7 @@ class RawReader(ScannedSource):
 
     def _shift(self, dec: Decoded) -> Decoded:
         if self._t0:
-            dec.t_us = dec.t_us + self._t0
+            dec.t_us += self._t0  # in place: the block may be a part of the whole-file columns
         return dec
 
 

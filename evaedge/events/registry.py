@@ -133,18 +133,24 @@ def _unknown_message(path: str, head: bytes) -> str:
     return f"{path}: unknown event file format (starts with {shown!r})"
 
 
-def open_events(path: str | os.PathLike, topic: str | None = None) -> EventSource:
-    """Open any supported recording for chunked reading by time (`topic`: of a ROS 2 bag)."""
+def open_events(path: str | os.PathLike, topic: str | None = None,
+                keep_all: bool = False) -> EventSource:
+    """Open any supported recording for chunked reading by time (`topic`: of a ROS 2 bag).
+    keep_all: the whole file will be read (read_events): readers that can decode it once
+    straight into columns of every event do (RAW, DAT, AEDAT 4; see evaedge/events/scan.py)."""
     path = os.fspath(path)
     kind = detect_format(path)
     if topic is not None and kind != "rosbag":
         raise EvaedgeError(f"{path}: --topic applies to ROS 2 bags, this is a {kind} file")
     module, reader = READERS[kind]
     cls = getattr(importlib.import_module(f"{__package__}.{module}"), reader)
-    return cls(path, topic=topic) if kind == "rosbag" else cls(path)
+    if kind == "rosbag":
+        return cls(path, topic=topic)
+    return cls(path, keep_all=True) if keep_all and getattr(cls, "supports_keep_all", False) else cls(path)
 
 
 def read_events(path: str | os.PathLike, topic: str | None = None) -> EventArray:
-    """Read a whole recording into memory (for small files; use open_events for large ones)."""
-    with open_events(path, topic=topic) as source:
+    """Read a whole recording into memory: one decode straight into the returned columns for
+    RAW, DAT and AEDAT 4 (use open_events to read a recording in bounded memory)."""
+    with open_events(path, topic=topic, keep_all=True) as source:
         return source.read_all()

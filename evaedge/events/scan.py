@@ -5,6 +5,11 @@ decode it again (byte offset, decoder state at its start) and its time range. `r
 decodes only the blocks that overlap [t0, t1). Decoded blocks stay in a small LRU cache, so a small
 file is decoded once and `read_all()` costs nothing more.
 
+Opened for the whole file (`keep_all=True`, what `read_events` does, for readers whose
+`_bound()` gives an upper bound of the events), the columns of every event are allocated once
+and each block is decoded straight into its part: one decode of the file, no copy, memory the
+size of the output whatever the file's size, and `read_all()` returns those columns.
+
 The scan also enforces what every reader promises: time never decreases (each decoder carries its
 state across blocks and applies its documented policy), and every event lies inside the sensor.
 When the format declares the sensor size, an event outside it is an `EvaedgeError`; when it does
@@ -15,7 +20,7 @@ from __future__ import annotations
 
 import warnings
 from collections import OrderedDict
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any, Iterator
 
 import numpy as np
@@ -66,6 +71,12 @@ class Block:
     t_first_us: int
     t_last_us: int
     count: int
+    start: int = 0  # index of its first event in the whole-file columns (keep_all)
+
+
+def astuple(state) -> tuple:
+    """A decoder state dataclass as the tuple of its fields (what the native decoders take)."""
+    return tuple(getattr(state, f.name) for f in fields(state))
 
 
 @dataclass
@@ -83,15 +94,74 @@ class Decoded:
     def nbytes(self) -> int:
         return self.x.nbytes + self.y.nbytes + self.t_us.nbytes + self.p.nbytes
 
+    def head(self, n: int, start: int = 0) -> "Decoded":
+        """Events start .. start + n (views)."""
+        return Decoded(*(getattr(self, c)[start:start + n] for c in _COLUMNS))
+
+
+_COLUMNS = ("x", "y", "t_us", "p")
+
+
+def native_columns(out: Decoded | None):
+    """out's columns for a native decoder (None: it allocates its own)."""
+    return None if out is None else (out.x, out.y, out.t_us, out.p)
+
+
+def into(out: Decoded | None, dec: Decoded) -> Decoded:
+    """dec written into the head of `out` (the numpy decoders' way to honour an `out`)."""
+    if out is None:
+        return dec
+    n = len(dec)
+    for name in _COLUMNS:
+        getattr(out, name)[:n] = getattr(dec, name)
+    return out.head(n)
+
+
+def empty_decoded(n: int) -> Decoded:
+    return Decoded(np.empty(n, np.uint16), np.empty(n, np.uint16), np.empty(n, np.int64),
+                   np.empty(n, np.uint8))
+
+
+class WholeFile:
+    """The columns of a whole-file read, allocated once for an upper bound of the events (pages
+    never written cost no memory); blocks are decoded into `room()` and `commit`ted in order."""
+
+    def __init__(self, capacity: int):
+        self.columns = empty_decoded(capacity)
+        self.n = 0
+
+    def room(self) -> Decoded:
+        """Views of the free part, for a decoder's `out`."""
+        return self.columns.head(len(self.columns) - self.n, self.n)
+
+    def commit(self, dec: Decoded) -> int:
+        """Takes dec as the next events (a decoder wrote them into room(); others are copied);
+        returns the index of its first event."""
+        start, n = self.n, len(dec)
+        if n and dec.t_us.ctypes.data != self.columns.t_us[start:].ctypes.data:
+            if n > len(self.columns) - start:
+                raise EvaedgeError(f"internal error: {n} events past the bound of the file's events")
+            into(self.room(), dec)
+        self.n += n
+        return start
+
+    def events(self) -> Decoded:
+        return self.columns.head(self.n)
+
 
 class ScannedSource(EventSource):
     """Subclasses set `path`, `declared_size` ((width, height) or None), optionally `known_size`
     (used when the events fit it, e.g. 240×180 for ECD), implement `_scan()` (yield (handle,
-    Decoded) in file order) and `_decode(handle)`, then call `_index()`."""
+    Decoded) in file order, decoding into `self._room()` where they can) and `_decode(handle)`,
+    then call `_index()`. Those that implement `_bound()` (an upper bound of the file's events,
+    cheap next to a decode) can be opened with keep_all=True (`self.keep_all`)."""
 
     declared_size: tuple[int, int] | None = None
     known_size: tuple[int, int] | None = None
     size_origin: str = "header"
+    supports_keep_all = False  # implements _bound()
+    keep_all = False  # the whole file's events in one set of columns (set before _index())
+    _whole: WholeFile | None = None
 
     def _index(self) -> None:
         self._blocks: list[Block] = []
@@ -101,6 +171,7 @@ class ScannedSource(EventSource):
         last_t = None
         if self.declared_size is not None:
             check_sensor_size(self.path, *self.declared_size, self.size_origin)
+        self._whole = WholeFile(self._bound()) if self.keep_all else None
         for handle, dec in self._scan():
             if len(dec) == 0:
                 continue
@@ -109,7 +180,10 @@ class ScannedSource(EventSource):
             max_x, max_y = max(max_x, int(dec.x.max())), max(max_y, int(dec.y.max()))
             self._check_inside(max_x, max_y)
             self._blocks.append(Block(handle, int(dec.t_us[0]), last_t, len(dec)))
-            self._remember(len(self._blocks) - 1, dec)
+            if self._whole is not None:
+                self._blocks[-1].start = self._whole.commit(dec)
+            else:
+                self._remember(len(self._blocks) - 1, dec)
         if not self._blocks:
             raise EvaedgeError(f"{self.path}: contains no events")
         self._set_size(max_x, max_y)
@@ -155,7 +229,13 @@ class ScannedSource(EventSource):
             _, old = self._cache.popitem(last=False)
             self._cache_bytes -= old.nbytes
 
+    def _room(self) -> Decoded | None:
+        """Where the scan's next block goes (a decoder's `out`): None unless keep_all."""
+        return None if self._whole is None else self._whole.room()
+
     def _block(self, i: int) -> Decoded:
+        if self._whole is not None:
+            return self._whole.columns.head(self._blocks[i].count, self._blocks[i].start)
         if i in self._cache:
             self._cache.move_to_end(i)
             return self._cache[i]
@@ -174,7 +254,12 @@ class ScannedSource(EventSource):
         return int(t[np.searchsorted(t, t_us, side="left")])
 
     def read(self, t0_us: int, t1_us: int) -> EventArray:
-        """Events with t0 <= t < t1: decodes only the blocks whose time range overlaps."""
+        """Events with t0 <= t < t1: decodes only the blocks whose time range overlaps (views of
+        the whole-file columns when keep_all)."""
+        if self._whole is not None:
+            ev = self._whole.events()
+            a, b = np.searchsorted(ev.t_us, [t0_us, t1_us], side="left")
+            return EventArray(ev.x[a:b], ev.y[a:b], ev.t_us[a:b], ev.p[a:b], self.width, self.height)
         lo = int(np.searchsorted(self._lasts, t0_us, side="left"))
         hi = int(np.searchsorted(self._firsts, t1_us, side="left"))
         parts = []
@@ -191,6 +276,10 @@ class ScannedSource(EventSource):
     # -- for subclasses -----------------------------------------------------------------------
 
     def _scan(self) -> Iterator[tuple[Any, Decoded]]:
+        raise NotImplementedError
+
+    def _bound(self) -> int:
+        """At most how many events the file holds (readers that support keep_all)."""
         raise NotImplementedError
 
     def _decode(self, handle: Any) -> Decoded:

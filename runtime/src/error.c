@@ -16,11 +16,13 @@ evaedge_status ee_fail(evaedge_status status, const char *fmt, ...) {
   return status;
 }
 
+#ifndef EE_NO_ORT
 evaedge_status ee_ort_fail(const OrtApi *ort, OrtStatus *st, evaedge_status as, const char *what) {
   evaedge_status out = ee_fail(as, "%s: %s", what, ort->GetErrorMessage(st));
   ort->ReleaseStatus(st);
   return out;
 }
+#endif
 
 int64_t ee_now_ns(void) {
   struct timespec ts;
@@ -48,6 +50,8 @@ EVAEDGE_API const char *evaedge_status_name(evaedge_status status) {
 
 EVAEDGE_API const char *evaedge_version(void) { return EE_VERSION; }
 
+#ifndef EE_NO_ORT
 EVAEDGE_API const char *evaedge_ort_version(void) {
   return OrtGetApiBase()->GetVersionString();
 }
+#endif

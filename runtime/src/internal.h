@@ -6,7 +6,9 @@
 #include <stdint.h>
 
 #include "evaedge.h"
+#ifndef EE_NO_ORT /* the UVG builder and the decoders build without onnxruntime (setup.py) */
 #include "onnxruntime_c_api.h"
+#endif
 
 #define EE_VERSION "0.1.0"
 #define EE_ORT_API 29 /* the header's API level (onnxruntime 1.29); newer libraries serve it too */
@@ -15,9 +17,11 @@
 /* --- error.c: thread-local message --------------------------------------------------------- */
 evaedge_status ee_fail(evaedge_status status, const char *fmt, ...)
     __attribute__((format(printf, 2, 3)));
+int64_t ee_now_ns(void);
+#ifndef EE_NO_ORT
 /* Turns an OrtStatus into EVAEDGE_ERR_ORT (or `as`) with "what: message"; releases it. */
 evaedge_status ee_ort_fail(const OrtApi *ort, OrtStatus *st, evaedge_status as, const char *what);
-int64_t ee_now_ns(void);
+#endif
 
 /* --- contract.c: the metadata contract, parsed without onnxruntime ------------------------- */
 typedef struct ee_dim {
@@ -51,6 +55,7 @@ void ee_contract_free(ee_contract *c);
  * for the probe size; callers check again for theirs). Returns -1 if it does not divide. */
 int64_t ee_dim_resolve(const ee_dim *d, int32_t h, int32_t w);
 
+#ifndef EE_NO_ORT
 /* --- runtime.c ----------------------------------------------------------------------------- */
 struct evaedge_runtime {
   const OrtApi *ort;
@@ -70,6 +75,7 @@ struct evaedge_runtime {
 evaedge_status ee_sized_session(const evaedge_runtime *rt, int32_t h, int32_t w, OrtSession **out);
 
 const OrtApi *ee_ort_api(void); /* NULL (with the error set) if the library is too old */
+#endif /* EE_NO_ORT */
 
 /* --- uvg.c: the streaming UVG builder ------------------------------------------------------ */
 typedef struct ee_uvg {
