@@ -195,9 +195,10 @@ class ScannedSource(EventSource):
 
     def _check_block(self, dec: Decoded, last_t: int | None) -> None:
         """Decoders guarantee monotonic time; this guards against a decoder bug, never silent."""
-        back = np.flatnonzero(np.diff(dec.t_us) < 0)
-        if back.size or (last_t is not None and dec.t_us[0] < last_t):
-            at = int(back[0]) + 1 if back.size else 0
+        t = dec.t_us
+        back = np.flatnonzero(t[1:] < t[:-1]) if np.any(t[1:] < t[:-1]) else ()  # 1 byte a pair
+        if len(back) or (last_t is not None and t[0] < last_t):
+            at = int(back[0]) + 1 if len(back) else 0
             raise EvaedgeError(f"{self.path}: event time decreases (event {at} of block "
                                f"{len(self._blocks)})")
         check_event_times(self.path, dec.t_us, f"block {len(self._blocks)}")

@@ -1,9 +1,13 @@
-"""ctypes binding of the C runtime (runtime/build/libevaedge.so), for tests and benchmarks.
+"""ctypes binding of the C library: the C runtime (libevaedge.so on onnxruntime) and its UVG bin
+builder.
 
 Mirrors the Python runtime's shapes: `CRuntime(path)` ~ `Runtime`, `CFlowStream` ~ `FlowStream`
 (push/advance_to/flush/reset -> list of frames), `CUVGStream` ~ `uvg.UVGStream`. No torch.
-The library is found at $EVAEDGE_C_LIB or runtime/build/libevaedge.so (built by scripts/build_c.sh).
-Also reads the flow dump written by runtime/examples/run_events (`read_flow_dump`).
+The C runtime (CRuntime, CFlowStream) is found at $EVAEDGE_C_LIB or runtime/build/libevaedge.so
+(built by scripts/build_c.sh, the bundle for C programs); the UVG builder (CUVGStream, what
+`evaedge run` uses) in the native library that the package carries first (native/library.py
+gives the order). Also reads the flow dump written by runtime/examples/run_events
+(`read_flow_dump`).
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ import numpy as np
 
 from evaedge.errors import EvaedgeError
 from evaedge.uvg import check_lengths
+from evaedge.native import library
 from evaedge.native.spin import SPIN_MODES, spin_mode
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -137,6 +142,22 @@ _SIGNATURES = {
                                       C.c_size_t]),
 }
 _lib = None
+# what the UVG builder needs: in the packaged native library too (no onnxruntime)
+_NATIVE = ("evaedge_last_error", "evaedge_status_name", "evaedge_events_summarize", "evaedge_uvg_create",
+           "evaedge_uvg_destroy", "evaedge_uvg_set_zeroed_bins", "evaedge_uvg_push", "evaedge_uvg_advance_to",
+           "evaedge_uvg_flush")
+_native_lib = None
+
+
+def native_library():
+    """The native library with the UVG builder's functions declared (EvaedgeError when none)."""
+    global _native_lib
+    if _native_lib is None:
+        lib = library.native_library()
+        if lib is None:
+            raise EvaedgeError(f"the native library is {library.native_origin()}: {library.how_to_get()}")
+        _native_lib = library.declare(lib, {name: _SIGNATURES[name] for name in _NATIVE})
+    return _native_lib
 
 
 def library_path() -> Path:
@@ -150,17 +171,14 @@ def load_library():
         path = library_path()
         if not path.is_file():
             raise EvaedgeError(f"{path}: the C runtime is not built (run scripts/build_c.sh)")
-        lib = C.CDLL(str(path))
-        for name, (res, args) in _SIGNATURES.items():
-            fn = getattr(lib, name)
-            fn.restype, fn.argtypes = res, args
-        _lib = lib
+        _lib = library.declare(C.CDLL(str(path)), _SIGNATURES)
     return _lib
 
 
-def _check(status: int) -> None:
+def _check(status: int, lib=None) -> None:
+    """CRuntimeError for a status other than EVAEDGE_OK, with lib's message (default: the runtime)."""
     if status != 0:
-        lib = load_library()
+        lib = lib or load_library()
         raise CRuntimeError(lib.evaedge_status_name(status).decode(),
                             lib.evaedge_last_error().decode(errors="replace"))
 
@@ -203,8 +221,8 @@ class _EventArrays:
     def summary(self, height: int, width: int) -> _EventsSummary:
         """Whether some event is off a height x width sensor, the earliest time, whether the times
         are sorted: one C pass over the arrays."""
-        out = _EventsSummary()
-        _check(load_library().evaedge_events_summarize(C.byref(self.at(0)), width, height, C.byref(out)))
+        out, lib = _EventsSummary(), native_library()
+        _check(lib.evaedge_events_summarize(C.byref(self.at(0)), width, height, C.byref(out)), lib)
         return out
 
     def take(self, order: np.ndarray) -> "_EventArrays":
@@ -228,6 +246,9 @@ class _Handle:
         if self._h:
             getattr(self._lib, self._destroy)(self._h)
             self._h = _P()
+
+    def _ok(self, status: int) -> None:
+        _check(status, self._lib)
 
     def __enter__(self):
         return self
@@ -255,7 +276,7 @@ class _Producer(_Handle):
         used_ref = C.byref(used)
         while True:
             chunk = ev.at(offset)
-            _check(call(self._h, C.byref(chunk), used_ref, *self._out()))
+            self._ok(call(self._h, C.byref(chunk), used_ref, *self._out()))
             offset += used.value
             if self._frame.ready:
                 out.append(self._take())
@@ -268,7 +289,7 @@ class _Producer(_Handle):
         """Repeat a call while it produces results."""
         out = []
         while True:
-            _check(call(self._h, *args, *self._out()))
+            self._ok(call(self._h, *args, *self._out()))
             if not self._frame.ready:
                 return out
             out.append(self._take())
@@ -379,13 +400,13 @@ class CUVGStream(_Producer):
     _rest_after_last = False  # evaedge_uvg_push completes a bin only on an event
 
     def __init__(self, t0_us: int, tau_us: int, height: int, width: int, normalize: str = "bin"):
-        self._lib = load_library()
+        self._lib = native_library()
         modes = {"bin": 0, "none": 1}
         if normalize not in modes:
             raise ValueError(f"normalize must be 'bin' or 'none', got {normalize!r}")
         cfg = _UvgConfig(int(t0_us), int(tau_us), int(height), int(width), modes[normalize])
         self._h = _P()
-        _check(self._lib.evaedge_uvg_create(C.byref(cfg), C.byref(self._h)))
+        self._ok(self._lib.evaedge_uvg_create(C.byref(cfg), C.byref(self._h)))
         self._shape = (int(height), int(width))
         self._bin: np.ndarray | None = None  # where C writes the next bin (every value of it)
         self._bin_out: tuple = ()  # _out() for it
@@ -412,7 +433,7 @@ class CUVGStream(_Producer):
 
     def _set_zeroed(self, zeroed: bool) -> None:
         if zeroed != self._zeroed:
-            _check(self._lib.evaedge_uvg_set_zeroed_bins(self._h, int(zeroed)))
+            self._ok(self._lib.evaedge_uvg_set_zeroed_bins(self._h, int(zeroed)))
             self._zeroed = zeroed
 
     def _out(self):

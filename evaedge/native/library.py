@@ -19,7 +19,7 @@ from pathlib import Path
 
 PACKAGED = Path(__file__).with_name("libevaedge_native" + (sysconfig.get_config_var("SHLIB_SUFFIX") or ".so"))
 SOURCE_TREE = Path(__file__).resolve().parents[2] / "runtime" / "build" / "libevaedge.so"
-HOW_TO_GET = ("reinstall evaedge where a C compiler is found (pip install . builds the native library; "
+_REINSTALL = ("reinstall evaedge where a C compiler is found (pip install . builds the native library; "
               "on Debian/Ubuntu: apt install gcc)")
 _loaded: tuple[C.CDLL | None, str] | None = None  # (library, where from), found once per process
 
@@ -37,6 +37,15 @@ def native_library() -> C.CDLL | None:
     return _load()[0]
 
 
+def how_to_get() -> str:
+    """What to do to get the native library here."""
+    return "unset EVAEDGE_NATIVE" if _switched_off() else _REINSTALL
+
+
+def _switched_off() -> bool:
+    return os.environ.get("EVAEDGE_NATIVE", "").strip().lower() in ("off", "0", "no", "numpy")
+
+
 def native_origin() -> str:
     """'packaged: PATH', 'EVAEDGE_C_LIB: PATH', 'source tree: PATH', or why there is none."""
     return _load()[1]
@@ -50,7 +59,7 @@ def _load() -> tuple[C.CDLL | None, str]:
 
 
 def _find() -> tuple[C.CDLL | None, str]:
-    if os.environ.get("EVAEDGE_NATIVE", "").strip().lower() in ("off", "0", "no", "numpy"):
+    if _switched_off():
         return None, "switched off by EVAEDGE_NATIVE"
     for origin, path in candidates():
         if not path.is_file():

@@ -1,4 +1,5 @@
-"""The streaming UVG on the C builder (libevaedge.so, when it is built), behind UVGStream's calls.
+"""The streaming UVG on the C builder (the native library: the package's own, compiled by
+`pip install .`, see native/library.py), behind UVGStream's calls.
 
 Why: numpy pays a fixed cost per call, and a bin takes some 30 calls (accumulate, sort the touched
 pixels, normalise, emit), which dominates at small sensors; the C builder does the same arithmetic
@@ -19,6 +20,7 @@ import os
 import numpy as np
 
 from evaedge.errors import EvaedgeError
+from evaedge.native import library
 from evaedge.uvg import UVGStream, check_late_events, checked_events, first_bin_at_or_after, off_sensor
 
 BUILDERS = ("auto", "c", "numpy")
@@ -33,15 +35,25 @@ def _binding():
 
 
 def native_available() -> bool:
-    """Whether the C builder can be used (libevaedge.so found and loadable)."""
+    """Whether the C builder can be used (the native library found and loadable)."""
     global _native_ok
     if _native_ok is None:
         try:
-            _binding().load_library()
+            _binding().native_library()
             _native_ok = True
         except (EvaedgeError, OSError):
             _native_ok = False
     return _native_ok
+
+
+def describe_builder(builder: str) -> str:
+    """What `evaedge profile` / `run --profile` print for the builder in use: where the C one
+    comes from, or how to get it."""
+    if builder == "c":
+        return f"c ({library.native_origin()})"
+    if native_available():
+        return "numpy (chosen by EVAEDGE_UVG; the C builder is there)"
+    return f"numpy (no native library, {library.native_origin()}: {library.how_to_get()})"
 
 
 def resolve_builder(builder: str = "auto") -> str:
@@ -53,8 +65,8 @@ def resolve_builder(builder: str = "auto") -> str:
     if builder == "auto":
         return "c" if native_available() else "numpy"
     if builder == "c" and not native_available():
-        raise EvaedgeError(f"{_binding().library_path()}: the C UVG builder is not built "
-                           "(run scripts/build_c.sh)")
+        raise EvaedgeError(f"the C UVG builder needs the native library ({library.native_origin()}): "
+                           f"{library.how_to_get()}")
     return builder
 
 

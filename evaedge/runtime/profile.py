@@ -20,7 +20,7 @@ import numpy as np
 import onnxruntime
 
 from evaedge.events import open_events
-from evaedge.native.uvg_native import resolve_builder
+from evaedge.native.uvg_native import describe_builder, resolve_builder
 from evaedge.synth.recording import random_recording
 from evaedge.runtime.outputs import flows_output
 from evaedge.runtime.pipeline import run_recording
@@ -96,6 +96,7 @@ class ProfileReport:
         threads = f"{self.threads}{f' (spinning: {self.spin_mode})' if self.spin else ''}"
         out = [f"model {self.model}  input {self.input_size}  threads {threads}  "
                f"tau {self.tau_us} us  uvg builder {self.versions.get('uvg_builder', '?')}",
+               f"uvg builder and event decoders: {self.versions.get('native', '?')}",
                f"{'stage':<12}{'p50':>9}{'p90':>9}{'p99':>9}{'max':>9}{'per bin':>9}{'of tau':>8}"
                f"   (ms, n)"]
         rows = [(s, self.stages.get(s)) for s in STAGES + BESIDE] + [("end-to-end", self.latency)]
@@ -126,7 +127,7 @@ class ProfileReport:
 def versions() -> dict:
     return dict(python=platform.python_version(), numpy=np.__version__,
                 onnxruntime=onnxruntime.__version__, machine=platform.machine(),
-                uvg_builder=resolve_builder())
+                uvg_builder=resolve_builder(), native=describe_builder(resolve_builder()))
 
 
 def make_report(runtime, timer: StageTimer, *, height: int, width: int, tau_us: int,
