@@ -302,15 +302,18 @@ def read_exact(path: str, offset: int, nbytes: int) -> bytes:
 
 
 def byte_blocks(path: str, start: int, end: int, block_bytes: int,
-                unit: int) -> Iterator[tuple[int, bytes]]:
-    """(offset, bytes) blocks of [start, end), each a whole number of `unit`-byte words."""
+                unit: int) -> Iterator[tuple[int, memoryview]]:
+    """(offset, bytes) blocks of [start, end), each a whole number of `unit`-byte words. The
+    blocks are read into one buffer: each is valid until the next one is asked for (decoders
+    copy what they keep), so a scan holds one block's bytes, not two."""
     block_bytes = max(unit, block_bytes - block_bytes % unit)
+    buffer = bytearray(min(block_bytes, max(end - start, 0)))
     with open(path, "rb") as f:
         f.seek(start)
         pos = start
         while pos < end:
-            data = f.read(min(block_bytes, end - pos))
-            if not data:
+            n = f.readinto(memoryview(buffer)[:min(block_bytes, end - pos)])
+            if not n:
                 break
-            yield pos, data
-            pos += len(data)
+            yield pos, memoryview(buffer)[:n]
+            pos += n
