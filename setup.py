@@ -13,7 +13,8 @@ import sysconfig
 from setuptools import Extension, setup
 from setuptools.command.build_ext import build_ext
 
-SOURCES = ["runtime/src/error.c", "runtime/src/uvg.c", "runtime/src/uvg_api.c", "runtime/src/decode.c"]
+SOURCES = ["runtime/src/error.c", "runtime/src/uvg.c", "runtime/src/uvg_api.c", "runtime/src/decode.c",
+           "runtime/src/lz4_packets.c"]
 # The flags of runtime/CMakeLists.txt: no fused multiply-add, so the bins round exactly like
 # evaedge/uvg.py; only the evaedge_* API leaves the library (the version script).
 CFLAGS = ["-std=c11", "-O3", "-ffp-contract=off", "-fvisibility=hidden", "-DEE_NO_ORT"]

@@ -27,7 +27,7 @@ find_package(Threads REQUIRED)
 set(WARNINGS -Wall -Wextra -Wshadow -Wstrict-prototypes)
 
 add_library(evaedge SHARED src/error.c src/contract.c src/runtime.c src/uvg.c src/uvg_api.c src/stream.c
-            src/decode.c)
+            src/decode.c src/lz4_packets.c)
 target_include_directories(evaedge PUBLIC "$<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>"
                            PRIVATE "${ORT_INCLUDE_DIR}")
 target_compile_options(evaedge PRIVATE ${WARNINGS})

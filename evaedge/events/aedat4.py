@@ -25,13 +25,17 @@ import numpy as np
 
 from evaedge.errors import EvaedgeError
 from evaedge.events.limits import check_sensor_size, parse_int
-from evaedge.events.scan import Decoded, ScannedSource, into, native_columns, read_exact
+from evaedge.events.scan import Decoded, ScannedSource, empty_decoded, into, native_columns, read_exact
 from evaedge.native import decoders
 
 MAGIC = b"#!AER-DAT4.0\r\n"
 _COMPRESSION = {0: None, 1: "lz4", 2: "lz4", 3: "zstd", 4: "zstd"}
 _EVENT = np.dtype([("t", "<i8"), ("x", "<i2"), ("y", "<i2"), ("on", "u1"), ("_pad", "V3")])
 _MAX_BACKSTEP_US = 1_000_000
+# packets decoded together (one native call, one set of checks per block): DV packets hold ~1000
+# events, and the per-packet work in Python is what costs
+PACKETS_PER_BLOCK = 64
+_COLUMN_TYPES = (("x", np.uint16), ("y", np.uint16), ("t_us", np.int64), ("p", np.uint8))
 # a decompressed packet larger than this is corrupt (DV writes packets of a few hundred kB): the
 # bound keeps a forged LZ4 / zstd frame from claiming gigabytes
 MAX_PACKET_BYTES = 256 << 20
@@ -100,17 +104,26 @@ class Aedat4Reader(ScannedSource):
                 self._warn_truncated(f"ends inside a packet header at byte {pos}")
 
     def _scan(self):
-        t_max = -1  # running maximum before each packet, kept in its handle
-        for offset, size, data in self._packets():
-            handle = (offset, size, t_max)
-            dec = self._decode(handle, scanning=True, data=data, out=self._room())
+        t_max = -1  # running maximum before each block of packets, kept in its handle
+        for batch in _batches(self._packets(), PACKETS_PER_BLOCK):
+            handle = ([(offset, size) for offset, size, _ in batch], t_max)
+            dec = self._decode_packets([(offset, data) for offset, _, data in batch], t_max, True,
+                                       self._room())
             t_max = max(t_max, int(dec.t_us[-1])) if len(dec) else t_max
             yield handle, dec
 
     def _bound(self) -> int:
         """The events the packets announce: each one's start is decompressed to read its count."""
-        return sum(_announced_events(self._decompress, data) for _, _, data in
-                   self._packets(warn=False))
+        total = 0
+        for batch in _batches((data for _, _, data in self._packets(warn=False)), PACKETS_PER_BLOCK):
+            count = decoders.aedat4_lz4_count(batch, MAX_PACKET_BYTES) if self._native_lz4() else None
+            total += count if count is not None else sum(_announced_events(self._decompress, data)
+                                                         for data in batch)
+        return total
+
+    def _native_lz4(self) -> bool:
+        """Whether the native library decompresses this file's packets itself (LZ4, as DV writes)."""
+        return self.compression == "lz4" and decoders.available()
 
     def _payload(self, offset: int, data: bytes) -> bytes:
         try:
@@ -125,25 +138,63 @@ class Aedat4Reader(ScannedSource):
                                f"{MAX_PACKET_BYTES >> 20} MiB (corrupt)")
         return payload
 
-    def _decode(self, handle, scanning: bool = False, data: bytes | None = None,
-                out: Decoded | None = None) -> Decoded:
-        offset, size, t_before = handle
-        payload = self._payload(offset, read_exact(self.path, offset, size) if data is None else data)
-        ev = _event_packet(payload, self.path, offset)
-        if decoders.available():
-            return self._decode_native(ev, t_before, scanning, offset, out)
-        return into(out, self._decode_numpy(ev, t_before, scanning, offset))
+    def _decode(self, handle) -> Decoded:
+        packets, t_before = handle
+        return self._decode_packets([(offset, read_exact(self.path, offset, size)) for offset, size in packets],
+                                    t_before, False, None)
 
-    def _decode_native(self, ev: np.ndarray, t_before: int, scanning: bool, offset: int,
-                       out: Decoded | None) -> Decoded:
-        columns, report = decoders.decode_aedat4(ev, t_before, native_columns(out))
+    def _decode_packets(self, packets: list[tuple[int, bytes]], t_before: int, scanning: bool,
+                        out: Decoded | None) -> Decoded:
+        """The events of consecutive packets ((offset, compressed bytes) each), times clamped to
+        the running maximum from t_before; written into out's head when given."""
+        if self._native_lz4():
+            dec = self._decode_lz4_native([data for _, data in packets], t_before, scanning, out)
+            if dec is not None:
+                return dec
+        events = [(offset, _event_packet(self._payload(offset, data), self.path, offset))
+                  for offset, data in packets]
+        if decoders.available():
+            structs = np.concatenate([ev.view(np.uint8) for _, ev in events])  # fieldless: a memcpy
+            dec = self._decode_native(structs, len(structs) // _EVENT.itemsize, t_before, scanning, out)
+            if dec is not None:
+                return dec
+        # numpy, or a refused event somewhere in these packets: packet by packet names the packet
+        parts, t = [], t_before
+        for offset, ev in events:
+            parts.append(self._decode_numpy(ev, t, scanning, offset))
+            t = max(t, int(parts[-1].t_us[-1])) if len(parts[-1]) else t
+        return into(out, Decoded(*(np.concatenate([getattr(d, c) for d in parts]) if parts else
+                                   np.zeros(0, dt) for c, dt in _COLUMN_TYPES)))
+
+    def _decode_lz4_native(self, packets: list[bytes], t_before: int, scanning: bool,
+                           out: Decoded | None) -> Decoded | None:
+        """Decompression and decode of LZ4 packets in one C call; None when a packet or an event
+        is one for the Python path (which then says what is wrong, naming the packet)."""
+        if out is None:
+            n = decoders.aedat4_lz4_count(packets, MAX_PACKET_BYTES)
+            if n is None:
+                return None
+            out = empty_decoded(n)
+        got = decoders.decode_aedat4_lz4(packets, t_before, MAX_PACKET_BYTES, native_columns(out))
+        if got is None:
+            return None
+        columns, report = got
+        return self._checked(Decoded(*columns), report, scanning)
+
+    def _checked(self, dec: Decoded, report, scanning: bool) -> Decoded | None:
+        """dec, unless the native report shows an event the Python path must refuse (None)."""
         if scanning and report.max_back_us > _MAX_BACKSTEP_US:
             self._refuse_backstep(report.max_back_us)
-        if ev.size and min(report.min_x, report.min_y) < 0:
-            self._refuse_negative(offset)
-        if report.max_on > 1:
-            self._refuse_polarity(report.max_on, offset)
-        return Decoded(*columns)
+        if len(dec) and (min(report.min_x, report.min_y) < 0 or report.max_on > 1):
+            return None
+        return dec
+
+    def _decode_native(self, structs: np.ndarray, n: int, t_before: int, scanning: bool,
+                       out: Decoded | None) -> Decoded | None:
+        """One C pass over the packets' n events (their structs' bytes); None when some event is
+        refused (the numpy path then finds it and says which packet)."""
+        columns, report = decoders.decode_aedat4(structs, n, t_before, native_columns(out))
+        return self._checked(Decoded(*columns), report, scanning)
 
     def _decode_numpy(self, ev: np.ndarray, t_before: int, scanning: bool, offset: int) -> Decoded:
         t = ev["t"].astype(np.int64)
@@ -233,6 +284,35 @@ def _event_packet(payload: bytes, path: str, offset: int) -> np.ndarray:
         raise EvaedgeError(f"{path}: corrupt EventPacket at byte {offset}") from None
 
 
+_FIRST_OUTPUT = 1 << 20  # lz4's output buffer to start with: a 256 MiB one per packet costs more
+
+
+def _lz4_frame(frame, data: bytes, limit: int) -> bytes:
+    """An LZ4 frame's first `limit` bytes (the buffer doubles as needed up to the limit)."""
+    d = frame.LZ4FrameDecompressor()
+    out = d.decompress(data, max_length=min(limit, _FIRST_OUTPUT))
+    parts, total = [out], len(out)
+    while not d.eof and not d.needs_input and total < limit:
+        more = d.decompress(b"", max_length=min(limit - total, total))
+        if not more:
+            break
+        parts.append(more)
+        total += len(more)
+    return out if len(parts) == 1 else b"".join(parts)
+
+
+def _batches(items, size: int):
+    """Lists of up to `size` consecutive items."""
+    batch = []
+    for item in items:
+        batch.append(item)
+        if len(batch) == size:
+            yield batch
+            batch = []
+    if batch:
+        yield batch
+
+
 def _event_vector(payload: bytes, path: str) -> tuple[int, int]:
     """(position, length) of an EventPacket's elements vector; (0, 0) when it has none."""
     vec = _root_table(payload, 4, path).indirect(0)
@@ -282,8 +362,7 @@ def _decompressor(path: str, kind: str | None):
     try:  # lazy: only the codec a file uses loads, and a missing one is a clear error
         if kind == "lz4":
             import lz4.frame
-            return lambda data, limit=MAX_PACKET_BYTES + 1: lz4.frame.LZ4FrameDecompressor().decompress(
-                data, max_length=limit)
+            return lambda data, limit=MAX_PACKET_BYTES + 1: _lz4_frame(lz4.frame, data, limit)
         import zstandard
         return lambda data, limit=MAX_PACKET_BYTES + 1: zstandard.ZstdDecompressor().stream_reader(
             data).read(limit)

@@ -49,7 +49,11 @@ _SIGNATURES = {
                                      _SIZE_P]),
     "evaedge_aedat4_decode": (_STATUS, [_P, _SIZE, C.c_int64, C.POINTER(_Columns),
                                         C.POINTER(_Aedat4Report)]),
+    "evaedge_aedat4_lz4_count": (_STATUS, [_P, _P, _SIZE, _SIZE, _SIZE_P]),
+    "evaedge_aedat4_lz4_decode": (_STATUS, [_P, _P, _SIZE, C.c_int64, _SIZE, C.POINTER(_Columns),
+                                            C.POINTER(_Aedat4Report), _SIZE_P]),
 }
+_NOT_TAKEN = 8  # EVAEDGE_ERR_EVENTS from the LZ4 packet decoders: a packet for Python to decode
 _lib: C.CDLL | None = None
 
 
@@ -124,15 +128,52 @@ def decode_dat(records: np.ndarray, version: int, state: tuple,
     return _head(out, n.value), tuple(getattr(s, f) for f, _ in s._fields_)
 
 
-def decode_aedat4(events: np.ndarray, t_before_us: int,
+def decode_aedat4(structs: np.ndarray, count: int, t_before_us: int,
                   out: Columns | None = None) -> tuple[Columns, _Aedat4Report]:
-    """events: the packet's 16-byte Event structs (a view into the decompressed payload); times
-    clamped to the running maximum from t_before_us. The report has the largest step back, the
-    smallest coordinates and the largest polarity byte, for the reader's checks."""
-    count = int(events.shape[0])
+    """structs: the bytes of `count` 16-byte Event structs (contiguous); times clamped to the
+    running maximum from t_before_us. The report has the largest step back, the smallest
+    coordinates and the largest polarity byte, for the reader's checks."""
+    events = np.ascontiguousarray(structs)
+    if events.nbytes < 16 * count:
+        raise ValueError(f"{events.nbytes} bytes hold fewer than {count} events")
     out = empty_columns(count) if out is None else out
     report = _Aedat4Report()
     address = events.ctypes.data if count else None
     _call(_library().evaedge_aedat4_decode, address, count, int(t_before_us), C.byref(_columns(out)),
           C.byref(report))
     return _head(out, count), report
+
+
+def _packed(packets: list[bytes]) -> tuple[bytes, np.ndarray]:
+    """The packets back to back and the offsets of each (and of the end)."""
+    offsets = np.zeros(len(packets) + 1, np.uint64)
+    np.cumsum([len(p) for p in packets], out=offsets[1:])
+    return b"".join(packets), offsets
+
+
+def aedat4_lz4_count(packets: list[bytes], max_payload: int) -> int | None:
+    """The events that these LZ4-compressed EventPackets announce; None when one of them is not
+    one this decoder takes (see runtime/src/lz4_packets.c)."""
+    data, offsets = _packed(packets)
+    events = C.c_size_t()
+    status = _library().evaedge_aedat4_lz4_count(data, offsets.ctypes.data, len(packets), max_payload,
+                                                 C.byref(events))
+    if status == _NOT_TAKEN:
+        return None
+    _call(lambda: status)
+    return events.value
+
+
+def decode_aedat4_lz4(packets: list[bytes], t_before_us: int, max_payload: int,
+                      out: Columns) -> tuple[Columns, _Aedat4Report] | None:
+    """The events of consecutive LZ4-compressed EventPackets into out's head (room for all: see
+    aedat4_lz4_count), as decode_aedat4; None when a packet is not one this decoder takes."""
+    data, offsets = _packed(packets)
+    report, n = _Aedat4Report(), C.c_size_t()
+    status = _library().evaedge_aedat4_lz4_decode(data, offsets.ctypes.data, len(packets), int(t_before_us),
+                                                  max_payload, C.byref(_columns(out)), C.byref(report),
+                                                  C.byref(n))
+    if status == _NOT_TAKEN:
+        return None
+    _call(lambda: status)
+    return _head(out, n.value), report

@@ -28,19 +28,36 @@ static evaedge_status check_args(const void *words, size_t n, const void *state,
 enum { ADDR_Y = 0x0, ADDR_X = 0x2, VECT_BASE_X = 0x3, VECT_12 = 0x4, VECT_8 = 0x5, TIME_LOW = 0x6,
        TIME_HIGH = 0x8 };
 
-EVAEDGE_API size_t evaedge_evt3_bound(const uint16_t *words, size_t n) {
-  size_t events = 0;
-  for (size_t i = 0; i < n; i++) {
-    unsigned w = words[i], type = w >> 12;
-    if (type == ADDR_X) events++;
-    else if (type == VECT_12) events += (size_t)__builtin_popcount(w & 0xFFF);
-    else if (type == VECT_8) events += (size_t)__builtin_popcount(w & 0xFF);
+/* Events a word carries: ADDR_X 1, VECT_12 / VECT_8 their mask's set bits, others 0 (a table of
+ * every 16-bit word: no branch, no popcount instruction needed). Filled on first use; a race fills
+ * it twice with the same values. */
+static uint8_t evt3_events[1 << 16];
+static volatile int evt3_events_ready;
+
+static const uint8_t *evt3_table(void) {
+  if (!evt3_events_ready) {
+    for (unsigned w = 0; w < (1u << 16); w++) {
+      unsigned type = w >> 12, n = 0;
+      if (type == ADDR_X) n = 1;
+      else if (type == VECT_12 || type == VECT_8)
+        for (unsigned m = w & (type == VECT_12 ? 0xFFFu : 0xFFu); m; m &= m - 1) n++;
+      evt3_events[w] = (uint8_t)n;
+    }
+    evt3_events_ready = 1;
   }
+  return evt3_events;
+}
+
+EVAEDGE_API size_t evaedge_evt3_bound(const uint16_t *words, size_t n) {
+  const uint8_t *per_word = evt3_table();
+  size_t events = 0;
+  for (size_t i = 0; i < n; i++) events += per_word[words[i]];
   return events;
 }
 
 /* The words other than ADDR_Y, ADDR_X and TIME_LOW (the common ones, handled without branches). */
-static void evt3_rare(unsigned w, evaedge_evt3_state *s, const evaedge_columns *out, size_t *k) {
+static void evt3_rare(unsigned w, evaedge_evt3_state *s, const evaedge_columns *out, size_t *k,
+                      const uint8_t *per_word) {
   switch (w >> 12) {
     case VECT_BASE_X:
       s->base_x = w & 0x7FF;
@@ -51,7 +68,7 @@ static void evt3_rare(unsigned w, evaedge_evt3_state *s, const evaedge_columns *
       int is_12 = (w >> 12) == VECT_12;
       unsigned mask = w & (is_12 ? 0xFFFu : 0xFFu);
       if (s->t_us < 0 || s->y < 0 || s->base_x < 0) {
-        s->dropped += __builtin_popcount(mask);
+        s->dropped += per_word[w];
       } else {
         for (; mask; mask &= mask - 1)
           put(out, (*k)++, (uint16_t)(s->base_x + __builtin_ctz(mask)), (uint16_t)s->y, s->t_us, (uint8_t)s->pol);
@@ -81,14 +98,13 @@ EVAEDGE_API evaedge_status evaedge_evt3_decode(const uint16_t *words, size_t n, 
   evaedge_status st = check_args(words, n, state, out, count, "evaedge_evt3_decode");
   if (st) return st;
   evaedge_evt3_state s = *state; /* in registers; written back at the end */
+  const uint8_t *per_word = evt3_table();
   size_t k = 0, room = out->capacity;
   for (size_t i = 0; i < n; i++) {
     unsigned w = words[i], type = w >> 12;
     if ((EVT3_RARE >> type) & 1) {
-      if ((type == VECT_12 || type == VECT_8) &&
-          (size_t)__builtin_popcount(w & (type == VECT_12 ? 0xFFFu : 0xFFu)) > room - k)
-        return no_room("evaedge_evt3_decode", out);
-      evt3_rare(w, &s, out, &k);
+      if (per_word[w] > room - k) return no_room("evaedge_evt3_decode", out);
+      evt3_rare(w, &s, out, &k, per_word);
       continue;
     }
     /* ADDR_Y, ADDR_X or TIME_LOW: every update computed, the right ones kept (no branch to

@@ -56,4 +56,16 @@ EVAEDGE_API evaedge_status evaedge_dat_decode(const uint32_t *records, size_t n,
 EVAEDGE_API evaedge_status evaedge_aedat4_decode(const void *events, size_t n, int64_t t_before_us,
                                                  const evaedge_columns *out, evaedge_aedat4_report *report);
 
+/* lz4_packets.c: n AEDAT 4 packets compressed as LZ4 frames, packet i's bytes at
+ * data[offsets[i] .. offsets[i+1]); payloads above max_payload bytes are refused. _count adds up
+ * the events the packets announce, _decode decodes them into out like evaedge_aedat4_decode (times
+ * clamped from t_before_us on; the report covers all). A packet they do not take (not LZ4 as DV
+ * writes it, corrupt) fails the call with EVAEDGE_ERR_EVENTS: the caller decodes those itself. */
+EVAEDGE_API evaedge_status evaedge_aedat4_lz4_count(const uint8_t *data, const uint64_t *offsets, size_t n,
+                                                    size_t max_payload, size_t *events);
+EVAEDGE_API evaedge_status evaedge_aedat4_lz4_decode(const uint8_t *data, const uint64_t *offsets, size_t n,
+                                                     int64_t t_before_us, size_t max_payload,
+                                                     const evaedge_columns *out, evaedge_aedat4_report *report,
+                                                     size_t *count);
+
 #endif /* EVAEDGE_DECODE_H */
