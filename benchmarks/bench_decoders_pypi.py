@@ -7,7 +7,8 @@
 Inputs, made from the real samples in ../shared/data/real/ (their events repeated back to back,
 each copy shifted in time, so the spatial and temporal structure is a sensor's): EVT 3.0, EVT 2.0
 and DAT files from evt2.raw (640x480, written by evaedge's encoders: EVT 3 with its vectors), and
-an AEDAT 4 file from sample.aedat4 (320x240, LZ4 packets of 1000 events as DV writes them).
+an AEDAT 4 file from sample.aedat4 (320x240, LZ4 packets of 1000 events as DV writes them,
+behind the sample's own header). The DAT file is an EventCD one (faery reads no other type).
 Times start near 0 and stay below 2^24 µs, so every decoder can agree on them.
 
 Each decoder reads the whole file into arrays (what read_events returns). The process is pinned
@@ -22,6 +23,7 @@ import argparse
 import gc
 import json
 import os
+import struct
 import sys
 import tempfile
 import time
@@ -69,11 +71,36 @@ def make_files(folder: Path, n: int) -> dict[str, Path]:
         write_raw(files["EVT 2.0"], prophesee, "2.0")
     if not files["DAT"].exists():
         write_dat(files["DAT"], prophesee)
+        as_event_cd(files["DAT"])
     del prophesee
     if not files["AEDAT 4"].exists():
-        dv = repeated(read_events(REAL / "dvxplorer-aedat4-tonic" / "sample.aedat4"), n)
-        files["AEDAT 4"].write_bytes(aedat4_bytes(dv, 1, packet_events=1000))
+        sample = REAL / "dvxplorer-aedat4-tonic" / "sample.aedat4"
+        dv = repeated(read_events(sample), n)
+        files["AEDAT 4"].write_bytes(with_dv_header(sample, aedat4_bytes(dv, 1, packet_events=1000)))
     return files
+
+
+def as_event_cd(path: Path) -> None:
+    """write_dat's Event2D file as EventCD (type 0x0C, the same records): faery reads only CD."""
+    data = bytearray(path.read_bytes())
+    start = data.index(b"\x00\x08", data.rindex(b"\n% ") + 1)
+    data[start] = 0x0C
+    path.write_bytes(bytes(data).replace(b"containing Event2D", b"containing EventCD", 1))
+
+
+def with_dv_header(sample: Path, written: bytes) -> bytes:
+    """The packets of `written` behind the real sample's header (DV's own description, which
+    dv-processing needs), its file data table position set to -1 (none)."""
+    from evaedge.events.aedat4 import MAGIC, _root_table
+
+    def header(data: bytes) -> tuple[bytearray, int]:
+        (length,) = struct.unpack_from("<I", data, len(MAGIC))
+        return bytearray(data[len(MAGIC) + 4:len(MAGIC) + 4 + length]), len(MAGIC) + 4 + length
+
+    real, _ = header(sample.read_bytes())
+    struct.pack_into("<q", real, _root_table(bytes(real), 0, str(sample)).field(1), -1)
+    _, packets_at = header(written)
+    return MAGIC + struct.pack("<I", len(real)) + bytes(real) + written[packets_at:]
 
 
 # --- the decoders: path -> (t, x, y, p) arrays -------------------------------------------------

@@ -29,6 +29,7 @@ from evaedge.errors import EvaedgeError
 from evaedge.events.array import EventArray
 from evaedge.events.limits import MAX_ABS_TIME_US, check_event_times, check_sensor_size
 from evaedge.events.source import EventSource
+from evaedge.native import decoders
 
 
 # Formats that store float seconds (ECD text, MVSEC): small backward steps are clamped, a step back
@@ -100,6 +101,14 @@ class Decoded:
 
 
 _COLUMNS = ("x", "y", "t_us", "p")
+
+
+def first_decrease(t: np.ndarray) -> int:
+    """The first index whose time is below the one before it (len(t) when none)."""
+    if decoders.available():
+        return decoders.first_decrease(t)
+    back = np.flatnonzero(t[1:] < t[:-1])
+    return int(back[0]) + 1 if back.size else len(t)
 
 
 def native_columns(out: Decoded | None):
@@ -196,9 +205,9 @@ class ScannedSource(EventSource):
     def _check_block(self, dec: Decoded, last_t: int | None) -> None:
         """Decoders guarantee monotonic time; this guards against a decoder bug, never silent."""
         t = dec.t_us
-        back = np.flatnonzero(t[1:] < t[:-1]) if np.any(t[1:] < t[:-1]) else ()  # 1 byte a pair
-        if len(back) or (last_t is not None and t[0] < last_t):
-            at = int(back[0]) + 1 if len(back) else 0
+        back = first_decrease(t)
+        if back < len(t) or (last_t is not None and t[0] < last_t):
+            at = back if back < len(t) else 0
             raise EvaedgeError(f"{self.path}: event time decreases (event {at} of block "
                                f"{len(self._blocks)})")
         check_event_times(self.path, dec.t_us, f"block {len(self._blocks)}")
@@ -307,13 +316,15 @@ def byte_blocks(path: str, start: int, end: int, block_bytes: int,
     blocks are read into one buffer: each is valid until the next one is asked for (decoders
     copy what they keep), so a scan holds one block's bytes, not two."""
     block_bytes = max(unit, block_bytes - block_bytes % unit)
-    buffer = bytearray(min(block_bytes, max(end - start, 0)))
+    # numpy's memory, not a bytearray: large numpy buffers get huge pages (a few page faults
+    # instead of one per 4 KiB, which cost as much as the decode)
+    buffer = np.empty(min(block_bytes, max(end - start, 0)), np.uint8)
     with open(path, "rb") as f:
         f.seek(start)
         pos = start
         while pos < end:
-            n = f.readinto(memoryview(buffer)[:min(block_bytes, end - pos)])
+            n = f.readinto(buffer[:min(block_bytes, end - pos)])
             if not n:
                 break
-            yield pos, memoryview(buffer)[:n]
+            yield pos, memoryview(buffer[:n])
             pos += n

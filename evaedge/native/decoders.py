@@ -42,6 +42,7 @@ _P, _SIZE, _STATUS = C.c_void_p, C.c_size_t, C.c_int
 _SIZE_P = C.POINTER(C.c_size_t)
 _SIGNATURES = {
     "evaedge_last_error": (C.c_char_p, []),
+    "evaedge_first_decrease": (_SIZE, [_P, _SIZE]),
     "evaedge_evt3_bound": (_SIZE, [_P, _SIZE]),
     "evaedge_evt3_decode": (_STATUS, [_P, _SIZE, C.POINTER(_Evt3State), C.POINTER(_Columns), _SIZE_P]),
     "evaedge_evt2_decode": (_STATUS, [_P, _SIZE, C.POINTER(_Evt2State), C.POINTER(_Columns), _SIZE_P]),
@@ -90,6 +91,12 @@ def _call(fn, *args) -> None:
 
 def _head(out: Columns, n: int) -> Columns:
     return tuple(c[:n] for c in out)
+
+
+def first_decrease(t_us: np.ndarray) -> int:
+    """The first index whose time is below the one before (len(t_us) when none): one pass."""
+    t = np.ascontiguousarray(t_us, np.int64)
+    return int(_library().evaedge_first_decrease(t.ctypes.data, t.size))
 
 
 def evt3_bound(words: np.ndarray) -> int:

@@ -4,12 +4,20 @@
 #include "decode.h"
 #include "internal.h"
 
+/* The output columns in locals that no store can alias (through `out` the compiler would reload
+ * the four pointers after every store). */
+typedef struct cols {
+  uint16_t *restrict x, *restrict y;
+  int64_t *restrict t;
+  uint8_t *restrict p;
+} cols;
+
 /* An event goes to column slot k; the caller checked the room. */
-static inline void put(const evaedge_columns *out, size_t k, uint16_t x, uint16_t y, int64_t t, uint8_t p) {
-  out->x[k] = x;
-  out->y[k] = y;
-  out->t_us[k] = t;
-  out->p[k] = p;
+static inline void put(cols c, size_t k, uint16_t x, uint16_t y, int64_t t, uint8_t p) {
+  c.x[k] = x;
+  c.y[k] = y;
+  c.t[k] = t;
+  c.p[k] = p;
 }
 
 static evaedge_status no_room(const char *fn, const evaedge_columns *out) {
@@ -22,6 +30,12 @@ static evaedge_status check_args(const void *words, size_t n, const void *state,
   if (out->capacity && (!out->x || !out->y || !out->t_us || !out->p))
     return ee_fail(EVAEDGE_ERR_ARGUMENT, "%s: NULL output column", fn);
   return EVAEDGE_OK;
+}
+
+EVAEDGE_API size_t evaedge_first_decrease(const int64_t *t, size_t n) {
+  for (size_t i = 1; i < n; i++)
+    if (t[i] < t[i - 1]) return i;
+  return n;
 }
 
 /* --- EVT 3.0 (evaedge/events/evt3.py documents the words and the time policy) ---------------- */
@@ -56,8 +70,7 @@ EVAEDGE_API size_t evaedge_evt3_bound(const uint16_t *words, size_t n) {
 }
 
 /* The words other than ADDR_Y, ADDR_X and TIME_LOW (the common ones, handled without branches). */
-static void evt3_rare(unsigned w, evaedge_evt3_state *s, const evaedge_columns *out, size_t *k,
-                      const uint8_t *per_word) {
+static void evt3_rare(unsigned w, evaedge_evt3_state *s, cols out, size_t *k, const uint8_t *per_word) {
   switch (w >> 12) {
     case VECT_BASE_X:
       s->base_x = w & 0x7FF;
@@ -99,12 +112,13 @@ EVAEDGE_API evaedge_status evaedge_evt3_decode(const uint16_t *words, size_t n, 
   if (st) return st;
   evaedge_evt3_state s = *state; /* in registers; written back at the end */
   const uint8_t *per_word = evt3_table();
+  cols c = {out->x, out->y, out->t_us, out->p};
   size_t k = 0, room = out->capacity;
   for (size_t i = 0; i < n; i++) {
     unsigned w = words[i], type = w >> 12;
     if ((EVT3_RARE >> type) & 1) {
       if (per_word[w] > room - k) return no_room("evaedge_evt3_decode", out);
-      evt3_rare(w, &s, out, &k, per_word);
+      evt3_rare(w, &s, c, &k, per_word);
       continue;
     }
     /* ADDR_Y, ADDR_X or TIME_LOW: every update computed, the right ones kept (no branch to
@@ -118,7 +132,7 @@ EVAEDGE_API evaedge_status evaedge_evt3_decode(const uint16_t *words, size_t n, 
       s.dropped += type == ADDR_X;
       continue;
     }
-    put(out, k, (uint16_t)(w & 0x7FF), (uint16_t)s.y, s.t_us, (uint8_t)((w >> 11) & 1));
+    put(c, k, (uint16_t)(w & 0x7FF), (uint16_t)s.y, s.t_us, (uint8_t)((w >> 11) & 1));
     int known = s.t_us >= 0 && s.y >= 0;
     k += type == ADDR_X && known;
     s.dropped += type == ADDR_X && !known;
@@ -136,6 +150,7 @@ EVAEDGE_API evaedge_status evaedge_evt2_decode(const uint32_t *words, size_t n, 
   evaedge_evt2_state s = *state;
   int64_t high = s.last_high >= 0 ? s.last_high + (s.wraps << 28) : -1; /* with its roll-overs */
   size_t k = 0, room = out->capacity;
+  cols c = {out->x, out->y, out->t_us, out->p};
   for (size_t i = 0; i < n; i++) {
     uint32_t w = words[i];
     unsigned type = w >> 28;
@@ -147,7 +162,7 @@ EVAEDGE_API evaedge_status evaedge_evt2_decode(const uint32_t *words, size_t n, 
       if (type == 0xA) continue; /* a trigger moves the time, it is not an event */
       if (s.t_us < 0) { s.dropped++; continue; }
       if (k == room) return no_room("evaedge_evt2_decode", out);
-      put(out, k++, (uint16_t)((w >> 11) & 0x7FF), (uint16_t)(w & 0x7FF), s.t_us, (uint8_t)type);
+      put(c, k++, (uint16_t)((w >> 11) & 0x7FF), (uint16_t)(w & 0x7FF), s.t_us, (uint8_t)type);
     } else if (type == 0x8) {
       int64_t raw = w & 0xFFFFFFF, prev = s.last_high >= 0 ? s.last_high : raw;
       if (prev - raw > (INT64_C(1) << 27)) s.wraps++; /* a 2^34 us roll-over */
@@ -161,28 +176,38 @@ EVAEDGE_API evaedge_status evaedge_evt2_decode(const uint32_t *words, size_t n, 
 }
 
 /* --- DAT (dat.py) ------------------------------------------------------------------------- */
+/* One version's loop (the field layout a constant): x mask, y shift and mask, polarity shift and mask. */
+static void dat_records(const uint32_t *restrict rec, size_t n, evaedge_dat_state *state, uint16_t *restrict x,
+                        uint16_t *restrict y, int64_t *restrict t_out, uint8_t *restrict p, uint32_t xmask,
+                        unsigned yshift, uint32_t ymask, unsigned pshift, uint32_t pmask) {
+  evaedge_dat_state s = *state;
+  for (size_t i = 0; i < n; i++) {
+    int64_t raw = rec[2 * i];
+    uint32_t data = rec[2 * i + 1];
+    int64_t prev = s.last_raw >= 0 ? s.last_raw : raw;
+    if (__builtin_expect(prev - raw > (INT64_C(1) << 30), 0)) /* a roll-over: of 2^32 us past 2^31 (uint32), else 2^31 */
+      s.offset += prev >= (INT64_C(1) << 31) ? INT64_C(1) << 32 : INT64_C(1) << 31;
+    s.last_raw = raw;
+    int64_t t = raw + s.offset;
+    s.t_us = t > s.t_us ? t : s.t_us;
+    x[i] = (uint16_t)(data & xmask);
+    y[i] = (uint16_t)((data >> yshift) & ymask);
+    t_out[i] = s.t_us;
+    p[i] = ((data >> pshift) & pmask) != 0;
+  }
+  *state = s;
+}
+
 EVAEDGE_API evaedge_status evaedge_dat_decode(const uint32_t *records, size_t n, int version,
                                               evaedge_dat_state *state, const evaedge_columns *out,
                                               size_t *count) {
   evaedge_status st = check_args(records, n, state, out, count, "evaedge_dat_decode");
   if (st) return st;
   if (n > out->capacity) return no_room("evaedge_dat_decode", out);
-  evaedge_dat_state s = *state;
-  for (size_t i = 0; i < n; i++) {
-    int64_t raw = records[2 * i];
-    uint32_t data = records[2 * i + 1];
-    int64_t prev = s.last_raw >= 0 ? s.last_raw : raw;
-    if (prev - raw > (INT64_C(1) << 30)) /* roll-over: of 2^32 us past 2^31 (uint32), else 2^31 */
-      s.offset += prev >= (INT64_C(1) << 31) ? INT64_C(1) << 32 : INT64_C(1) << 31;
-    s.last_raw = raw;
-    int64_t t = raw + s.offset;
-    if (t > s.t_us) s.t_us = t;
-    if (version >= 2)
-      put(out, i, (uint16_t)(data & 0x3FFF), (uint16_t)((data >> 14) & 0x3FFF), s.t_us, (data >> 28) != 0);
-    else
-      put(out, i, (uint16_t)(data & 0x1FF), (uint16_t)((data >> 9) & 0xFF), s.t_us, ((data >> 17) & 0xF) != 0);
-  }
-  *state = s;
+  if (version >= 2) /* x 14 bits, y 14 bits at 14, p bits 28.. */
+    dat_records(records, n, state, out->x, out->y, out->t_us, out->p, 0x3FFF, 14, 0x3FFF, 28, 0xF);
+  else /* x 9 bits, y 8 bits at 9, p bits 17-20 */
+    dat_records(records, n, state, out->x, out->y, out->t_us, out->p, 0x1FF, 9, 0xFF, 17, 0xF);
   *count = n;
   return EVAEDGE_OK;
 }
@@ -196,6 +221,7 @@ EVAEDGE_API evaedge_status evaedge_aedat4_decode(const void *events, size_t n, i
   const unsigned char *e = events;
   evaedge_aedat4_report r = {0, INT32_MAX, INT32_MAX, 0};
   int64_t t_max = t_before_us;
+  cols c = {out->x, out->y, out->t_us, out->p};
   for (size_t i = 0; i < n; i++, e += 16) {
     int64_t t;
     int16_t x, y;
@@ -209,7 +235,7 @@ EVAEDGE_API evaedge_status evaedge_aedat4_decode(const void *events, size_t n, i
     if (x < r.min_x) r.min_x = x;
     if (y < r.min_y) r.min_y = y;
     if (on > r.max_on) r.max_on = on;
-    put(out, i, (uint16_t)x, (uint16_t)y, t_max, on);
+    put(c, i, (uint16_t)x, (uint16_t)y, t_max, on);
   }
   *report = r;
   return EVAEDGE_OK;

@@ -42,6 +42,8 @@ typedef struct evaedge_aedat4_report {
   int32_t max_on;       /* above 1: a polarity byte that is not 0 or 1 */
 } evaedge_aedat4_report;
 
+/* The first i with t[i] < t[i-1], n when the times never decrease (the readers' check). */
+EVAEDGE_API size_t evaedge_first_decrease(const int64_t *t, size_t n);
 EVAEDGE_API size_t evaedge_evt3_bound(const uint16_t *words, size_t n);
 EVAEDGE_API evaedge_status evaedge_evt3_decode(const uint16_t *words, size_t n, evaedge_evt3_state *state,
                                                const evaedge_columns *out, size_t *count);
