@@ -82,10 +82,14 @@ def make_files(folder: Path, n: int) -> dict[str, Path]:
 
 def as_event_cd(path: Path) -> None:
     """write_dat's Event2D file as EventCD (type 0x0C, the same records): faery reads only CD."""
+    from evaedge.events.prophesee_header import read_header
+
     data = bytearray(path.read_bytes())
-    start = data.index(b"\x00\x08", data.rindex(b"\n% ") + 1)
+    start = read_header(str(path)).length  # the type byte follows the header
+    assert data[start:start + 2] == b"\x00\x08"
     data[start] = 0x0C
-    path.write_bytes(bytes(data).replace(b"containing Event2D", b"containing EventCD", 1))
+    head = bytes(data[:start]).replace(b"containing Event2D", b"containing EventCD", 1)
+    path.write_bytes(head + bytes(data[start:]))
 
 
 def with_dv_header(sample: Path, written: bytes) -> bytes:
