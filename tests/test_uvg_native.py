@@ -22,13 +22,15 @@ REPO = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="module")
 def native():
-    """evaedge.native.uvg_native with the C library loaded (built first if missing)."""
-    from evaedge.native import cruntime, uvg_native
+    """evaedge.native.uvg_native with the C library loaded (the package's, from `pip install -e .`;
+    else the C runtime, built first if missing)."""
+    from evaedge.native import library, uvg_native
 
-    if not cruntime.library_path().is_file():
+    if library.native_library() is None:
         done = subprocess.run([str(REPO / "scripts" / "build_c.sh")], capture_output=True, text=True,
                               timeout=600)
         assert done.returncode == 0, done.stderr[-3000:]
+        library.reset()
     assert uvg_native.native_available()
     return uvg_native
 
