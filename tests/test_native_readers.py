@@ -153,3 +153,23 @@ def test_read_events_memory_is_its_output(tmp_path):
     assert peak <= 1.2 * size, (peak, size)
     with open_events(path) as source:  # the bounded-memory path reads the same events
         np.testing.assert_array_equal(source.read_all().t_us, out.t_us)
+
+
+def test_whole_file_read_decodes_each_block_once(tmp_path, monkeypatch, real_evt2):
+    """No cliff: past the block cache's size the cached path decodes evicted blocks again on
+    read_all; the whole-file path (read_events) never decodes a block twice."""
+    import evaedge.events.scan as scan
+
+    path = tmp_path / "a.raw"
+    write_raw(path, real_evt2, "2.0")
+    monkeypatch.setattr(scan, "CACHE_BYTES", 1 << 16)  # a tiny cache: every block is evicted
+    decoded = []
+    original = RawReader._decode
+    monkeypatch.setattr(RawReader, "_decode", lambda self, h: decoded.append(h) or original(self, h))
+    for keep_all in (False, True):
+        decoded.clear()
+        with RawReader(path, block_bytes=1 << 16, keep_all=keep_all) as source:
+            ev = source.read_all()
+            blocks = len(source._blocks)
+        assert len(ev) == len(real_evt2) and blocks > 10
+        assert len(decoded) == (0 if keep_all else blocks)
