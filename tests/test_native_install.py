@@ -14,6 +14,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow  # two wheel builds (~10 s)
+
 ROOT = Path(__file__).resolve().parents[1]
 # what the wheel needs from the source tree (a copy: the build writes build/ beside setup.py)
 PROJECT = ["pyproject.toml", "setup.py", "MANIFEST.in", "README.md", "runtime/evaedge.map", "runtime/include",

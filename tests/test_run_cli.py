@@ -107,6 +107,8 @@ def test_run_profile_prints_every_stage(tmp_path, synth_rec, toy_onnx_dynamic):
     assert result.exit_code == 0, result.output
     for stage in ("read", "uvg", "inference", "write", "end-to-end", "real-time factor", "GMAC/s"):
         assert stage in result.stdout
+    from evaedge.native.uvg_native import describe_builder, resolve_builder  # the builder, named
+    assert f"uvg builder and event decoders: {describe_builder(resolve_builder())}" in result.stdout
 
 
 def test_profile_command_json(toy_onnx):
