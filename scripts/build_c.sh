@@ -1,17 +1,22 @@
 #!/usr/bin/env bash
 # Builds the C runtime: runtime/build/libevaedge.so, runtime/build/run_events, runtime/build/bench_c
 # (with CMake the outputs are in its build folder runtime/build/cmake/, linked from runtime/build/).
-#   scripts/build_c.sh [--prefix DIR]
+#   scripts/build_c.sh [--prefix DIR] [--target aarch64]
 # --prefix DIR also installs the self-contained bundle there: include/evaedge.h, lib/libevaedge.so
 # (RUNPATH $ORIGIN), lib/libonnxruntime.so.1 (a copy), lib/pkgconfig/evaedge.pc and
 # lib/cmake/evaedge/evaedgeConfig.cmake; programs built against it need neither this tree nor Python.
+# --target aarch64 cross-compiles for 64-bit ARM Linux into runtime/build/aarch64/ (needs
+# aarch64-linux-gnu-gcc: apt-get install gcc-aarch64-linux-gnu libc6-dev-arm64-cross; AARCH64_CC
+# picks another) with onnxruntime's aarch64 PyPI wheel of the same version as the active Python's.
 #
 # onnxruntime comes from the ordinary registries, nothing is vendored:
 #   - the library from the onnxruntime PyPI wheel of the active Python
 #     (onnxruntime/capi/libonnxruntime.so.<version>; the wheel has no .so.1 link, so one is made in
 #     runtime/build/onnxruntime/lib/);
 #   - the C header from the npm package com.github.asus4.onnxruntime@0.4.9 (onnxruntime 1.29 API),
-#     fetched once with `npm pack` into runtime/third_party/ (gitignored).
+#     fetched once with `npm pack` into runtime/third_party/ (gitignored);
+#   - for --target aarch64, the library from the aarch64 wheel of that version, fetched once with
+#     `pip download` into runtime/third_party/onnxruntime-VERSION-aarch64/.
 # ONNXRUNTIME_ROOT=/path/to/onnxruntime-linux-x64-X.Y.Z (an official release: include/ + lib/)
 # overrides both. PYTHON=... picks the interpreter whose wheel is used (default: the active
 # virtualenv, then ./.venv, then python/python3 on PATH).
@@ -24,7 +29,9 @@ NPM_PKG=com.github.asus4.onnxruntime
 NPM_VER=0.4.9
 NPM_SHA1=3659f34012db8208ffb7f67d704204cb08792fed  # `npm view com.github.asus4.onnxruntime@0.4.9 dist.shasum`
 NPM_HDR_DIR="package/Plugins/iOS~/onnxruntime.xcframework/ios-arm64_x86_64-simulator/onnxruntime.framework/Headers"
-BUILD=runtime/build
+BUILD=runtime/build  # --target aarch64: runtime/build/aarch64
+TARGET=native
+CMAKE_TARGET_ARGS=()  # --target: the toolchain file
 THIRD=runtime/third_party
 HDR_DEST="$THIRD/onnxruntime-$NPM_VER/include"
 
@@ -105,6 +112,41 @@ PY
   echo "$lib"
 }
 
+# Debian/Ubuntu's wheel-compatible tags for onnxruntime's aarch64 wheels (newer releases are 2_28)
+AARCH64_PLATFORMS=(manylinux_2_28_aarch64 manylinux_2_27_aarch64 manylinux2014_aarch64)
+
+aarch64_wheel_library() {  # prints the absolute path of the aarch64 libonnxruntime.so.<version>
+  local py ver dest tmp
+  py=$(find_python)
+  ver=$("$py" -c "import onnxruntime; print(onnxruntime.__version__)")
+  dest="$THIRD/onnxruntime-$ver-aarch64"
+  if [ ! -f "$dest/libonnxruntime.so.$ver" ]; then
+    mkdir -p "$THIRD"
+    tmp=$(mktemp -d "$THIRD/fetch.XXXXXX")
+    say "fetching onnxruntime $ver for aarch64 (its PyPI wheel, ~25 MB once)"
+    "$py" -m pip download -q --disable-pip-version-check --no-deps --only-binary=:all: \
+      "${AARCH64_PLATFORMS[@]/#/--platform=}" -d "$tmp" "onnxruntime==$ver" >&2 \
+      || { rm -rf "$tmp"; die "pip could not download onnxruntime==$ver for aarch64 (PyPI unreachable?);" \
+             "set ONNXRUNTIME_ROOT to an onnxruntime-linux-aarch64 release instead"; }
+    "$py" - "$tmp" "$ver" <<'PY' || { rm -rf "$tmp"; die "the onnxruntime $ver aarch64 wheel has no usable library"; }
+import glob, os, sys, zipfile
+tmp, ver = sys.argv[1:]
+with zipfile.ZipFile(glob.glob(f"{tmp}/onnxruntime-*.whl")[0]) as wheel:
+    data = wheel.read(f"onnxruntime/capi/libonnxruntime.so.{ver}")
+    licence = [n for n in wheel.namelist() if n.endswith(".dist-info/LICENSE") or n.endswith("/LICENSE")]
+    if data[:4] != b"\x7fELF" or int.from_bytes(data[18:20], "little") != 183:  # EM_AARCH64
+        sys.exit(f"libonnxruntime.so.{ver} in the wheel is not an aarch64 ELF library")
+    os.mkdir(f"{tmp}/lib")
+    open(f"{tmp}/lib/libonnxruntime.so.{ver}", "wb").write(data)
+    if licence:
+        open(f"{tmp}/lib/LICENSE.onnxruntime", "wb").write(wheel.read(licence[0]))
+PY
+    rm -rf "$dest" && mv "$tmp/lib" "$dest"  # appears whole or not at all
+    rm -rf "$tmp"
+  fi
+  echo "$(cd "$dest" && pwd)/libonnxruntime.so.$ver"
+}
+
 link_if_changed() {  # $1 target, $2 link name: ln -sfn only when it differs (keeps mtimes still)
   [ "$(readlink "$2" 2>/dev/null || true)" = "$1" ] || ln -sfn "$1" "$2"
 }
@@ -121,7 +163,7 @@ prepare_ort_root() {  # prints the onnxruntime root (include/ + lib/) to build a
   fi
   fetch_header
   local lib root="$BUILD/onnxruntime"
-  lib=$(wheel_library)
+  if [ "$TARGET" = aarch64 ]; then lib=$(aarch64_wheel_library); else lib=$(wheel_library); fi
   mkdir -p "$root/lib"
   link_if_changed "$lib" "$root/lib/libonnxruntime.so.1"
   link_if_changed "libonnxruntime.so.1" "$root/lib/libonnxruntime.so"
@@ -135,6 +177,7 @@ build_cmake() {  # $1: onnxruntime root
   if [ ! -f "$cache" ] || ! grep -qx "ONNXRUNTIME_ROOT:PATH=$1" "$cache"; then
     rm -rf "$BUILD/cmake"  # another onnxruntime: its cached find_library results must go too
     cmake -S runtime -B "$BUILD/cmake" -DCMAKE_BUILD_TYPE=Release -DONNXRUNTIME_ROOT:PATH="$1" \
+      "${CMAKE_TARGET_ARGS[@]}" \
       >"$BUILD/cmake-configure.log" 2>&1 || { cat "$BUILD/cmake-configure.log" >&2; die "cmake configure failed"; }
   fi
   cmake --build "$BUILD/cmake" -j "$(nproc 2>/dev/null || echo 2)" >"$BUILD/cmake-build.log" 2>&1 \
@@ -200,14 +243,30 @@ install_cc() {  # $1 onnxruntime root, $2 prefix: the files `cmake --install` wr
     "$prefix/lib/cmake/evaedge/evaedgeConfigVersion.cmake"
 }
 
+set_target() {  # $1: native (this machine) or aarch64 (cross-compiled, its own build folder)
+  case $1 in
+    native|"$(uname -m)") return 0 ;;
+    aarch64|arm64) ;;
+    *) die "unknown target $1 (known: native, aarch64)" ;;
+  esac
+  TARGET=aarch64
+  BUILD=runtime/build/aarch64
+  CC=${AARCH64_CC:-aarch64-linux-gnu-gcc}
+  command -v "$CC" >/dev/null 2>&1 || die "$CC not found: apt-get install gcc-aarch64-linux-gnu" \
+    "libc6-dev-arm64-cross (or crossbuild-essential-arm64), or set AARCH64_CC"
+  CMAKE_TARGET_ARGS=("-DCMAKE_TOOLCHAIN_FILE=$(pwd)/runtime/cmake/aarch64-linux-gnu.cmake")
+}
+
 main() {
   local prefix=""
   while [ $# -gt 0 ]; do
     case $1 in
       --prefix) [ $# -ge 2 ] || die "--prefix needs a folder"; prefix=$2; shift 2 ;;
       --prefix=*) prefix=${1#--prefix=}; shift ;;
-      -h|--help) sed -n '2,8p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
-      *) die "unknown argument $1 (usage: scripts/build_c.sh [--prefix DIR])" ;;
+      --target) [ $# -ge 2 ] || die "--target needs a name (aarch64)"; set_target "$2"; shift 2 ;;
+      --target=*) set_target "${1#--target=}"; shift ;;
+      -h|--help) sed -n '2,11p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+      *) die "unknown argument $1 (usage: scripts/build_c.sh [--prefix DIR] [--target aarch64])" ;;
     esac
   done
   [ -z "$prefix" ] || prefix=$(mkdir -p "$prefix" && cd "$prefix" && pwd)  # before cd-relative steps

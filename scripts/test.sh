@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Set-up and tests in one command, on a fresh machine: makes .venv, installs evaedge with every
-# extra (torch pinned to the CPU build 2.13.0), builds the C runtime, runs the whole test suite.
+# extra (torch pinned to the CPU build 2.13.0), builds the C runtime, installs the aarch64 cross
+# compiler and qemu-user where apt can (scripts/setup_cross.sh), runs the whole test suite.
 # Extra arguments go to pytest (e.g. ./scripts/test.sh -k uvg).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -10,6 +11,7 @@ python=${PYTHON:-python3}
 pip install -q --disable-pip-version-check --upgrade pip
 pip install -q --disable-pip-version-check -e ".[export,train,formats,video,test]"
 if [ -x scripts/build_c.sh ]; then ./scripts/build_c.sh; fi
+if [ -x scripts/setup_cross.sh ]; then ./scripts/setup_cross.sh; fi  # the aarch64 bundle test
 set +e
 python -m pytest -q "$@"
 rc=$?

@@ -1,9 +1,11 @@
 # Finds onnxruntime's C header and library for the evaedge build. Sets ORT_INCLUDE_DIR, ORT_LIBRARY
 # (a file path) and ORT_LIB_DIR. Order: ONNXRUNTIME_ROOT, a config package, the default paths.
+# ONNXRUNTIME_ROOT is a host path even when cross-compiling: never re-rooted under the sysroot.
 if(ONNXRUNTIME_ROOT)
   find_path(ORT_INCLUDE_DIR onnxruntime_c_api.h
-    HINTS "${ONNXRUNTIME_ROOT}/include" "${ONNXRUNTIME_ROOT}/include/onnxruntime" NO_DEFAULT_PATH)
-  find_library(ORT_LIBRARY NAMES onnxruntime HINTS "${ONNXRUNTIME_ROOT}/lib" NO_DEFAULT_PATH)
+    HINTS "${ONNXRUNTIME_ROOT}/include" "${ONNXRUNTIME_ROOT}/include/onnxruntime"
+    NO_DEFAULT_PATH NO_CMAKE_FIND_ROOT_PATH)
+  find_library(ORT_LIBRARY NAMES onnxruntime HINTS "${ONNXRUNTIME_ROOT}/lib" NO_DEFAULT_PATH NO_CMAKE_FIND_ROOT_PATH)
   set(_ort_where "ONNXRUNTIME_ROOT='${ONNXRUNTIME_ROOT}'")
 else()
   find_package(onnxruntime CONFIG QUIET)  # official releases ship lib/cmake/onnxruntime
