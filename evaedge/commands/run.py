@@ -65,8 +65,10 @@ def run(
         help="DSEC rectify_map.h5: bin at the distorted pixel, resample into the rectified frame (flows line "
              "up with DSEC's rectified ground truth).")] = None,
     threads: Annotated[Optional[int], typer.Option(
-        "--threads", min=1, help="onnxruntime intra-op threads (default: physical cores).")] = None,
-    spin: SpinOption = False,
+        "--threads", min=1,
+        help="onnxruntime intra-op threads (default: physical cores; with --realtime and neither --threads nor "
+             "--spin, the live session policy picks threads and spin as it runs: docs/live.md).")] = None,
+    spin: SpinOption = None,
     realtime: Annotated[bool, typer.Option(
         "--realtime",
         help="Replay the recording at its own speed, as a camera delivers events, and stay live: when a step "
@@ -101,7 +103,8 @@ def run(
     from evaedge.events import open_events
     from evaedge.events.rectify import Rectifier
     from evaedge.io.flowvideo import is_video
-    from evaedge.runtime import Runtime, resolve_model_path
+    from evaedge.runtime import resolve_model_path
+    from evaedge.runtime.live_sessions import open_step_model
     from evaedge.runtime.outputs import discarded_on_error, flows_output, viz_output
     from evaedge.runtime.pipeline import recording_start_us, run_recording
     from evaedge.runtime.profile import StageTimer
@@ -115,7 +118,7 @@ def run(
     timer = StageTimer() if profile or stats is not None else None
     with open_events(events, topic=topic) as source:  # the recording first: its errors name the user's file
         rectifier = None if rectify_map is None else Rectifier(rectify_map)
-        runtime = Runtime(resolve_model_path(model), threads=threads, spin=spin)
+        runtime = open_step_model(resolve_model_path(model), threads=threads, spin=spin, live=realtime)
         try:
             timing = window_timing(runtime.contract, tau_us, bins, window_us)
         except WindowTimingError as exc:
@@ -141,9 +144,10 @@ def _timing_report(runtime, timer, result, timing, stats: Path | None, profile: 
     """--stats: the live figures to a JSON file; --profile: the stage table and live lines."""
     # lazy: the runtime (onnxruntime) loads when the command runs, not at every CLI start
     from evaedge.runtime.live import live_stats, stats_lines, write_stats
+    from evaedge.runtime.live_sessions import session_report
     from evaedge.runtime.profile import make_report
 
-    live = live_stats(result, timer.samples.get("inference", []), result.dropped_bins)
+    live = live_stats(result, timer.samples.get("inference", []), result.dropped_bins, session_report(runtime))
     if stats is not None:
         write_stats(stats, live)
         typer.echo(f"wrote {stats}")
@@ -164,6 +168,8 @@ def summary_lines(runtime, result, events, flows, pictures=None) -> list[str]:
     """What `run` prints: the sensor and window, the frames written to `flows` (an
     outputs.FlowsFileOutput) and the real-time factor, and what `pictures` (the --viz
     outputs.VizOutput) made."""
+    from evaedge.runtime.live_sessions import LiveSessions  # lazy, as in run
+
     c = runtime.contract
     tau, bins = result.timing.tau_us, result.timing.bins_per_window
     h, w = result.sensor
@@ -183,7 +189,7 @@ def summary_lines(runtime, result, events, flows, pictures=None) -> list[str]:
                     if result.dropped_bins else "")
                  + (f", {result.resets - 1} time-jump resets" if result.resets > 1 else "")
                  + (f"; {flows.stored} stored (window-final)" if flows.stored != result.frames else ""))
-    if result.dropped_bins and not runtime.spin:
+    if result.dropped_bins and not runtime.spin and not isinstance(runtime, LiveSessions):
         lines.append("hint: on a machine that runs nothing else, --spin (busy-waiting onnxruntime threads) "
                      "steps faster and drops fewer bins (docs/live.md)")
     if pictures is not None:

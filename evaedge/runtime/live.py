@@ -190,8 +190,9 @@ class EventFeed:
             self.exhausted = True
 
 
-def live_stats(result, step_seconds, dropped_bins: int) -> dict:
-    """The `--stats` document: latency from a bin's completion to its flow, step time, bins."""
+def live_stats(result, step_seconds, dropped_bins: int, session: dict | None = None) -> dict:
+    """The `--stats` document: latency from a bin's completion to its flow, step time, bins, and
+    the onnxruntime session setting that stepped them (`session`: live_sessions.session_report)."""
     lat = percentiles_ms(result.latencies_s) if result.latencies_s else None
     steps = percentiles_ms(step_seconds) if len(step_seconds) else None
     return {
@@ -204,6 +205,7 @@ def live_stats(result, step_seconds, dropped_bins: int) -> dict:
         "frames": int(result.frames),
         "tau_us": int(result.timing.tau_us),
         "realtime": bool(result.realtime),
+        **({} if session is None else {"session": session}),
     }
 
 
@@ -230,6 +232,8 @@ def stats_lines(stats: dict) -> list[str]:
     lat, step = stats["latency_ms"], stats["step_ms"]
     out = [f"bins {stats['bins_total']} (dropped {stats['dropped_bins']} to stay live), "
            f"frames {stats['frames']}" + ("  [--realtime]" if stats["realtime"] else "")]
+    if stats.get("session"):
+        out.append(session_line(stats["session"]))
     if step:
         out.append(f"step p50 {step['p50']:.2f} ms, p99 {step['p99']:.2f} ms  (tau {stats['tau_us'] / 1e3:g} ms)")
     if lat:
@@ -239,6 +243,16 @@ def stats_lines(stats: dict) -> list[str]:
                    + ("" if goal is None else f"  (live goal p99 <= 2 tau + 3 x step p50 = {goal:.1f} ms)"))
         out.append(f"latency max per second of the recording (ms): {per_s}")
     return out
+
+
+def session_line(session: dict) -> str:
+    """`--profile`'s line on the session setting (live_sessions.session_report)."""
+    line = f"onnxruntime session: {session['chosen']} ({session['policy']}"
+    if session.get("calibration_ms"):
+        line += "; calibration step p50 " + ", ".join(f"{k} {v:.1f} ms" for k, v in session["calibration_ms"].items())
+        line += "; steps " + ", ".join(f"{k} {v}" for k, v in session["steps"].items())
+        line += f"; {session['switches']} switches"
+    return line + ")"
 
 
 def write_stats(path, stats: dict) -> None:
