@@ -4,11 +4,16 @@ Sections (--sections; both by default):
   layers   one conv quantized at a time (and per group): final-bin EPE vs ground truth and mean
            |flow - fp32| on a validation synth (mixed, seed 1100), still-background |flow| on a
            still-camera synth (objects, seed 1101), and the step time ratio vs fp32
-  recipes  fp32, the pre-issue-13 recipe (MinMax ranges, every conv), and the shipped one
+  recipes  fp32, the pre-issue-13 recipe (MinMax ranges, every conv), the shipped one
            (evaedge.export.quantize: percentile ranges, ConvGRU convs of all but the coarsest
-           level): final-bin EPE on an unseen synth (mixed, seed 1000), still-background |flow| on
-           an unseen still-camera synth (objects, seed 1004) and on a real still-camera recording
+           level), the same convs in QOperator format, and every conv (percentile, QOperator):
+           final-bin EPE on an unseen synth (mixed, seed 1000), still-background |flow| on an
+           unseen still-camera synth (objects, seed 1004) and on a real still-camera recording
            (sample.aedat4, if present), and the step time ratio
+  nodes    where the time goes: onnxruntime's profile (one thread) of fp32, the shipped int8 and
+           every conv int8, per operator type per step: what onnxruntime fused the QDQ convs into
+           (QLinearConv), what the Quantize/Dequantize/Transpose nodes around them cost, and the
+           fp32 nodes int8 leaves untouched
 
 Timing: every variant in one process, one onnxruntime thread, CPU time of the calling thread
 (robust to other load), variants interleaved step by step; the ratio is the median over rounds of
@@ -27,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 import onnx
+from onnxruntime.quantization import QuantFormat
 
 from machine import cpu_line  # benchmarks/machine.py
 from evaedge.onnx.embedded import embedded_model_path, is_model_name
@@ -68,10 +74,11 @@ class Bench:
         self.convs = [nd.name for nd in onnx.load(str(self.fp32)).graph.node if nd.op_type == "Conv"]
         self.k = 0
 
-    def quantize(self, nodes, percentile=PERCENTILE) -> Path:
+    def quantize(self, nodes, percentile=PERCENTILE, quant_format=QuantFormat.QDQ) -> Path:
         self.k += 1
         out = self.work / f"v{self.k}.onnx"
-        _quantize(self.fp32, out, self.feeds, ("Conv",), True, nodes=nodes, percentile=percentile)
+        _quantize(self.fp32, out, self.feeds, ("Conv",), True, nodes=nodes, percentile=percentile,
+                  quant_format=quant_format)
         proto, ref = onnx.load(str(out)), onnx.load(str(self.fp32))
         del proto.metadata_props[:]
         proto.metadata_props.extend(ref.metadata_props)
@@ -165,8 +172,11 @@ def section_layers(b: Bench) -> None:
 
 
 def section_recipes(b: Bench) -> None:
+    gru = int8_convs(onnx.load(str(b.fp32)))
     variants = {"old: MinMax, every conv": b.quantize(b.convs, percentile=None),
-                "shipped: percentile, GRU convs": b.quantize(int8_convs(onnx.load(str(b.fp32))))}
+                "shipped: percentile, GRU convs": b.quantize(gru),
+                "GRU convs, QOperator": b.quantize(gru, quant_format=QuantFormat.QOperator),
+                "every conv, percentile, QOperator": b.quantize(b.convs, quant_format=QuantFormat.QOperator)}
     secs = b.args.seconds
     recm, bm = b.synth(1000, "mixed", secs)
     reco, bo = b.synth(1004, "objects", secs)
@@ -189,6 +199,57 @@ def section_recipes(b: Bench) -> None:
         ms, ratio = speed[name]
         print(f"| {name} | {e:.4f} ({e / e32:.3f}) | {s:.4f} | {r:.4f} | {ms:.1f} | {ratio:.3f} |")
     print(f"{b.args.rounds} rounds x {b.args.steps} steps, 1 thread, CPU time; {cpu_line()}")
+
+
+def section_nodes(b: Bench) -> None:
+    gru = int8_convs(onnx.load(str(b.fp32)))
+    paths = {"fp32": b.fp32, "shipped int8": b.quantize(gru),
+             "every conv int8 (QOperator)": b.quantize(b.convs, quant_format=QuantFormat.QOperator)}
+    profiles = {name: op_profile(b, path) for name, path in paths.items()}
+    ops = sorted({op for per, _ in profiles.values() for op in per},
+                 key=lambda op: -max(per.get(op, (0, 0))[0] for per, _ in profiles.values()))
+    print(f"[nodes] {b.fp32.name} at {b.h}x{b.w}, 1 thread, onnxruntime profile over {b.args.steps} steps "
+          "(wall clock inside the session): ms per step (nodes per step)")
+    print("| op | " + " | ".join(profiles) + " |\n|---|" + "---:|" * len(profiles))
+    print("| **step (model_run p50)** | " + " | ".join(f"**{run:.1f}**" for _, run in profiles.values()) + " |")
+    for op in ops:
+        cells = [f"{per[op][0]:.2f} ({per[op][1]:.0f})" if op in per else "–" for per, _ in profiles.values()]
+        if max(per.get(op, (0, 0))[0] for per, _ in profiles.values()) >= 0.2:
+            print(f"| {op} | " + " | ".join(cells) + " |")
+    print(f"(ops under 0.2 ms per step left out); {cpu_line()}")
+
+
+def op_profile(b: Bench, path: Path) -> tuple[dict, float]:
+    """({op type: (ms per step, nodes per step)}, model_run p50 ms) from onnxruntime's profiler."""
+    import json
+    import os
+
+    import onnxruntime as ort
+    from evaedge.runtime.session import session_options
+
+    rt = Runtime(path, threads=1)
+    opts = session_options(1)
+    opts.enable_profiling, opts.profile_file_prefix = True, str(b.work / f"profile_{path.stem}")
+    for name, value in rt._symbolic_dims((b.h, b.w)).items():
+        opts.add_free_dimension_override_by_name(name, value)
+    session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+    bins = synth_bins(b.c, b.args.steps + 5, b.h, b.w)
+    outputs, state = [o.name for o in session.get_outputs()], rt.initial_state(b.h, b.w)
+    for i, reset in enumerate(window_resets(len(bins), b.n)):
+        out = session.run(outputs, rt.feeds(bins[i], state, reset))
+        state = dict(zip(rt.state_names, out[1:]))
+    trace = session.end_profiling()
+    events = json.loads(Path(trace).read_text())
+    os.remove(trace)
+    runs = [e["dur"] for e in events if e.get("name") == "model_run"][5:]  # warm-up left out
+    time_us, count = {}, {}
+    for e in events:
+        if e.get("cat") == "Node" and e["name"].endswith("_kernel_time"):
+            op = e["args"]["op_name"]
+            time_us[op] = time_us.get(op, 0) + e["dur"]
+            count[op] = count.get(op, 0) + 1
+    steps = len(bins)
+    return {op: (t / steps / 1e3, count[op] / steps) for op, t in time_us.items()}, float(np.median(runs)) / 1e3
 
 
 def main() -> None:

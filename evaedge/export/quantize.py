@@ -161,8 +161,9 @@ def still_flow_px(runtime: Runtime, window: np.ndarray) -> float:
 
 
 def _quantize(fp32_path, out_path, feeds, op_types, per_channel, exclude=(), *, nodes=None,
-              percentile: float | None = PERCENTILE) -> None:
-    """`percentile` None: MinMax ranges (the recipe before issue 13)."""
+              percentile: float | None = PERCENTILE, quant_format: QuantFormat = QuantFormat.QDQ) -> None:
+    """`percentile` None: MinMax ranges (the recipe before issue 13). `quant_format` QOperator
+    writes QLinearConv nodes directly (benchmarks/bench_int8.py compares it with QDQ)."""
     method = CalibrationMethod.MinMax if percentile is None else CalibrationMethod.Percentile
     extra = {} if percentile is None else {"CalibPercentile": float(percentile)}
     # quant_pre_process is skipped on purpose: its symbolic shape inference fails on H/W graphs and
@@ -170,7 +171,7 @@ def _quantize(fp32_path, out_path, feeds, op_types, per_channel, exclude=(), *, 
     # histogram calibrator's progress prints).
     with _root_log_level(logging.ERROR), contextlib.redirect_stdout(None):
         quantize_static(
-            str(fp32_path), str(out_path), _Feeds(feeds), quant_format=QuantFormat.QDQ,
+            str(fp32_path), str(out_path), _Feeds(feeds), quant_format=quant_format,
             activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8, per_channel=per_channel,
             op_types_to_quantize=list(op_types) if op_types else None,
             nodes_to_quantize=list(nodes) if nodes else None,
