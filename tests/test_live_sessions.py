@@ -20,8 +20,8 @@ H, W = 32, 64
 
 def test_candidates_follow_the_cores():
     assert live_candidates(cores=1) == [(1, "off")]
-    assert live_candidates(cores=2) == [(2, "step"), (2, "off"), (1, "off")]
-    assert live_candidates(cores=4) == [(4, "step"), (4, "off"), (1, "off")]
+    assert live_candidates(cores=2) == [(2, "step"), (2, "always"), (2, "off"), (1, "off")]
+    assert live_candidates(cores=4) == [(4, "step"), (4, "always"), (4, "off"), (1, "off")]
 
 
 def _sessions(toy_onnx, delays_s):
@@ -32,9 +32,9 @@ def _sessions(toy_onnx, delays_s):
 
 
 def test_calibration_picks_the_fastest_and_steps_match_a_plain_runtime(toy_onnx):
-    ls = _sessions(toy_onnx, [0.004, 0.0, 0.004])
+    ls = _sessions(toy_onnx, [0.004, 0.004, 0.0, 0.004])
     ls.session_for((H, W))
-    assert ls.current == 1 and ls.chosen == "2 threads"
+    assert ls.current == 2 and ls.chosen == "2 threads"
     assert ls.calibration_ms["2 threads"] < ls.calibration_ms["2 threads, spin step"] - 2
     plain = Runtime(toy_onnx, threads=1)
     rng = np.random.default_rng(0)
@@ -44,12 +44,12 @@ def test_calibration_picks_the_fastest_and_steps_match_a_plain_runtime(toy_onnx)
         fa, state_a = plain.step(b, state_a, reset=k == 0)
         fb, state_b = ls.step(b, state_b, reset=k == 0)
         np.testing.assert_allclose(fb, fa, atol=1e-6)
-    assert ls.steps_by == [0, 5, 0]
+    assert ls.steps_by == [0, 0, 5, 0]
 
 
 def test_probes_switch_to_a_session_that_became_faster(toy_onnx, monkeypatch):
     monkeypatch.setattr(live_sessions, "PROBE_EVERY", 5)
-    ls = _sessions(toy_onnx, [0.0, 0.003, 0.003])
+    ls = _sessions(toy_onnx, [0.0, 0.003, 0.003, 0.003])
     ls.session_for((H, W))
     assert ls.current == 0
     ls.runtimes[0] = SlowRuntime(ls.runtimes[0], 0.006)  # the machine got busy for this setting
@@ -57,7 +57,7 @@ def test_probes_switch_to_a_session_that_became_faster(toy_onnx, monkeypatch):
     b = np.zeros((H, W), np.float32)
     for _ in range(60):
         _, state = ls.step(b, state)
-    assert ls.current in (1, 2) and ls.switches >= 1
+    assert ls.current in (1, 2, 3) and ls.switches >= 1
     report = ls.report()
     assert report["policy"] == "auto (live)" and sum(report["steps"].values()) == 60
     assert report["steps"]["2 threads, spin step"] < 60 and report["chosen"] == ls.chosen

@@ -35,11 +35,13 @@ def export(
     precision: Annotated[Precision, typer.Option(
         help="fp32, or int8: static QDQ of the ConvGRU convs only (uint8 activations, per-channel "
              "int8 weights, percentile ranges from moving- and still-camera UVG bins); the rest "
-             "stays fp32. int8 does NOT pay on CPUs without VNNI: measured on a Xeon @ 2.00GHz "
-             "(AVX-512, no VNNI), 1 thread: x1.14 for the default (small) preset (goal x1.35), x0.975 "
-             "(slower) for edge; on an AMD EPYC (AVX2): x1.02 default, x0.93-1.00 edge; final-bin EPE "
-             "x0.996-0.999 of fp32 (default); see docs/int8.md. fp16 is not offered: it "
-             "does not speed up x86 CPUs (onnxruntime inserts casts).")] = Precision.fp32,
+             "stays fp32. Measured, 1 thread, 256x320, fp32/int8 step time: default (small) preset "
+             "x1.29 on an AMD EPYC (AVX2, 2026-12-23; x1.02 on 2026-12-22: it varies with the load), "
+             "x1.14 on a Xeon @ 2.00GHz (AVX-512, no VNNI); edge x0.93-1.00 (its step is mostly "
+             "elementwise work); goal x1.35. The int8 convs themselves run ~1.6x faster; the fp32 "
+             "rest of the step (~40%) caps the gain. Final-bin EPE x0.996 of fp32 (default). See "
+             "docs/int8.md. fp16 is not offered: it does not speed up x86 CPUs (onnxruntime inserts "
+             "casts).")] = Precision.fp32,
     opset: Annotated[int, typer.Option(help="ONNX opset (>= 16).")] = 17,
     dynamic: Annotated[bool, typer.Option(
         "--dynamic", help="Symbolic H and W: one file for every sensor size (multiples of 32).")] = False,
@@ -102,6 +104,6 @@ def _report_lines(report) -> list[str]:
         lines.append(f"  {report.int8.line()}")
         if report.int8.speed_ratio < INT8_GOAL:
             lines.append(f"  note: int8 measured only {report.int8.speed_ratio:.2f}x the speed of fp32 "
-                         f"here (goal {INT8_GOAL}x; CPUs without VNNI gain little, docs/int8.md): "
+                         f"here (goal {INT8_GOAL}x; the fp32 rest of the step caps the gain, docs/int8.md): "
                          "fp32 may be the better export")
     return lines

@@ -3,9 +3,9 @@ bins of a live stream when the user has not chosen (`evaedge run --realtime` wit
 --spin).
 
 No one setting was fastest on the two-core machines measured (docs/benchmarks.md, "Live session
-policy"): with the cores to itself, two threads that spin while a step runs (spin="step": no
-wake-up per parallel node; the threads sleep between bins) step fastest; with other processes on
-the cores a single thread does (no worker to wait for). So `LiveSessions` holds one Runtime per
+policy"): with the cores to itself, two threads that spin (spin="step" while a step runs, or
+"always") step fastest: no wake-up per parallel node; with other processes on the cores a single
+thread or sleeping threads do, and spinning ones are about 2x slower. So `LiveSessions` holds one Runtime per
 candidate, times each on a few bins when the stream sizes it (`session_for`), steps with the
 fastest and probes another now and then (one step in `PROBE_EVERY`), switching when that one's
 recent median is faster by `SWITCH_MARGIN`. States pass from session to session unchanged: the
@@ -22,9 +22,9 @@ import numpy as np
 from evaedge.runtime.session import Runtime, physical_cores
 
 # (intra-op threads, spin mode) tried, in order of preference on a tie; None: the physical cores.
-# "always" is left out: its threads keep spinning after a step, on the cores the UVG builder and
-# the writer need.
-CANDIDATES = ((None, "step"), (None, "off"), (1, "off"))
+# "step" before "always": its threads stop spinning when a step returns, freeing the cores between
+# bins; "always" stays a candidate because live on idle cores it dropped the fewest bins.
+CANDIDATES = ((None, "step"), (None, "always"), (None, "off"), (1, "off"))
 CALIBRATION_STEPS = 6  # timed steps per candidate when the stream sizes its sessions
 PROBE_EVERY = 200  # steps between two probes of another candidate (1 s at τ = 5 ms)
 PROBE_HISTORY = 5  # a candidate's recent steps that its median is taken over
