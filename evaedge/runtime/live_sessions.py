@@ -5,11 +5,12 @@ bins of a live stream when the user has not chosen (`evaedge run --realtime` wit
 No one setting was fastest on the two-core machines measured (docs/benchmarks.md, "Live session
 policy"): with the cores to itself, two threads that spin (spin="step" while a step runs, or
 "always") step fastest: no wake-up per parallel node; with other processes on the cores a single
-thread or sleeping threads do, and spinning ones are about 2x slower. So `LiveSessions` holds one Runtime per
-candidate, times each on a few bins when the stream sizes it (`session_for`), steps with the
-fastest and probes another now and then (one step in `PROBE_EVERY`), switching when that one's
-recent median is faster by `SWITCH_MARGIN`. States pass from session to session unchanged: the
-same graph, the same state layout (flows agree to float rounding across thread counts).
+thread or sleeping threads do, and spinning ones are about 2x slower. So `LiveSessions` holds one
+Runtime per candidate, times each on a few bins when the stream sizes it (`session_for`), steps
+with the fastest and probes another now and then (one step in `PROBE_EVERY`), switching when that
+one's recent median is faster by `SWITCH_MARGIN`. States pass from session to session unchanged:
+the same graph, the same state layout (the edge model's flows were bit-identical with one and two
+threads).
 """
 
 from __future__ import annotations
