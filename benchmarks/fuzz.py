@@ -4,7 +4,8 @@
                               [--timeout 20] [--mem-gib 4] [--keep bad-cases/] [--json report.json]
                               [--shard K/N]
 
-Prints the table of outcomes per format (ok / error / unnamed / traceback / hang / crash /
+`live` fuzzes the dv:// source: a fake DV server sends a real NetworkWriter's stream mutated
+(tests/fuzz/live.py). Prints the table of outcomes per format (ok / error / unnamed / traceback / hang / crash /
 broken / cli) and up to five reproducible examples of each failure (case index, mutation). Exit
 status 1 if any case is not ok or a clean error. The harness is tests/fuzz/ (docs/reliability.md);
 the test suite runs a short seeded run of it (tests/test_fuzz.py).
@@ -21,6 +22,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from fuzz.harness import fuzz  # noqa: E402
+from fuzz.live import KIND as LIVE, fuzz_live  # noqa: E402
 from fuzz.seeds import FORMATS  # noqa: E402
 
 
@@ -28,7 +30,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--cases", type=int, default=200, help="mutated files per format")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--formats", default=",".join(FORMATS))
+    ap.add_argument("--formats", default=",".join(FORMATS + (LIVE,)),
+                    help=f"file formats, and {LIVE!r}: mutated dv:// streams from a fake DV server")
     ap.add_argument("--timeout", type=float, default=20.0, help="seconds per case")
     ap.add_argument("--mem-gib", type=float, default=4.0, help="address-space limit per case")
     ap.add_argument("--cli-every", type=int, default=0, help="also run `convert` on every k-th case")
@@ -52,9 +55,14 @@ def main() -> int:
             print(f"  {done} cases, {time.monotonic() - started:.0f} s", file=sys.stderr, flush=True)
             save(report)
 
-    report = fuzz(args.formats.split(","), args.cases, args.seed, timeout_s=args.timeout,
+    formats = args.formats.split(",")
+    report = fuzz([f for f in formats if f != LIVE], args.cases, args.seed, timeout_s=args.timeout,
                   mem_bytes=int(args.mem_gib * (1 << 30)), cli_every=args.cli_every,
                   real=not args.no_real, keep_dir=args.keep, progress=progress, shard=(k, n))
+    if LIVE in formats:
+        fuzz_live(args.cases, args.seed, report, timeout_s=args.timeout,
+                  mem_bytes=int(args.mem_gib * (1 << 30)), cli_every=args.cli_every,
+                  progress=progress, shard=(k, n))
     print(report.table())
     print(f"{time.monotonic() - started:.0f} s")
     save(report)

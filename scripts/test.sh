@@ -9,7 +9,7 @@ python=${PYTHON:-python3}
 [ -x .venv/bin/python ] || "$python" -m venv .venv
 . .venv/bin/activate
 pip install -q --disable-pip-version-check --upgrade pip
-pip install -q --disable-pip-version-check -e ".[export,train,formats,video,test]"
+pip install -q --disable-pip-version-check -e ".[export,train,formats,video,live,test]"
 if [ -x scripts/build_c.sh ]; then ./scripts/build_c.sh; fi
 if [ -x scripts/setup_cross.sh ]; then ./scripts/setup_cross.sh; fi  # the aarch64 bundle test
 set +e

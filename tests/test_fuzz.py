@@ -6,6 +6,7 @@ clean line."""
 import pytest
 
 from fuzz.harness import fuzz, run_case
+from fuzz.live import fuzz_live
 from fuzz.seeds import FORMATS, make_seeds
 
 CASES_PER_FORMAT = 40
@@ -18,6 +19,19 @@ def test_short_fuzz_run_has_no_failures(tmp_path):
     for fmt in FORMATS:  # the mutations reach both good outcomes in every format
         counts = report.counts[fmt]
         assert counts["ok"] > 0 and counts["error"] > 0, (fmt, counts)
+
+
+LIVE_CASES = 8
+
+
+@pytest.mark.slow
+def test_short_live_fuzz_run_has_no_failures():
+    """Mutated dv:// streams (bad packets, size lies, stalls, disconnects): clean outcomes only,
+    the CLI (every 4th case) included."""
+    pytest.importorskip("dv_processing", reason="the live extra (dv-processing) is not installed")
+    report = fuzz_live(LIVE_CASES, seed=0, timeout_s=30, cli_every=4)
+    assert report.bad() == 0, report.table()
+    assert report.counts["live"]["ok"] > 0 and report.counts["live"]["error"] > 0, report.table()
 
 
 def test_harness_classifies_a_hang_and_a_traceback(tmp_path, monkeypatch):

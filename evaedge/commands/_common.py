@@ -15,6 +15,18 @@ from evaedge.units import parse_duration
 TopicOption = Annotated[Optional[str], typer.Option(
     "--topic", help="ROS 2 bag: the event_camera_msgs/EventPacket topic (default: the only one).")]
 
+# --size of the commands that read recordings: the sensor of a format that does not carry it
+SizeOption = Annotated[Optional[str], typer.Option(
+    "--size", metavar="WxH",
+    help="Sensor size for a recording that does not carry it (ECD text, DAT without geometry, AEDAT 2.0 of an "
+         "unknown chip), e.g. 128x128; checked against the events' coordinates.")]
+
+# --sensor of the commands that read recordings: the chip of an AEDAT 2.0 file without an AEChip line
+SensorOption = Annotated[Optional[str], typer.Option(
+    "--sensor", metavar="CHIP",
+    help="AEDAT 2.0 whose header names no chip class: its address layout and size, one of dvs128, davis240, "
+         "davis346, davis640.")]
+
 # --spin of the commands that step a model (run, profile): Runtime(spin=True), i.e. spin="always"
 SpinOption = Annotated[bool, typer.Option(
     "--spin", help="Let onnxruntime's worker threads busy-wait between steps: a faster, steadier step on a "
@@ -28,6 +40,45 @@ def duration_us(text: str) -> int:
         return parse_duration(text)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
+
+
+def sensor_size(text: str | None) -> tuple[int, int] | None:
+    """--size "128x128" -> (width, height) = (128, 128); None stays None."""
+    if text is None:
+        return None
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise typer.BadParameter(f"{text!r}: expected WxH, e.g. 346x260", param_hint="--size") from None
+    if w <= 0 or h <= 0:
+        raise typer.BadParameter(f"{text!r}: width and height must be positive", param_hint="--size")
+    return w, h
+
+
+def reader_options(topic: str | None = None, size: str | None = None,
+                   sensor: str | None = None) -> dict:
+    """open_events' keywords from --topic, --size and --sensor (only those given)."""
+    options = {"topic": topic, "size": sensor_size(size), "sensor": sensor}
+    return {k: v for k, v in options.items() if v is not None}
+
+
+def open_recording(events: str, topic: str | None = None, size: str | None = None,
+                   wait_us: int | None = None, sensor: str | None = None):
+    """The source behind a command's EVENTS argument: a recording (open_events, with --topic,
+    --size and --sensor) or a live dv:// stream (events.dvstream.DvStream, with --wait)."""
+    # lazy: the readers (numpy) load when the command runs, not at every CLI start
+    from evaedge.events import open_events
+    from evaedge.events.dvstream import DvStream, is_stream_url
+
+    if is_stream_url(events):
+        given = [name for name, v in (("--topic", topic), ("--size", size), ("--sensor", sensor)) if v]
+        if given:
+            raise typer.BadParameter("a live stream declares its sensor and has no topics",
+                                     param_hint=given[0])
+        return DvStream(events, wait_s=(wait_us or 0) / 1e6)
+    if wait_us is not None:
+        raise typer.BadParameter("applies to a live dv:// stream", param_hint="--wait")
+    return open_events(events, **reader_options(topic, size, sensor))
 
 
 def pixels(text: str) -> float:

@@ -9,7 +9,8 @@ from typing import Annotated, Optional
 import typer
 
 from evaedge.fileio import check_output
-from evaedge.commands._common import TopicOption, duration_us, parse_crop, require_extra, self_supervised_data
+from evaedge.commands._common import (SensorOption, SizeOption, TopicOption, duration_us, parse_crop,
+                                      reader_options, require_extra, self_supervised_data)
 from evaedge.commands.export import export_checkpoint
 
 
@@ -38,6 +39,8 @@ def adapt(
     seed: Annotated[int, typer.Option(help="random seed (batches)")] = 0,
     threads: Annotated[Optional[int], typer.Option(min=1, help="torch intra-op threads")] = None,
     topic: TopicOption = None,
+    size: SizeOption = None,
+    sensor: SensorOption = None,
     split: Annotated[Optional[float], typer.Option(min=0.05, max=0.95, help="adapt on the first share of "
                                                    "each recording, hold out the rest (instead of --end)")] = None,
     augment: Annotated[bool, typer.Option(help="augment the windows (time scaling and reversal, turns, "
@@ -60,7 +63,7 @@ def adapt(
     from evaedge.commands.training import run_training
 
     config = ModelConfig.from_dict(read_checkpoint(init)["config"], source=str(init))
-    ssl = self_supervised_data(recordings, ssl_weight, start, end, {"topic": topic} if topic else None,
+    ssl = self_supervised_data(recordings, ssl_weight, start, end, reader_options(topic, size, sensor) or None,
                                split=split, augment=augment, time_scale=time_scale)
     run_training(data=[str(p) for p in mix_synth or []], preset=config.name, steps=steps, out=str(out),
                  batch=batch, lr=lr, crop=parse_crop(crop), bins=None, tau_us=None, val=[],

@@ -10,6 +10,7 @@ from typing import Annotated, Optional
 
 import typer
 
+from evaedge.commands._common import SensorOption, SizeOption, reader_options
 from evaedge.commands._progress import progress_bar
 from evaedge.fileio import atomic_output, check_output
 from evaedge.units import format_duration
@@ -33,6 +34,8 @@ def evaluate(
                                                    "zero flow and the best global integer shift.")] = None,
     vote: Annotated[Vote, typer.Option("--vote", help="With --events: how a warped event votes (nearest "
                                        "does not blur sub-pixel warps; docs/rfwl.md).")] = Vote.nearest,
+    size: SizeOption = None,
+    sensor: SensorOption = None,
     strict: Annotated[bool, typer.Option("--strict", help="Exit 1 when any frame of either file has no "
                                                           "match (the warning alone otherwise).")] = False,
 ) -> None:
@@ -48,7 +51,7 @@ def evaluate(
     warning = ""
     if events is not None:
         from evaedge.evaluation.events_report import format_events_report  # lazy, as the metrics
-        report = _events_report(flows, events, vote.value)
+        report = _events_report(flows, events, vote.value, reader_options(size=size, sensor=sensor))
         typer.echo(format_events_report(report))
     elif gt is None:
         raise typer.BadParameter("give GT (a ground-truth file) or --events REC", param_hint="GT")
@@ -66,7 +69,7 @@ def evaluate(
         raise typer.Exit(1)
 
 
-def _events_report(flows: Path, events: Path, vote: str) -> dict:
+def _events_report(flows: Path, events: Path, vote: str, options: dict) -> dict:
     """events_report with a progress bar over the windows."""
     from evaedge.evaluation.events_report import events_report  # lazy, as the metrics
 
@@ -75,7 +78,7 @@ def _events_report(flows: Path, events: Path, vote: str) -> dict:
             bar.set_total(total)
             bar.set(done)
 
-        return events_report(flows, events, vote=vote, on_window=on_window)
+        return events_report(flows, events, vote=vote, on_window=on_window, reader_kwargs=options or None)
 
 
 def unmatched_warning(report: dict) -> str:

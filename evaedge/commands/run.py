@@ -9,9 +9,10 @@ from typing import Annotated, Optional
 
 import typer
 
+from evaedge.errors import EvaedgeError
 from evaedge.fileio import check_output, check_output_dir
 from evaedge.units import format_duration
-from evaedge.commands._common import SpinOption, TopicOption, duration_us, pixels
+from evaedge.commands._common import SensorOption, SizeOption, SpinOption, TopicOption, duration_us, open_recording, pixels
 from evaedge.commands._progress import progress_bar
 
 
@@ -30,7 +31,9 @@ class FlowDtype(str, Enum):  # flowio.FLOW_DTYPES
 
 
 def run(
-    events: Annotated[Path, typer.Argument(help="Event recording (DSEC-layout .h5 or any supported format).")],
+    events: Annotated[str, typer.Argument(
+        help="Event recording (DSEC-layout .h5 or any supported format), or a live stream dv://HOST:PORT (a DV "
+             "server's events; needs the live extra, docs/live.md).")],
     model: Annotated[Optional[Path], typer.Option(
         "--model", "-m",
         help="Step model: an .onnx path or an embedded model by name (edge, default; see `evaedge models`); "
@@ -89,6 +92,15 @@ def run(
         "--viz-dense", help="With --viz: the flow at full colour everywhere, also where the window has no "
                             "events (there the network extrapolates; drawn pale by default).")] = False,
     topic: TopicOption = None,
+    size: SizeOption = None,
+    sensor: SensorOption = None,
+    duration: Annotated[Optional[int], typer.Option(
+        "--duration", parser=duration_us, metavar="DURATION",
+        help="Stop after this much event time from the first window's start, e.g. 30s (a live stream: also "
+             "after as much wall time once events have come).")] = None,
+    wait: Annotated[Optional[int], typer.Option(
+        "--wait", parser=duration_us, metavar="DURATION",
+        help="dv://: keep trying to connect for this long, e.g. 10s (default: fail at once).")] = None,
     store: Annotated[Store, typer.Option(
         "--store",
         help="Frames kept in the output: all (every bin) or final (each window's last bin only).")] = Store.all,
@@ -97,33 +109,45 @@ def run(
         help="flows.h5 flow precision (float16 halves the file; ~1e-3 relative error).")] = FlowDtype.float32,
 ) -> None:
     """Stream EVENTS through the model every τ and write the flows (displacement from each window's
-    start to each bin centre) to flows.h5."""
+    start to each bin centre) to flows.h5. A live stream runs until it ends, Ctrl-C, SIGTERM or
+    --duration; the flows so far are kept whatever stops it."""
     # lazy: the readers and the runtime (numpy, h5py, onnxruntime) load when the command runs, not at
     # every CLI start
-    from evaedge.events import open_events
+    from evaedge.events.dvstream import is_stream_url
     from evaedge.events.rectify import Rectifier
     from evaedge.io.flowvideo import is_video
     from evaedge.runtime import resolve_model_path
+    from evaedge.runtime.live_run import StopFlag, run_stream, stop_on_signals
     from evaedge.runtime.live_sessions import open_step_model
     from evaedge.runtime.outputs import discarded_on_error, flows_output, viz_output
     from evaedge.runtime.pipeline import recording_start_us, run_recording
     from evaedge.runtime.profile import StageTimer
     from evaedge.runtime.window import WindowTimingError, window_timing
 
-    out = check_output(out or default_flows_path(events), [events, model, rectify_map], force)
+    live = is_stream_url(events)
+    if live and start_us is not None:
+        raise typer.BadParameter("a live stream starts at its first event", param_hint="--start-us")
+    inputs = [None if live else Path(events), model, rectify_map]
+    out = check_output(out or default_flows_path(events), inputs, force)
     if viz is not None and is_video(viz):
-        check_output(viz, [events, model, rectify_map, out], force)
+        check_output(viz, [*inputs, out], force)
     elif viz is not None:
-        check_output_dir(viz, inputs=[events])
+        check_output_dir(viz, inputs=inputs[:1] if not live else [])
     timer = StageTimer() if profile or stats is not None else None
-    with open_events(events, topic=topic) as source:  # the recording first: its errors name the user's file
+    # a live stream connects once the model is loaded (what comes meanwhile would be late); a
+    # recording opens first: its errors name the user's file
+    runtime = open_step_model(resolve_model_path(model), threads=threads, spin=spin,
+                              live=realtime) if live else None
+    with open_recording(events, topic=topic, size=size, wait_us=wait, sensor=sensor) as source, \
+            stop_on_signals(StopFlag()) as stop:
         rectifier = None if rectify_map is None else Rectifier(rectify_map)
-        runtime = open_step_model(resolve_model_path(model), threads=threads, spin=spin, live=realtime)
+        runtime = runtime or open_step_model(resolve_model_path(model), threads=threads, spin=spin,
+                                             live=realtime)
         try:
             timing = window_timing(runtime.contract, tau_us, bins, window_us)
         except WindowTimingError as exc:
             raise typer.BadParameter(str(exc), param_hint=TIMING_OPTIONS[exc.option]) from None
-        t0 = recording_start_us(source) if start_us is None else start_us
+        t0 = None if live else recording_start_us(source) if start_us is None else start_us
         flows = flows_output(out, runtime, source, timing, rectifier=rectifier, timer=timer,
                              store=store.value, dtype=dtype.value)
         with discarded_on_error([flows]):  # a video that cannot start leaves no flows file behind
@@ -131,13 +155,22 @@ def run(
                                                            scale_px=viz_scale, arrow_step=viz_arrows,
                                                            dense=viz_dense)
         outputs = [flows] if pictures is None else [flows, pictures]
-        with _progress(source, t0) as on_progress:
-            result = run_recording(runtime, source, outputs, timing=timing, start_us=t0, timer=timer,
-                                   on_progress=on_progress, rectifier=rectifier, realtime=realtime)
+        with _progress(source, t0, duration) as on_progress:
+            if live:
+                result = run_stream(runtime, source, outputs, timing=timing, realtime=realtime,
+                                    duration_us=duration, stop=stop, rectifier=rectifier, timer=timer,
+                                    on_progress=on_progress)
+            else:
+                end = None if duration is None else t0 + duration
+                result = run_recording(runtime, source, outputs, timing=timing, start_us=t0, end_us=end,
+                                       timer=timer, on_progress=on_progress, rectifier=rectifier,
+                                       realtime=realtime)
     for line in summary_lines(runtime, result, events, flows, pictures):
         typer.echo(line)
     if timer is not None:
         _timing_report(runtime, timer, result, timing, stats, profile)
+    if result.error:
+        raise EvaedgeError(f"{result.error} (the flows before it are kept in {flows.path})")
 
 
 def _timing_report(runtime, timer, result, timing, stats: Path | None, profile: bool) -> None:
@@ -159,8 +192,11 @@ def _timing_report(runtime, timer, result, timing, stats: Path | None, profile: 
             typer.echo(line)
 
 
-def default_flows_path(events: Path) -> Path:
-    """rec.raw -> rec.flows.h5 (in the current folder: the recording's may be read-only)."""
+def default_flows_path(events: str) -> Path:
+    """rec.raw -> rec.flows.h5 (in the current folder: the recording's may be read-only);
+    dv://127.0.0.1:7777 -> dv-127.0.0.1-7777.flows.h5."""
+    if str(events).startswith("dv://"):
+        return Path("dv-" + str(events)[5:].strip("/").replace(":", "-").strip("[]") + ".flows.h5")
     return Path(Path(events).stem + ".flows.h5")
 
 
@@ -189,6 +225,11 @@ def summary_lines(runtime, result, events, flows, pictures=None) -> list[str]:
                     if result.dropped_bins else "")
                  + (f", {result.resets - 1} time-jump resets" if result.resets > 1 else "")
                  + (f"; {flows.stored} stored (window-final)" if flows.stored != result.frames else ""))
+    if result.stop_reason:
+        lines.append(f"live stream: {result.stop_reason}"
+                     + (f"; {result.dropped_events} events dropped on arrival (more than 1 s behind)"
+                        if result.dropped_events else "")
+                     + ("" if result.frames else "; no flow frame came (fewer than two bins of events)"))
     if result.dropped_bins and not runtime.spin and not isinstance(runtime, LiveSessions):
         lines.append("hint: on a machine that runs nothing else, --spin (busy-waiting onnxruntime threads) "
                      "steps faster and drops fewer bins (docs/live.md)")
@@ -222,12 +263,17 @@ def picture_lines(pictures) -> list[str]:
 
 
 @contextlib.contextmanager
-def _progress(source, t0_us: int):
-    """A progress bar over the recording's time span, showing the real-time factor; yields
-    run_recording's on_progress."""
-    with progress_bar("run", max((source.t_end_us - t0_us) / 1e3, 1e-3), note=True) as bar:
+def _progress(source, t0_us: int | None, duration_us: int | None):
+    """A progress bar over the recording's time span (a live stream: over --duration, or none),
+    showing the real-time factor; yields run_recording's on_progress."""
+    span_us = duration_us if t0_us is None or duration_us is not None else source.t_end_us - t0_us
+    with progress_bar("run", None if span_us is None else max(span_us / 1e3, 1e-3), note=True) as bar:
+        start = [t0_us]
+
         def on_progress(t_us: int, wall_s: float) -> None:
-            done_ms = (t_us - t0_us) / 1e3
+            if start[0] is None:  # a live stream: its first event
+                start[0] = t_us
+            done_ms = (t_us - start[0]) / 1e3
             bar.set(done_ms, f"{done_ms / 1e3 / wall_s:.2f}x real time" if wall_s > 0 else "")
 
         yield on_progress

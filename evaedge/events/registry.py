@@ -8,6 +8,7 @@ used when the content matches nothing, to say what the file was expected to be.
 | HDF5 with `events/{x,y,t,p}`              | DSEC layout              | DsecReader      |
 | HDF5 with `davis/left/events`             | MVSEC                    | MvsecReader     |
 | `#!AER-DAT4.0`                            | iniVation AEDAT 4.0      | Aedat4Reader    |
+| `#!AER-DAT2.0` / `#!AER-DAT3.1`           | jAER AEDAT 2.0 / 3.1     | Aedat2Reader / Aedat3Reader |
 | `%` header with `evt` / `format` line     | Prophesee RAW EVT 2.0/3.0| RawReader       |
 | `%` header otherwise, then type + size 8  | Prophesee DAT            | DatReader       |
 | `EVEDGEB1`                                | evaedge bindump          | BinDumpReader   |
@@ -17,6 +18,7 @@ used when the content matches nothing, to say what the file was expected to be.
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import os
 
@@ -24,7 +26,7 @@ from evaedge.errors import EvaedgeError
 from evaedge.events.array import EventArray
 from evaedge.events.limits import H5_ERRORS
 from evaedge.events.prophesee_header import read_header
-from evaedge.events.source import EventSource
+from evaedge.events.source import EventSource, set_sensor_size
 
 # kind (from detect_format) -> (module under evaedge.events, reader class); imported on demand so
 # that opening a RAW file never imports h5py. A new format adds one row here and one test in
@@ -33,6 +35,8 @@ READERS = {
     "dsec": ("dsec", "DsecReader"),
     "mvsec": ("mvsec", "MvsecReader"),
     "aedat4": ("aedat4", "Aedat4Reader"),
+    "aedat2": ("aedat2", "Aedat2Reader"),
+    "aedat3": ("aedat3", "Aedat3Reader"),
     "raw": ("raw", "RawReader"),
     "dat": ("dat", "DatReader"),
     "bindump": ("bindump", "BinDumpReader"),
@@ -43,17 +47,16 @@ READERS = {
 _HDF5 = b"\x89HDF\r\n\x1a\n"
 _HEAD_BYTES = 1 << 16
 _KNOWN_OTHER = {
-    b"#!AER-DAT2.0": "AEDAT 2.0", b"#!AER-DAT3.1": "AEDAT 3.1", b"Event Stream": "Event Stream (.es)",
+    b"#!AER-DAT1.0": "AEDAT 1.0", b"#!AER-DAT3.0": "AEDAT 3.0", b"Event Stream": "Event Stream (.es)",
 }
 _EXTENSIONS = {".h5": "an HDF5 (DSEC) file", ".hdf5": "an HDF5 (DSEC / MVSEC) file",
                ".raw": "a Prophesee RAW file", ".dat": "a Prophesee DAT file",
-               ".aedat4": "an AEDAT 4.0 file", ".txt": "an ECD events.txt file",
+               ".aedat4": "an AEDAT 4.0 file", ".aedat": "an AEDAT 2.0 / 3.1 file", ".txt": "an ECD events.txt file",
                ".bin": "an evaedge bindump", ".mcap": "an MCAP ROS 2 bag", ".db3": "an SQLite ROS 2 bag"}
 
 
 def detect_format(path: str | os.PathLike) -> str:
-    """One of "dsec", "mvsec", "aedat4", "raw", "dat", "bindump", "ecd", "rosbag"; EvaedgeError
-    otherwise."""
+    """One of READERS' kinds ("dsec", "aedat4", "aedat2", "raw", ...); EvaedgeError otherwise."""
     path = os.fspath(path)
     if not os.path.exists(path):
         raise EvaedgeError(f"{path}: no such file")
@@ -81,6 +84,8 @@ def _by_content(path: str, head: bytes) -> str | None:
         return _hdf5_kind(path)
     if head.startswith(b"#!AER-DAT4.0"):
         return "aedat4"
+    if head.startswith((b"#!AER-DAT2.0", b"#!AER-DAT3.1")):
+        return "aedat2" if head.startswith(b"#!AER-DAT2.0") else "aedat3"
     if head.startswith(b"EVEDGEB1"):
         return "bindump"
     if head.startswith((b"\x89MCAP0\r\n", b"SQLite format 3\x00")):
@@ -134,23 +139,46 @@ def _unknown_message(path: str, head: bytes) -> str:
 
 
 def open_events(path: str | os.PathLike, topic: str | None = None,
+                size: tuple[int, int] | None = None, sensor: str | None = None,
                 keep_all: bool = False) -> EventSource:
-    """Open any supported recording for chunked reading by time (`topic`: of a ROS 2 bag).
-    keep_all: the whole file will be read (read_events): readers that can decode it once
-    straight into columns of every event do (RAW, DAT, AEDAT 4; see evaedge/events/scan.py)."""
+    """Open any supported recording for chunked reading by time (`topic`: of a ROS 2 bag; `size`:
+    (width, height) of a recording that does not carry it, checked against its events; `sensor`:
+    the chip of an AEDAT 2.0 file whose header names none). keep_all: the whole file will be read
+    (read_events): readers that can decode it once straight into columns of every event do (RAW,
+    DAT, AEDAT 4; see evaedge/events/scan.py)."""
     path = os.fspath(path)
     kind = detect_format(path)
     if topic is not None and kind != "rosbag":
         raise EvaedgeError(f"{path}: --topic applies to ROS 2 bags, this is a {kind} file")
+    if sensor is not None and kind != "aedat2":
+        raise EvaedgeError(f"{path}: --sensor applies to AEDAT 2.0 files, this is a {kind} file")
     module, reader = READERS[kind]
     cls = getattr(importlib.import_module(f"{__package__}.{module}"), reader)
     if kind == "rosbag":
-        return cls(path, topic=topic)
-    return cls(path, keep_all=True) if keep_all and getattr(cls, "supports_keep_all", False) else cls(path)
+        options = {"topic": topic}
+    elif kind == "aedat2":
+        options = {"sensor": sensor}
+    else:
+        options = {"keep_all": True} if keep_all and getattr(cls, "supports_keep_all", False) else {}
+    source = cls(path, **options)
+    if size is not None:
+        with _closed_on_error(source):
+            set_sensor_size(source, *size)
+    return source
 
 
-def read_events(path: str | os.PathLike, topic: str | None = None) -> EventArray:
+@contextlib.contextmanager
+def _closed_on_error(source: EventSource):
+    try:
+        yield
+    except BaseException:
+        source.close()
+        raise
+
+
+def read_events(path: str | os.PathLike, topic: str | None = None,
+                size: tuple[int, int] | None = None, sensor: str | None = None) -> EventArray:
     """Read a whole recording into memory: one decode straight into the returned columns for
     RAW, DAT and AEDAT 4 (use open_events to read a recording in bounded memory)."""
-    with open_events(path, topic=topic, keep_all=True) as source:
+    with open_events(path, topic=topic, size=size, sensor=sensor, keep_all=True) as source:
         return source.read_all()

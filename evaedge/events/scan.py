@@ -196,6 +196,7 @@ class ScannedSource(EventSource):
         if not self._blocks:
             raise EvaedgeError(f"{self.path}: contains no events")
         self._set_size(max_x, max_y)
+        self.max_x, self.max_y = max_x, max_y
         self.num_events = sum(b.count for b in self._blocks)
         self.t_start_us = self._blocks[0].t_first_us
         self.t_end_us = self._blocks[-1].t_last_us + 1
@@ -230,6 +231,16 @@ class ScannedSource(EventSource):
             self.size_origin = "data"
             self.width, self.height = check_sensor_size(self.path, max_x + 1, max_y + 1,
                                                         "event coordinates")
+
+    def given_size(self, width: int, height: int) -> None:
+        """--size: replaces a size taken from the data or the format; a declared one must match."""
+        if self.size_origin not in ("data", "format"):
+            super().given_size(width, height)
+            return
+        if self.max_x >= width or self.max_y >= height:
+            raise EvaedgeError(f"{self.path}: events outside the {width}x{height} sensor given by "
+                               f"--size (max x = {self.max_x}, max y = {self.max_y})")
+        self.width, self.height, self.size_origin = width, height, "--size option"
 
     def _remember(self, i: int, dec: Decoded) -> None:
         self._cache[i] = dec

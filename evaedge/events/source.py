@@ -4,7 +4,9 @@ from __future__ import annotations
 
 from typing import Iterator
 
+from evaedge.errors import EvaedgeError
 from evaedge.events.array import EventArray
+from evaedge.events.limits import check_sensor_size
 
 
 class EventSource:
@@ -42,6 +44,13 @@ class EventSource:
             t = skip_empty(self, t + duration_us, duration_us, end) if len(chunk) == 0 \
                 else t + duration_us
 
+    def given_size(self, width: int, height: int) -> None:
+        """A size the user gave (--size) for a recording that carries none: formats that know
+        their coordinates' range (ScannedSource) check it; the others only accept their own."""
+        if (width, height) != (self.width, self.height):
+            raise EvaedgeError(f"{self.path}: --size {width}x{height}, but the recording declares "
+                               f"{self.width}x{self.height}")
+
     def read_all(self) -> EventArray:
         return self.read(self.t_start_us, self.t_end_us)
 
@@ -53,6 +62,12 @@ class EventSource:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def set_sensor_size(source: EventSource, width: int, height: int) -> None:
+    """`source` read on a width x height sensor (--size); EvaedgeError if its events leave it."""
+    check_sensor_size(source.path, width, height, "--size option")
+    source.given_size(int(width), int(height))
 
 
 def skip_empty(source: EventSource, t_us: int, step_us: int, end_us: int) -> int:

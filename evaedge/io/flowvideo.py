@@ -248,7 +248,7 @@ class PngFrames(_Pictures):
 class FlowVideo(_Pictures):
     """Composes each frame (events | flow | key over a caption) and appends it to a .mp4 / .gif."""
 
-    def __init__(self, path, height: int, width: int, t0_us: int, fps: float,
+    def __init__(self, path, height: int, width: int, t0_us: int | None, fps: float,
                  scale_px: float | None = None, arrow_step: int = 0, dense: bool = False):
         self.path = os.fspath(path)
         if not is_video(self.path):
@@ -337,6 +337,8 @@ class FlowVideo(_Pictures):
     def _caption(self, panels: np.ndarray, frame, note: str) -> np.ndarray:
         h, w = panels.shape[:2]
         line_h = round(1.3 * self.text_px)
+        if self.t0_us is None:  # a live stream: times count from its first window
+            self.t0_us = frame.window_start_us
         img = self._image.fromarray(np.vstack([panels, np.full((2 * line_h + 6, w, 3), 255, np.uint8)]))
         t_ms = (frame.t_us - self.t0_us) / 1e3
         start_ms = (frame.window_start_us - self.t0_us) / 1e3

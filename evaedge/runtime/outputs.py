@@ -123,10 +123,11 @@ def flows_output(path, runtime: StepModel, source, timing: WindowTiming | None =
     return FlowsFileOutput(writer, timer)
 
 
-def viz_output(path, source, timing: WindowTiming, t0_us: int, *, every_frame: bool = False,
+def viz_output(path, source, timing: WindowTiming, t0_us: int | None, *, every_frame: bool = False,
                scale_px: float | None = None, arrow_step: int = 0, dense: bool = False) -> VizOutput:
     """A .mp4 / .gif video (flowvideo.FlowVideo: `scale_px`, `arrow_step`, `dense`) or else a PNG
-    folder at `path`, of each window's final frame (or every frame) of a run starting at `t0_us`."""
+    folder at `path`, of each window's final frame (or every frame) of a run starting at `t0_us`
+    (None: at its first window, for a live stream)."""
     if is_video(path):
         frame_us = timing.tau_us if every_frame else timing.window_us
         sink = FlowVideo(path, source.height, source.width, t0_us,

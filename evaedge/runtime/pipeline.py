@@ -46,6 +46,9 @@ class RunResult:
     resets: int  # segments: 1, and one more after each time jump
     wall_s: float
     realtime: bool
+    stop_reason: str = ""  # a live stream (live_run.py): why it stopped
+    error: str | None = None  # a live stream that failed mid-way: the error (the output is kept)
+    dropped_events: int = 0  # a live stream with realtime: events cut at the source to stay live
 
     @property
     def frames(self) -> int:
@@ -95,7 +98,7 @@ def run_recording(runtime: StepModel, source, outputs=(), *, timing: WindowTimin
                             rectifier=rectifier, live=realtime,
                             clock=None if replay is None else replay.delivered_s)
         log = FrameLog(timing.bins_per_window)
-        delivery = _Delivery([log, *outputs], on_progress)
+        delivery = Delivery([log, *outputs], on_progress)
         # bin 0 (centred at t0) already sees events from t0 − τ
         chunks = _timed_chunks(source, chunk_us, t0 - timing.tau_us, end, timer)
         _push_all(stream, source, chunks, replay, end, delivery)
@@ -110,7 +113,7 @@ def run_recording(runtime: StepModel, source, outputs=(), *, timing: WindowTimin
                          resets=stream.resets, wall_s=delivery.wall_s(), realtime=realtime)
 
 
-class _Delivery:
+class Delivery:
     """Where the streaming loops put what they get: frames to the log and every output, the stream
     time reached to the caller's on_progress; the run's wall clock starts here."""
 
@@ -132,7 +135,7 @@ class _Delivery:
 
 
 def _push_all(stream: FlowStream, source, chunks, replay: ReplayClock | None, end_us: int,
-              delivery: _Delivery) -> None:
+              delivery: Delivery) -> None:
     """Every chunk into the stream, as fast as the model goes or (with `replay`) as a camera
     delivers, then the stream's flush; a time-order error names the recording."""
     try:
@@ -146,7 +149,7 @@ def _push_all(stream: FlowStream, source, chunks, replay: ReplayClock | None, en
         raise EvaedgeError(f"{source.path}: {exc}") from None
 
 
-def _push_in_packets(stream: FlowStream, chunks, delivery: _Delivery) -> None:
+def _push_in_packets(stream: FlowStream, chunks, delivery: Delivery) -> None:
     """As fast as the model goes: each read chunk pushed in packets."""
     for chunk, chunk_end_us in chunks:
         for packet in _packets(chunk, PACKET_US):
@@ -155,7 +158,7 @@ def _push_in_packets(stream: FlowStream, chunks, delivery: _Delivery) -> None:
 
 
 def _push_live(stream: FlowStream, feed: EventFeed, replay: ReplayClock, end_us: int,
-               delivery: _Delivery) -> None:
+               delivery: Delivery) -> None:
     """As a camera delivers: at each return from the model, everything due by the wall clock."""
     replay.start()
     delivered_us = replay.base_us

@@ -121,8 +121,9 @@ def _child(path: str, cli: bool, mem_bytes: int) -> Outcome:
 
 
 def run_case(path: str | os.PathLike, timeout_s: float = 20.0, mem_bytes: int = 4 << 30,
-             cli: bool = False) -> Outcome:
-    """Classify one file in a forked child (memory limit, timeout)."""
+             cli: bool = False, child=None) -> Outcome:
+    """Classify one file in a forked child (memory limit, timeout); `child(path, cli, mem_bytes)`
+    -> Outcome does the work there (default: read the file; live.py: serve a stream)."""
     path = os.fspath(path)
     read_fd, write_fd = os.pipe()
     pid = os.fork()
@@ -130,7 +131,7 @@ def run_case(path: str | os.PathLike, timeout_s: float = 20.0, mem_bytes: int = 
         code = 0
         try:
             os.close(read_fd)
-            outcome = _child(path, cli, mem_bytes)
+            outcome = (child or _child)(path, cli, mem_bytes)
             os.write(write_fd, json.dumps([outcome.kind, outcome.detail]).encode()[:60000])
         except BaseException:
             code = 3
