@@ -196,8 +196,8 @@ def test_the_dv_live_example_runs_against_a_server(rec, toy_onnx):
 
 
 def test_a_consumer_slower_than_the_camera_keeps_one_window_waiting(rec, toy_onnx, tmp_path):
-    """--realtime with 80 ms steps against τ = 5 ms: the source cuts what is more than a window
-    behind (counted), the stream restarts there, and the flows file is complete."""
+    """--realtime with 80 ms steps against τ = 5 ms and a 50 ms backlog: the source cuts what
+    waited longer (counted), the stream restarts there, and the flows file is complete."""
     from evaedge.events.dvstream import DvStream
     from evaedge.runtime import Runtime
     from evaedge.runtime.live import SlowRuntime
@@ -208,7 +208,7 @@ def test_a_consumer_slower_than_the_camera_keeps_one_window_waiting(rec, toy_onn
     server, url = start_server(rec, None, "--delay", "1.5")
     with DvStream(url) as src:
         flows = flows_output(tmp_path / "f.h5", slow, src)
-        result = run_stream(slow, src, [flows], realtime=True)
+        result = run_stream(slow, src, [flows], realtime=True, backlog_us=50_000)
     server.wait(timeout=30)
     assert result.stop_reason.startswith("the stream ended") and result.error is None
     assert result.dropped_events > 0 and result.resets > 1

@@ -81,10 +81,12 @@ def stop_on_signals(flag: StopFlag):
 
 def run_stream(runtime: StepModel, source, outputs=(), *, timing: WindowTiming | None = None,
                realtime: bool = False, duration_us: int | None = None, stop=None,
-               rectifier=None, timer: StageTimer | None = None, on_progress=None) -> RunResult:
+               rectifier=None, timer: StageTimer | None = None, on_progress=None,
+               backlog_us: int = LIVE_BACKLOG_US) -> RunResult:
     """Stream the live `source` through `runtime` into `outputs` (closed here, complete) until it
     ends, `stop` turns true (a StopFlag, or anything with a truth value) or `duration_us` of
-    stream time has passed. RunResult.stop_reason says which; .error holds a stream failure."""
+    stream time has passed. RunResult.stop_reason says which; .error holds a stream failure.
+    `backlog_us`: with realtime, the events the source keeps waiting (module notes)."""
     outputs, timing = list(outputs), timing or window_timing(runtime.contract)
     timer = timer_or_null(timer)
     with discarded_on_error(outputs):  # a failure before the stream starts leaves nothing
@@ -96,7 +98,7 @@ def run_stream(runtime: StepModel, source, outputs=(), *, timing: WindowTiming |
         delivery = Delivery([log, *outputs], on_progress)
 
     if realtime and hasattr(source, "keep_recent"):
-        source.keep_recent(max(LIVE_BACKLOG_US, 2 * timing.window_us))
+        source.keep_recent(max(backlog_us, 2 * timing.window_us))
 
     def push(events) -> None:
         clock.saw(int(events.t_us[-1]), perf_counter())
