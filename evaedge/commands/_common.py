@@ -18,8 +18,8 @@ TopicOption = Annotated[Optional[str], typer.Option(
 # --size of the commands that read recordings: the sensor of a format that does not carry it
 SizeOption = Annotated[Optional[str], typer.Option(
     "--size", metavar="WxH",
-    help="Sensor size for a recording that does not carry it (ECD text, DAT without geometry, AEDAT 2.0 of an "
-         "unknown chip), e.g. 128x128; checked against the events' coordinates.")]
+    help="Sensor size for a recording that does not carry it (ECD text, DAT without geometry, AEDAT 3.1 of an "
+         "unknown source), e.g. 128x128; checked against the events' coordinates.")]
 
 # --sensor of the commands that read recordings: the chip of an AEDAT 2.0 file without an AEChip line
 SensorOption = Annotated[Optional[str], typer.Option(

@@ -96,8 +96,8 @@ def run(
     sensor: SensorOption = None,
     duration: Annotated[Optional[int], typer.Option(
         "--duration", parser=duration_us, metavar="DURATION",
-        help="Stop after this much event time from the first window's start, e.g. 30s (a live stream: also "
-             "after as much wall time once events have come).")] = None,
+        help="Stop after this much event time from the first window's start, e.g. 30s (a live stream whose "
+             "sensor goes quiet: after as much wall time from its first event).")] = None,
     wait: Annotated[Optional[int], typer.Option(
         "--wait", parser=duration_us, metavar="DURATION",
         help="dv://: keep trying to connect for this long, e.g. 10s (default: fail at once).")] = None,
