@@ -16,9 +16,10 @@ torch = pytest.importorskip("torch")
 
 from evaedge.errors import EvaedgeError  # noqa: E402
 from evaedge.models import get_preset, load_checkpoint  # noqa: E402
-from evaedge.models.data import WindowSet, load_windows  # noqa: E402
-from evaedge.models.pngflow import read_dsec_flow_png, read_flow_timestamps, read_png16  # noqa: E402
-from evaedge.models.supervised import final_epe, flow_loss, sample_batch  # noqa: E402
+from evaedge.io.dsecflow import read_dsec_flow_png, read_flow_timestamps, read_png16  # noqa: E402
+from evaedge.models.data import index_windows  # noqa: E402
+from evaedge.models.stream import TrainSamples, labelled_crop  # noqa: E402
+from evaedge.models.supervised import final_epe, flow_loss  # noqa: E402
 from evaedge.models.train import Trainer, TrainOptions  # noqa: E402
 
 BINS, TAU_US, H, W = 5, 5000, 64, 96
@@ -108,6 +109,18 @@ def test_flow_timestamps(tmp_path):
 
 # --- data --------------------------------------------------------------------------------------
 
+class Loaded:
+    """Every window of an index read whole: bins [K,N,H,W], flows [K,G,2,H,W], valid [K,G,H,W]."""
+
+    def __init__(self, index):
+        parts = [index.read(i) for i in range(len(index))]
+        self.bins, self.flows, self.valid = (np.stack(a) for a in zip(*parts))
+        self.gt_bins, self.index = index.gt_bins, index
+
+
+def load_windows(paths, **kw):
+    return Loaded(index_windows(paths, **kw))
+
 @pytest.fixture(scope="module")
 def synth_dir(tmp_path_factory):
     """A short synth recording at 64×96, 5 bins of 5 ms (8 windows)."""
@@ -137,9 +150,9 @@ def test_windows_of_several_recordings_are_concatenated_in_order(synth_dir):
     two = load_windows([synth_dir, synth_dir], bins=BINS, tau_us=TAU_US, dense=True)
     for name in ("bins", "flows", "valid"):
         single, double = getattr(one, name), getattr(two, name)
-        assert double.dtype == single.dtype
         assert np.array_equal(double, np.concatenate([single, single])), name
-    assert two.sources == one.sources * 2 and two.gt_bins == one.gt_bins
+    assert [two.index.name(i) for i in range(len(two.index))] == [
+        one.index.name(i) for i in range(len(one.index))] * 2 and two.gt_bins == one.gt_bins
     with pytest.raises(EvaedgeError, match="no training data"):
         load_windows([], bins=BINS, tau_us=TAU_US)
 
@@ -212,21 +225,39 @@ def test_unknown_data_dir(tmp_path):
 
 # --- batches and loss ------------------------------------------------------------------------
 
+class _ArrayIndex:
+    """A WindowIndex stand-in over arrays (read(i, box) -> the crop)."""
+
+    def __init__(self, bins, flows, valid):
+        self.bins, self.flows, self.valid = bins, flows, valid
+        self.size = bins.shape[-2:]
+
+    def __len__(self):
+        return len(self.bins)
+
+    def read(self, i, box):
+        y0, x0, h, w = box
+        return (self.bins[i, :, y0:y0 + h, x0:x0 + w], self.flows[i, ..., y0:y0 + h, x0:x0 + w],
+                self.valid[i, :, y0:y0 + h, x0:x0 + w])
+
+
 def test_crop_and_flip_negate_u():
     k, g = 3, 2
     ramp = np.broadcast_to(np.arange(96, dtype=np.float16), (k, BINS, 64, 96))
     flows = np.zeros((k, g, 2, 64, 96), np.float16)
     flows[:, :, 0] = 1.0  # u = +1 in the original orientation
     flows[:, :, 1] = 2.0
-    data = WindowSet(ramp.copy(), flows, np.ones((k, g, 64, 96), bool), (3, 4))
-    bins, gt, valid = sample_batch(data, 64, (32, 64), np.random.default_rng(0))
+    data = _ArrayIndex(ramp.astype(np.float32), flows.astype(np.float32), np.ones((k, g, 64, 96), bool))
+    rng = np.random.default_rng(0)
+    bins, gt, valid = (torch.from_numpy(np.stack(a)) for a in
+                       zip(*[labelled_crop(data, (32, 64), rng) for _ in range(64)]))
     assert bins.shape == (64, BINS, 32, 64) and gt.shape == (64, g, 2, 32, 64)
     flipped = bins[:, 0, 0, 0] > bins[:, 0, 0, 1]
     assert 10 < int(flipped.sum()) < 54
     assert torch.all(gt[flipped, :, 0] == -1) and torch.all(gt[~flipped, :, 0] == 1)
     assert torch.all(gt[:, :, 1] == 2)
     with pytest.raises(EvaedgeError, match="larger than the data"):
-        sample_batch(data, 1, (96, 96), np.random.default_rng(0))
+        TrainSamples(data, (96, 96))
 
 
 def test_flow_loss_ignores_invalid_pixels():
@@ -266,9 +297,9 @@ def _opts(tmp_path, **kw):
 @pytest.mark.slow
 def test_tiny_training_loss_falls_and_resumes(synth_dir, tmp_path):
     torch.set_num_threads(2)
-    full = load_windows([synth_dir], bins=BINS, tau_us=TAU_US, dense=True)
+    full = index_windows([synth_dir], bins=BINS, tau_us=TAU_US, dense=True)
     # two windows: the tiny net must fit them (flow from zero init down to a fraction of |F|)
-    data = WindowSet(full.bins[2:4], full.flows[2:4], full.valid[2:4], full.gt_bins)
+    data = full.subset([2, 3])
     trainer = Trainer(get_preset("tiny"), data, _opts(tmp_path), val=data, log=lambda s: None)
     before = final_epe(trainer.model, data)
     history = trainer.run()
@@ -284,7 +315,7 @@ def test_tiny_training_loss_falls_and_resumes(synth_dir, tmp_path):
 
 
 def test_resume_refuses_other_config(synth_dir, tmp_path):
-    data = load_windows([synth_dir], bins=BINS, tau_us=TAU_US)
+    data = index_windows([synth_dir], bins=BINS, tau_us=TAU_US)
     Trainer(get_preset("tiny"), data, _opts(tmp_path, steps=2, ckpt_every=2), log=lambda s: None).run()
     with pytest.raises(EvaedgeError, match="different model config"):
         Trainer(get_preset("tiny").replace(hidden=(8, 8, 16)), data,
@@ -292,7 +323,7 @@ def test_resume_refuses_other_config(synth_dir, tmp_path):
 
 
 def test_init_fine_tunes_from_weights_with_a_fresh_optimizer(synth_dir, tmp_path):
-    data = load_windows([synth_dir], bins=BINS, tau_us=TAU_US)
+    data = index_windows([synth_dir], bins=BINS, tau_us=TAU_US)
     first = Trainer(get_preset("tiny"), data, _opts(tmp_path, steps=3, ckpt_every=3),
                     log=lambda s: None)
     first.run()
@@ -310,7 +341,7 @@ def test_init_fine_tunes_from_weights_with_a_fresh_optimizer(synth_dir, tmp_path
 
 
 def test_ema_checkpoint_holds_the_average_and_resume_continues_the_raw_weights(synth_dir, tmp_path):
-    data = load_windows([synth_dir], bins=BINS, tau_us=TAU_US)
+    data = index_windows([synth_dir], bins=BINS, tau_us=TAU_US)
     trainer = Trainer(get_preset("tiny"), data, _opts(tmp_path, steps=1, ckpt_every=1, ema=0.9),
                       val=data, log=lambda s: None)
     start = {k: v.clone() for k, v in trainer.model.state_dict().items()}
@@ -337,7 +368,7 @@ def test_ema_checkpoint_holds_the_average_and_resume_continues_the_raw_weights(s
 
 def test_the_epe_loss_reaches_the_step_and_the_checkpoint(synth_dir, tmp_path):
     """Same seed, same first batch and weights: the EPE loss lies between L1/√2 and L1."""
-    data = load_windows([synth_dir], bins=BINS, tau_us=TAU_US)
+    data = index_windows([synth_dir], bins=BINS, tau_us=TAU_US)
     first = {}
     for kind in ("l1", "epe"):
         (tmp_path / kind).mkdir()
@@ -350,7 +381,7 @@ def test_the_epe_loss_reaches_the_step_and_the_checkpoint(synth_dir, tmp_path):
 
 
 def test_without_ema_the_checkpoint_is_the_trained_weights(synth_dir, tmp_path):
-    data = load_windows([synth_dir], bins=BINS, tau_us=TAU_US)
+    data = index_windows([synth_dir], bins=BINS, tau_us=TAU_US)
     trainer = Trainer(get_preset("tiny"), data, _opts(tmp_path, steps=1, ckpt_every=1), log=lambda s: None)
     trainer.run()
     assert trainer.average is None
@@ -364,7 +395,7 @@ def test_init_accepts_a_checkpoint_written_before_newer_config_fields(synth_dir,
     """The shipped default predates the `separable` / `resample` fields: --init must still take it."""
     from evaedge.models.checkpoint import read_checkpoint
 
-    data = load_windows([synth_dir], bins=BINS, tau_us=TAU_US)
+    data = index_windows([synth_dir], bins=BINS, tau_us=TAU_US)
     Trainer(get_preset("tiny"), data, _opts(tmp_path, steps=1, ckpt_every=1), log=lambda s: None).run()
     old = read_checkpoint(tmp_path / "t.pt")
     for field in ("separable", "resample"):
@@ -380,7 +411,7 @@ def test_init_accepts_a_checkpoint_written_before_newer_config_fields(synth_dir,
 def test_init_encoder_transfers_and_freezes_only_the_encoder(synth_dir, tmp_path):
     """--init-encoder takes another preset's encoder (same widths); --freeze-encoder keeps it fixed
     while the SMR levels train; an encoder of other widths is refused."""
-    data = load_windows([synth_dir], bins=BINS, tau_us=TAU_US)
+    data = index_windows([synth_dir], bins=BINS, tau_us=TAU_US)
     donor_cfg = get_preset("tiny").replace(hidden=(8, 8, 16), corr_radius=1)  # another model, same encoder
     Trainer(donor_cfg, data, _opts(tmp_path, steps=2, ckpt_every=2, seed=3), log=lambda s: None).run()
     donor = load_checkpoint(tmp_path / "t.pt").encoder.state_dict()

@@ -13,14 +13,21 @@ from evaedge.fileio import check_output
 from evaedge.commands._common import duration_us, parse_crop, require_extra, self_supervised_data
 
 
+class Precision(str, Enum):  # models.device.PRECISIONS
+    fp32 = "fp32"
+    bf16 = "bf16"
+    fp16 = "fp16"
+
+
 class FlowLoss(str, Enum):  # models.supervised.FLOW_LOSSES (not imported: the CLI starts without torch)
     l1 = "l1"
     epe = "epe"
 
 
 def train(
-    data: Annotated[list[Path], typer.Argument(help="synth recording dirs (events.h5 + flow_gt.h5) "
-                                               "or DSEC-layout sequence dirs (events.h5 + flow PNGs)")],
+    data: Annotated[list[Path], typer.Argument(help="synth recording dirs (events.h5 + flow_gt.h5), "
+                                               "DSEC-layout sequence dirs (events.h5 + flow PNGs) "
+                                               "or a DSEC root (train_events/ + train_optical_flow/)")],
     preset: Annotated[str, typer.Option(help="model preset: dsec, small, edge or tiny (see `evaedge models`)")],
     steps: Annotated[int, typer.Option(min=1, help="optimizer steps to train to (total, also on --resume)")],
     out: Annotated[Path, typer.Option(help="checkpoint path (written atomically every --ckpt-every steps)")],
@@ -79,8 +86,23 @@ def train(
     ssl_time_scale: Annotated[str, typer.Option(help="time-scaling range S0:S1 (t -> s·t; s < 1 makes "
                                                 "motion faster)")] = "0.4:1.6",
     ssl_batch: Annotated[int, typer.Option(min=0, help="real windows per step (0: --batch)")] = 0,
+    device: Annotated[str, typer.Option(help="auto (a GPU if torch sees one), cpu, cuda or cuda:N "
+                                        "(under torchrun: each process its LOCAL_RANK's GPU)")] = "auto",
+    precision: Annotated[Precision, typer.Option(help="fp32, or autocast in bf16 / fp16 (fp16 with "
+                                                 "loss scaling); checkpoints stay fp32")] = Precision.fp32,
+    workers: Annotated[Optional[int], typer.Option(min=0, help="worker processes that read and bin "
+                                                   "the samples beside the compute (0: in the "
+                                                   "training process) [half the cores, at most 8]")] = None,
+    dsec_split: Annotated[Optional[float], typer.Option(min=0.05, max=0.95, help="train on this random "
+                                                        "share of the windows (fixed seed) and validate "
+                                                        "on the rest, as the paper splits DSEC 4:1 "
+                                                        "(e.g. 0.8)")] = None,
+    lr_drop_at: Annotated[int, typer.Option(min=0, help="a constant --lr, divided by 10 from this step "
+                                            "on (the paper's recipe: 100000 of 110000), instead of "
+                                            "warm-up + cosine (0)")] = 0,
 ) -> None:
-    """Train EVA-Flow (L1 on the final flow, Adam, crop + flip); resumable; DDP under torchrun."""
+    """Train EVA-Flow (L1 on the final flow, Adam, crop + flip) on samples streamed from disk;
+    CPU or GPU; resumable; DDP under torchrun (docs/training.md)."""
     require_extra("train")
     if keep_best and not val:
         raise typer.BadParameter("--keep-best picks by the validation EPE: give --val too")
@@ -98,6 +120,8 @@ def train(
                  keep_best=keep_best, ema=ema, loss=loss.value,
                  distill=str(distill) if distill else None, distill_weight=distill_weight,
                  time_limit_s=duration_us(time_limit) / 1e6 if time_limit else 0.0,
+                 device=device, precision=precision.value, workers=workers, dsec_split=dsec_split,
+                 lr_drop_at=lr_drop_at,
                  ssl=self_supervised_data(self_supervised, ssl_weight, ssl_start, ssl_end,
                                           split=ssl_split, augment=ssl_augment,
                                           time_scale=ssl_time_scale, batch=ssl_batch))

@@ -1,56 +1,63 @@
-"""The `evaedge train` command body (torch): load data, build the Trainer, show progress.
+"""The `evaedge train` command body (torch): index the data, build the Trainer, show progress.
 
 Imported by commands/train.py only after its torch check, so the CLI starts without torch."""
 
 from __future__ import annotations
-
-import time
 
 import torch
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
 from evaedge.models.config import get_preset
-from evaedge.models.data import load_windows
-from evaedge.models.distill import blend_teacher_flows, load_teacher
+from evaedge.models.data import index_windows
+from evaedge.models.device import init_distributed, resolve_device
+from evaedge.models.distill import load_teacher
 from evaedge.models.selfsup_train import HeldoutVerdict, heldout_rfwl, heldout_shift_rfwl
-from evaedge.models.train import Trainer, TrainOptions, init_distributed
+from evaedge.models.stream import default_workers
+from evaedge.models.train import Trainer, TrainOptions
 
 
 def run_training(*, data, preset, steps, out, batch, lr, crop, bins, tau_us, val, ckpt_every,
                  resume, all_bins_loss, seed, threads, time_limit_s=0.0,
                  init=None, ssl=None, config=None, init_encoder=None, freeze_encoder=False,
-                 keep_best=False, ema=0.0, loss="l1", distill=None, distill_weight=0.5) -> None:
+                 keep_best=False, ema=0.0, loss="l1", distill=None, distill_weight=0.5,
+                 device="cpu", precision="fp32", workers=None, dsec_split=None, lr_drop_at=0) -> None:
     """ssl: a selfsup_train.SelfSupData (self-supervised recordings and their options) or None;
     config: the model config to train (adapt: the --init checkpoint's), else the preset's;
-    distill: a teacher checkpoint whose flows are blended into the targets (models/distill.py)."""
+    distill: a teacher checkpoint whose flows are blended into the targets (models/distill.py);
+    dsec_split: train on this random share of the windows, validate on the rest (fixed seed);
+    workers: DataLoader worker processes (None: stream.default_workers())."""
     if threads:
         torch.set_num_threads(threads)
-    rank, world = init_distributed()
+    where = resolve_device(device)
+    rank, world = init_distributed(where)
     console = Console(stderr=True, quiet=rank != 0)
     if config is None:
         config = get_preset(preset)
         config = config.replace(bins=bins or config.bins, tau_us=tau_us or config.tau_us)
-    t0 = time.perf_counter()
-    train_set = _load(console, data, config, all_bins_loss, "train data") if data else None
-    val_set = _load(console, val, config, False, "val data") if val else None
+    train_set = _index(data, config, all_bins_loss) if data else None
+    val_set = _index(val, config, False) if val else None
+    if dsec_split is not None and train_set is not None:
+        train_set, held = train_set.split(dsec_split)
+        val_set = held if val_set is None else val_set
+    workers = default_workers() if workers is None else workers
     if train_set is not None:
         console.print(f"{len(train_set)} training windows {train_set.size[0]}x{train_set.size[1]}, "
                       f"{config.bins} bins, τ = {config.tau_us} µs"
                       + (f"; {len(val_set)} validation windows" if val_set else "")
-                      + f"; precomputed in {time.perf_counter() - t0:.1f} s; {world} process(es)")
-    if distill and train_set is not None:
-        _blend_teacher(console, distill, distill_weight, train_set, config)
+                      + f"; streamed by {workers} worker(s); {world} process(es) on {where}, {precision}")
+    teacher = _teacher(console, distill, distill_weight, config) if distill and train_set else None
     real_set, real_val = ssl.load(console, config, crop) if ssl is not None else (None, None)
     opts = TrainOptions(steps=steps, out=out, batch=batch, lr=lr, crop=crop,
                         all_bins_loss=all_bins_loss, ckpt_every=ckpt_every, resume=resume,
                         seed=seed, data=tuple(data), warmup=min(100, max(steps // 10, 1)),
                         time_limit_s=time_limit_s, init=init, init_encoder=init_encoder,
                         freeze_encoder=freeze_encoder, keep_best=keep_best, ema=ema, loss=loss,
-                        distill=distill, distill_weight=distill_weight,
+                        distill=distill, distill_weight=distill_weight, precision=precision,
+                        workers=workers, lr_drop_at=lr_drop_at,
                         **(ssl.options() if ssl else {}))
     trainer = Trainer(config, train_set, opts, val_set, log=console.print, real=real_set,
-                      real_val=real_val)
+                      real_val=real_val, device=where, teacher=teacher)
     if trainer.step:
         console.print(f"resumed {out} at step {trainer.step}")
     elif init:
@@ -96,25 +103,12 @@ def _heldout_end(trainer, real_val, verdict: HeldoutVerdict) -> HeldoutVerdict:
     return verdict.finished(heldout_rfwl(trainer.scored, real_val), trainer.step)
 
 
-def _blend_teacher(console, path, weight, train_set, config):
-    teacher = load_teacher(path, config)
-    t0 = time.perf_counter()
-    with Progress(TextColumn("[bold]teacher flows"), BarColumn(), MofNCompleteColumn(),
-                  TimeRemainingColumn(), console=console) as bar:
-        task = bar.add_task("teacher", total=len(train_set))
-        blend_teacher_flows(train_set, teacher, weight,
-                            progress=lambda done, total: bar.update(task, completed=done))
+def _teacher(console, path, weight, config):
     console.print(f"targets: {1 - weight:g} × ground truth + {weight:g} × {path}'s flows "
-                  f"({time.perf_counter() - t0:.0f} s)")
+                  "(on each step's crops)")
+    return load_teacher(path, config)
 
 
-def _load(console, paths, config, dense, label):
-    with Progress(TextColumn(f"[bold]{label}" + " {task.fields[name]}"), BarColumn(),
-                  MofNCompleteColumn(), console=console) as bar:
-        task = bar.add_task(label, total=None, name="")
-
-        def progress(name, done, total):
-            bar.update(task, completed=done, total=total, name=name)
-
-        return load_windows(paths, bins=config.bins, tau_us=config.tau_us,
-                            normalize=config.normalization, dense=dense, progress=progress)
+def _index(paths, config, dense):
+    return index_windows(paths, bins=config.bins, tau_us=config.tau_us,
+                         normalize=config.normalization, dense=dense)

@@ -123,18 +123,19 @@ def side_by_side(images: list[np.ndarray], gap: int = 6, background: int = 255) 
 
 
 def png_bytes(image: np.ndarray) -> bytes:
-    """uint8 [H,W] (grey) or [H,W,3] (RGB) -> PNG file bytes (8-bit, no filter, zlib)."""
-    img = np.ascontiguousarray(image, np.uint8)
+    """uint8 or uint16 [H,W] (grey) or [H,W,3] (RGB) -> PNG file bytes (8- or 16-bit, no filter, zlib)."""
+    depth = 16 if np.asarray(image).dtype == np.uint16 else 8
+    img = np.ascontiguousarray(image, ">u2" if depth == 16 else np.uint8)
     if img.ndim == 2:
         color_type = 0
     elif img.ndim == 3 and img.shape[2] == 3:
         color_type = 2
     else:
-        raise ValueError(f"PNG needs uint8 [H,W] or [H,W,3], got shape {list(img.shape)}")
+        raise ValueError(f"PNG needs [H,W] or [H,W,3], got shape {list(img.shape)}")
     h, w = img.shape[:2]
-    rows = img.reshape(h, -1)
+    rows = img.reshape(h, -1).view(np.uint8)
     raw = np.concatenate([np.zeros((h, 1), np.uint8), rows], axis=1).tobytes()  # filter 0 per row
-    header = struct.pack(">IIBBBBB", w, h, 8, color_type, 0, 0, 0)
+    header = struct.pack(">IIBBBBB", w, h, depth, color_type, 0, 0, 0)
     return (b"\x89PNG\r\n\x1a\n" + _chunk(b"IHDR", header) + _chunk(b"IDAT", zlib.compress(raw, 6))
             + _chunk(b"IEND", b""))
 

@@ -1,7 +1,8 @@
 """Self-supervised training windows drawn afresh every step from real recordings, augmented.
 
-The events of each recording's training span are kept (not precomputed windows): a window may start
-at any microsecond, so a 1 s recording gives ~1,000 distinct 50 ms windows instead of 20, and each
+Each recording's training span is listed (path, span, event count), and a draw reads only its own
+window's events from the file (opened once per process: DataLoader workers open their own), so
+memory does not grow with the recordings' length. A window may start at any microsecond, so a 1 s recording gives ~1,000 distinct 50 ms windows instead of 20, and each
 draw is augmented with the exact transforms of augment.py (time scaling, time reversal with polarity
 swap, quarter turns, mirrors, 2× downscaling, event dropout, background noise, hot pixels). The UVG
 bins are built from the augmented events over the whole (transformed) sensor, then cropped, so
@@ -45,8 +46,12 @@ class AugmentPolicy:
 @dataclass
 class _Recording:
     name: str
-    events: Events  # times relative to the span start
+    reader_kwargs: dict
+    start_us: int  # absolute: the span's start; draws' times are relative to it
     span_us: int
+    count: int  # events in the span (busy recordings are drawn more often)
+    height: int
+    width: int
 
 
 @dataclass
@@ -58,6 +63,11 @@ class RealEventPool:
     normalize: str = "bin"
     policy: AugmentPolicy = field(default_factory=AugmentPolicy)
     recordings: list[_Recording] = field(default_factory=list)
+    _readers: dict = field(default_factory=dict, repr=False, compare=False)
+    _pid: int | None = field(default=None, repr=False, compare=False)
+
+    def __getstate__(self):  # open readers stay behind: each process opens its own
+        return {**self.__dict__, "_readers": {}, "_pid": None}
 
     def __len__(self) -> int:
         return len(self.recordings)
@@ -76,13 +86,23 @@ class RealEventPool:
             if hi - lo < need:
                 raise EvaedgeError(f"{path}: {max(hi - lo, 0) / 1e3:g} ms to train on; a window with its "
                                    f"support and time scaling needs {need / 1e3:g} ms")
-            ev = src.read(lo, hi)
-            events = Events.of(ev.x, ev.y, ev.t_us - lo, ev.p, src.height, src.width)
-        self.recordings.append(_Recording(os.fspath(path), events, int(hi - lo)))
+            count = sum(len(chunk) for chunk in src.chunks(1_000_000, lo, hi))
+            rec = _Recording(os.fspath(path), dict(reader_kwargs or {}), int(lo), int(hi - lo), count,
+                             src.height, src.width)
+        self.recordings.append(rec)
+
+    def _events(self, rec: _Recording, t0_us: int, t1_us: int) -> Events:
+        """The events of [t0, t1) of a recording's span (times relative to its start)."""
+        if self._pid != os.getpid():
+            self._pid, self._readers = os.getpid(), {}
+        if rec.name not in self._readers:
+            self._readers[rec.name] = open_events(rec.name, **rec.reader_kwargs)
+        ev = self._readers[rec.name].read(rec.start_us + t0_us, rec.start_us + t1_us)
+        return Events.of(ev.x, ev.y, ev.t_us - rec.start_us, ev.p, rec.height, rec.width)
 
     def check_crop(self, crop: tuple[int, int]) -> None:
         for rec in self.recordings:
-            h, w = rec.events.height, rec.events.width
+            h, w = rec.height, rec.width
             if crop[0] > h or crop[1] > w:
                 raise EvaedgeError(f"{rec.name}: crop {crop[0]}x{crop[1]} is larger than the sensor "
                                    f"({h}x{w}); pick --crop HxW (multiples of 32) inside it")
@@ -95,7 +115,7 @@ class RealEventPool:
 
     def sample(self, crop, rng: np.random.Generator, max_events: int):
         """One augmented window: (bins [N,h,w] float32, (x, y, t_us, p) inside the crop and window)."""
-        weights = np.array([len(r.events) for r in self.recordings], float)  # busy recordings teach more
+        weights = np.array([r.count for r in self.recordings], float)  # busy recordings teach more
         rec = self.recordings[int(rng.choice(len(self.recordings), p=weights / weights.sum()))]
         ev = self._time_augmented(rec, rng)
         ev = self._geometry(ev, crop, rng)
@@ -118,9 +138,7 @@ class RealEventPool:
         s = math.exp(rng.uniform(math.log(lo_s), math.log(hi_s)))
         before, after = self.tau_us / s, self.bins * self.tau_us / s  # original µs either side of t0
         t0 = int(rng.integers(int(before), max(int(rec.span_us - after), int(before) + 1)))
-        t = rec.events.t_us
-        a, b = np.searchsorted(t, [t0 - before, t0 + after])
-        ev = rec.events.subset(slice(a, b))
+        ev = self._events(rec, math.ceil(t0 - before), math.ceil(t0 + after))  # [t0 − before, t0 + after)
         ev = aug.time_scale(replace(ev, t_us=ev.t_us - t0), s, 0)
         if rng.random() < self.policy.reverse:
             ev, _ = aug.reverse(ev, 0, self.window_us)

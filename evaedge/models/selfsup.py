@@ -67,6 +67,9 @@ class EventBatch:
             mask[k, :n] = True
         return cls(x, y, t, p, mask)
 
+    def to(self, device) -> "EventBatch":
+        return EventBatch(*(v.to(device, non_blocking=True) for v in (self.x, self.y, self.t, self.p, self.mask)))
+
 
 def contrast_loss(flows: torch.Tensor, events: EventBatch, measure: str = "gradient",
                   jitter: bool = True, scored_bins: int = 0, sigma: float = 1.0) -> torch.Tensor:

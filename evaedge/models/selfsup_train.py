@@ -1,5 +1,6 @@
 """One training step's loss when self-supervised (real) windows join the batch — the code path
-shared by `evaedge train ... --self-supervised REC` and `evaedge adapt`.
+shared by `evaedge train ... --self-supervised REC` and `evaedge adapt` (both draw their real
+windows through the streaming dataset of stream.py).
 
 Supervised synth windows (L1 on the final or every bin) and unlabelled windows (the contrast loss
 of selfsup.py) go through ONE forward pass (concatenated on the batch axis: same crop), so DDP sees
@@ -20,25 +21,23 @@ from evaedge.evaluation.metrics import rfwl
 from evaedge.models.realdata import RealWindowSet, load_real_windows
 from evaedge.models.realpool import AugmentPolicy, RealEventPool
 from evaedge.models.selfsup import EventBatch, selfsup_loss
-from evaedge.models.supervised import flow_loss, pad_to_multiple, sample_batch
+from evaedge.models.stream import Batch
+from evaedge.models.supervised import flow_loss, pad_to_multiple
 
 
-def joint_loss(net, opts, synth, real: RealEventPool, rng: np.random.Generator) -> torch.Tensor:
-    """L1 on a synth batch (if `synth` has windows) + ssl_weight · the self-supervised loss."""
-    parts, sup = [], None
-    if synth is not None and len(synth):
-        sup = sample_batch(synth, opts.batch, opts.crop, rng)
-        parts.append(sup[0])
-    real_bins, real_events = real.sample_batch(opts.ssl_batch or opts.batch, opts.crop, rng,
-                                               opts.ssl_events)
-    parts.append(torch.from_numpy(real_bins))
-    flows = net(torch.cat(parts))
-    n_sup = 0 if sup is None else len(sup[0])
-    events = EventBatch.from_lists(real_events, real.tau_us)
-    loss = opts.ssl_weight * selfsup_loss(flows[n_sup:], events, opts.ssl_smooth,
+def joint_loss(net, opts, batch: Batch, gt_bins, tau_us: int, device, count=None) -> torch.Tensor:
+    """L1 on the batch's labelled windows (if any) + ssl_weight · the self-supervised loss on its
+    real windows (one forward pass over both). count: flow_loss's divisor (DDP)."""
+    parts = [batch.real_bins] if batch.labelled is None else [batch.labelled[0], batch.real_bins]
+    flows = net(torch.cat(parts).to(device, non_blocking=True))
+    n_sup = 0 if batch.labelled is None else len(batch.labelled[0])
+    events = EventBatch.from_lists(batch.real_events, tau_us).to(device)
+    loss = opts.ssl_weight * selfsup_loss(flows[n_sup:].float(), events, opts.ssl_smooth,
                                           scored_bins=opts.ssl_scored_bins)
-    if sup is not None:
-        loss = loss + flow_loss(flows[:n_sup], sup[1], sup[2], synth.gt_bins, opts.all_bins_loss, opts.loss)
+    if batch.labelled is not None:
+        _, gt, valid = (t.to(device, non_blocking=True) for t in batch.labelled)
+        loss = loss + flow_loss(flows[:n_sup].float(), gt, valid, gt_bins, opts.all_bins_loss,
+                                opts.loss, count)
     return loss
 
 
@@ -52,12 +51,13 @@ def heldout_rfwl(model, data: RealWindowSet, max_windows: int = 16) -> float:
     """Mean final-bin RFWL (nearest-pixel vote) of the model over up to max_windows held-out windows
     (evenly spread), full sensor, zero-padded to multiples of 32."""
     model.eval()
+    device = next(model.parameters()).device
     scores = []
     for k in _heldout_picks(data, max_windows):
         win = data.windows[int(k)]
         n, h, w = win.bins.shape
-        bins = torch.from_numpy(win.bins.astype(np.float32))[None]
-        flow = model(pad_to_multiple(bins))[0, -1, :, :h, :w].numpy()
+        bins = torch.from_numpy(win.bins.astype(np.float32))[None].to(device)
+        flow = model(pad_to_multiple(bins))[0, -1, :, :h, :w].float().cpu().numpy()
         window_us = (n - 1) * data.tau_us
         score = rfwl(win.x, win.y, win.t_us.astype(np.int64), win.p, flow, t0_us=0, t1_us=window_us,
                      height=h, width=w, vote="nearest")

@@ -1,8 +1,11 @@
 """Training loop: Adam, L1 on the final flow (optionally on every bin), crop + flip, checkpoints
-(the batches and losses: supervised.py).
+(the samples: stream.py, streamed from disk by DataLoader workers; the losses: supervised.py).
 
-Runs data-parallel under `torchrun --nproc_per_node N` (DDP; gloo on CPU, nccl on GPU): every
-process samples its own batches, rank 0 writes checkpoints and shows progress.
+Runs on the CPU or a GPU (device.py: autocast in bf16/fp16, a GradScaler for fp16) and
+data-parallel under `torchrun --nproc_per_node N` (DDP; gloo on CPU, nccl on GPU): every process
+takes its shard of each step's samples, rank 0 writes checkpoints (device-free: every tensor on
+the CPU) and shows progress. A step's samples depend on (seed, step) only, and the checkpoint keeps
+the optimizer, the loss scaler and torch's random state, so `--resume` continues exactly.
 """
 
 from __future__ import annotations
@@ -19,10 +22,13 @@ import torch
 from evaedge.errors import EvaedgeError
 from evaedge.models.checkpoint import read_checkpoint, save_checkpoint
 from evaedge.models.config import ModelConfig
-from evaedge.models.data import WindowSet
+from evaedge.models.data import WindowIndex
+from evaedge.models.device import autocast, check_precision, dist_info, grad_scaler, to_cpu
+from evaedge.models.distill import blend_targets
 from evaedge.models.evaflow import EvaFlow
 from evaedge.models.selfsup_train import heldout_rfwl, joint_loss
-from evaedge.models.supervised import final_epe, flow_loss, sample_batch
+from evaedge.models.stream import Batch, Shard, TrainSamples, collate, step_loader
+from evaedge.models.supervised import final_epe, flow_loss
 from evaedge.models.widen import can_widen, widen
 
 
@@ -56,6 +62,10 @@ class TrainOptions:
     distill_weight: float = 0.5  # the teacher's share of the targets (with distill)
     ema: float = 0.0  # > 0: also keep an exponential moving average of the weights (this decay);
     # checkpoints, validation and --keep-best then hold the average (the raw weights resume)
+    precision: str = "fp32"  # device.PRECISIONS: fp32, bf16 or fp16 (autocast)
+    workers: int = 0  # DataLoader worker processes building the samples (0: in this process)
+    lr_drop_at: int = 0  # > 0: a constant lr, divided by 10 from this step on (the paper's DSEC
+    # recipe: 100 k steps at lr, then 10 k at lr/10), instead of warm-up + cosine
 
 
 # --- the loop ----------------------------------------------------------------------------------
@@ -69,7 +79,10 @@ def progress_of(step: int, elapsed_s: float, opts: TrainOptions) -> float:
 
 
 def lr_at(step: int, opts: TrainOptions, elapsed_s: float = 0.0) -> float:
-    """Linear warm-up, then cosine decay to 5 % of the base rate (over steps or the time limit)."""
+    """Linear warm-up, then cosine decay to 5 % of the base rate (over steps or the time limit);
+    with lr_drop_at: the base rate, a tenth of it from that step on."""
+    if opts.lr_drop_at > 0:
+        return opts.lr if step < opts.lr_drop_at else opts.lr / 10
     if step < opts.warmup:
         return opts.lr * (step + 1) / opts.warmup
     frac = progress_of(step, elapsed_s, opts)
@@ -79,17 +92,22 @@ def lr_at(step: int, opts: TrainOptions, elapsed_s: float = 0.0) -> float:
 class Trainer:
     """Holds model, optimizer and data; `run()` trains to opts.steps from the current step."""
 
-    def __init__(self, config: ModelConfig, train: WindowSet | None, opts: TrainOptions,
-                 val: WindowSet | None = None, log=print, real=None, real_val=None):
+    def __init__(self, config: ModelConfig, train: WindowIndex | None, opts: TrainOptions,
+                 val: WindowIndex | None = None, log=print, real=None, real_val=None,
+                 device: torch.device | str = "cpu", teacher=None):
         self.opts, self.train, self.val, self.log = opts, train, val, log
-        self.real, self.real_val = real, real_val  # RealWindowSet: self-supervised windows
-        self.rank, self.world = _dist_info()
+        self.real, self.real_val = real, real_val  # RealEventPool / RealWindowSet: self-supervised
+        self.device = torch.device(device)
+        check_precision(opts.precision, self.device)
+        self.rank, self.world = dist_info()
         torch.manual_seed(opts.seed)
-        self.model = EvaFlow(config)
+        self.model = EvaFlow(config).to(self.device)
+        self.teacher = teacher.to(self.device) if teacher is not None else None  # distill.py
         if opts.freeze_encoder:
             self.model.encoder.requires_grad_(False)
         self._trained = [p for p in self.model.parameters() if p.requires_grad]
         self.optimizer = torch.optim.Adam(self._trained, lr=opts.lr)
+        self.scaler = grad_scaler(opts.precision, self.device)
         self.step, self.elapsed_s, self.history = 0, 0.0, []
         self.average: EvaFlow | None = None  # opts.ema: the moving average of self.model's weights
         if opts.resume and os.path.exists(opts.out):
@@ -102,8 +120,14 @@ class Trainer:
             self._start_average()
         self.net = self.model
         if self.world > 1:
-            self.net = torch.nn.parallel.DistributedDataParallel(self.model)
-        self.rng = np.random.default_rng([opts.seed, self.rank, self.step])
+            ids = [self.device.index] if self.device.type == "cuda" else None
+            self.net = torch.nn.parallel.DistributedDataParallel(self.model, device_ids=ids)
+        labelled = train if train is not None and len(train) else None
+        self.samples = TrainSamples(labelled, opts.crop, opts.seed, real, opts.ssl_events)
+        self.shard = Shard(opts.batch if labelled is not None else 0,
+                           (opts.ssl_batch or opts.batch) if real is not None else 0, self.rank, self.world)
+        if not self.shard.batch and not self.shard.real_batch:
+            raise EvaedgeError("no training data: give labelled data, --self-supervised recordings or both")
 
     def _load_weights(self, path: str, option: str, data: dict | None = None) -> dict:
         """The checkpoint at `path` (its weights loaded; `data`: already read), which must have
@@ -150,24 +174,53 @@ class Trainer:
             self.model.load_state_dict(state["raw_model"], strict=True)
         if "optimizer" in state:
             self.optimizer.load_state_dict(state["optimizer"])
+        if "scaler" in state:
+            self.scaler.load_state_dict(state["scaler"])
+        if "torch_rng" in state:  # the self-supervised loss's jitter draws from it
+            torch.set_rng_state(state["torch_rng"])
         self.step = int(state.get("step", data["meta"].get("step", 0)))
         self.elapsed_s = float(state.get("elapsed_s", 0.0))
         self.history = list(state.get("history", []))
 
-    def train_step(self) -> float:
+    def batch_at(self, step: int) -> Batch:
+        """Step `step`'s samples for this process, built here (the loader builds them in workers)."""
+        return collate([self.samples[key] for key in self.shard.keys(step)])
+
+    def loss(self, batch: Batch) -> torch.Tensor:
+        """The step's loss, forward pass under autocast (the losses themselves in fp32)."""
+        count = self._global_count if self.world > 1 else None
+        with autocast(self.opts.precision, self.device):
+            if self.real is not None:
+                return joint_loss(self.net, self.opts, batch, self._gt_bins, self.real.tau_us,
+                                  self.device, count)
+            bins, gt, valid = (t.to(self.device, non_blocking=True) for t in batch.labelled)
+            if self.teacher is not None:
+                gt = blend_targets(self.teacher, bins, gt, self._gt_bins, self.opts.distill_weight)
+            pred = self.net(bins).float()
+        return flow_loss(pred, gt, valid, self._gt_bins, self.opts.all_bins_loss, self.opts.loss, count)
+
+    @property
+    def _gt_bins(self):
+        return self.train.gt_bins if self.train is not None else ()
+
+    def _global_count(self, local: torch.Tensor) -> torch.Tensor:
+        """The valid pixels of every rank's batch / world: flow_loss's divisor under DDP."""
+        total = local.detach().clone()
+        torch.distributed.all_reduce(total)
+        return total / self.world
+
+    def train_step(self, batch: Batch | None = None) -> float:
         self.net.train()
+        batch = self.batch_at(self.step) if batch is None else batch
         for group in self.optimizer.param_groups:
             group["lr"] = lr_at(self.step, self.opts, self.elapsed_s)
-        if self.real is not None:
-            loss = joint_loss(self.net, self.opts, self.train, self.real, self.rng)
-        else:
-            bins, gt, valid = sample_batch(self.train, self.opts.batch, self.opts.crop, self.rng)
-            pred = self.net(bins)
-            loss = flow_loss(pred, gt, valid, self.train.gt_bins, self.opts.all_bins_loss, self.opts.loss)
+        loss = self.loss(batch)
         self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
+        self.scaler.scale(loss).backward()
+        self.scaler.unscale_(self.optimizer)
         torch.nn.utils.clip_grad_norm_(self._trained, 1.0)
-        self.optimizer.step()
+        self.scaler.step(self.optimizer)
+        self.scaler.update()
         self.step += 1
         self._update_average()
         return float(loss.detach())
@@ -200,7 +253,7 @@ class Trainer:
         """Validate (if val data) and save atomically (rank 0 only); returns the logged record."""
         record = {"step": self.step, "loss": loss, "elapsed_s": round(self.elapsed_s, 1)}
         if self.val is not None and self.rank == 0:
-            record["val_epe"] = final_epe(self.scored, self.val)
+            record["val_epe"] = final_epe(self.scored, self.val, workers=self.opts.workers)
         if self.real_val is not None and self.rank == 0:
             record["val_rfwl"] = heldout_rfwl(self.scored, self.real_val)
         self.history.append(record)
@@ -209,7 +262,8 @@ class Trainer:
                     "train_seconds": round(self.elapsed_s, 1), "all_bins_loss": self.opts.all_bins_loss,
                     "flow_loss": self.opts.loss,
                     "crop": list(self.opts.crop), "batch": self.opts.batch * self.world,
-                    "lr": self.opts.lr, "history": self.history,
+                    "lr": self.opts.lr, "precision": self.opts.precision, "history": self.history,
+                    **({"lr_drop_at": self.opts.lr_drop_at} if self.opts.lr_drop_at else {}),
                     **({"init": self.opts.init} if self.opts.init else {}),
                     **({"init_encoder": self.opts.init_encoder} if self.opts.init_encoder else {}),
                     **({"freeze_encoder": True} if self.opts.freeze_encoder else {}),
@@ -218,10 +272,11 @@ class Trainer:
                        if self.opts.distill else {}),
                     **({"self_supervised": list(self.opts.ssl_data), "ssl_weight": self.opts.ssl_weight}
                        if self.opts.ssl_data else {})}
-            train_state = {"optimizer": self.optimizer.state_dict(), "step": self.step,
-                           "elapsed_s": self.elapsed_s, "history": self.history}
+            train_state = {"optimizer": to_cpu(self.optimizer.state_dict()), "step": self.step,
+                           "elapsed_s": self.elapsed_s, "history": self.history,
+                           "scaler": self.scaler.state_dict(), "torch_rng": torch.get_rng_state()}
             if self.average is not None:
-                train_state["raw_model"] = self.model.state_dict()  # torch.save copies it now
+                train_state["raw_model"] = to_cpu(self.model.state_dict())
             save_checkpoint(self.opts.out, self.scored, meta, train_state)
             if self.opts.keep_best and self._lowest_val_epe(record):
                 save_checkpoint(best_path(self.opts.out), self.scored, meta, train_state)
@@ -237,11 +292,15 @@ class Trainer:
     def run(self, on_step=None):
         """Train to opts.steps. on_step(step, loss, samples_per_s) after each step (rank 0)."""
         ema, t_last = None, time.perf_counter()
-        while self.step < self.opts.steps and not self._out_of_time():
-            loss = self.train_step()
+        loader = step_loader(self.samples, self.shard, self.step, self.opts.steps, self.opts.workers,
+                             pin_memory=self.device.type == "cuda")
+        for batch in loader:
+            if self._out_of_time():
+                break
+            loss = self.train_step(batch)
             now = time.perf_counter()
             self.elapsed_s += now - t_last
-            rate = self.opts.batch * self.world / max(now - t_last, 1e-9)
+            rate = (self.shard.batch or self.shard.real_batch) * self.world / max(now - t_last, 1e-9)
             t_last = now
             ema = loss if ema is None else 0.98 * ema + 0.02 * loss
             if on_step is not None and self.rank == 0:
@@ -251,13 +310,15 @@ class Trainer:
                 record = self.checkpoint(ema)
                 self.log(_format_record(record))
                 t_last = time.perf_counter()  # validation time is not training time
+            if last:
+                break
         return self.history
 
     def _out_of_time(self) -> bool:
         """Under DDP all ranks must stop together: rank 0's clock decides."""
         if self.opts.time_limit_s <= 0:
             return False
-        stop = torch.tensor([float(self.elapsed_s >= self.opts.time_limit_s)])
+        stop = torch.tensor([float(self.elapsed_s >= self.opts.time_limit_s)], device=self.device)
         if self.world > 1:
             torch.distributed.broadcast(stop, 0)
         return bool(stop.item())
@@ -281,21 +342,3 @@ def _format_record(r: dict) -> str:
              f"val EPE {r['val_epe']:.3f}" + (" (best)" if r.get("best") else "") if "val_epe" in r else "",
              f"held-out RFWL {r['val_rfwl']:.3f}" if "val_rfwl" in r else "", f"{r['elapsed_s']:.0f} s"]
     return "  ".join(p for p in parts if p)
-
-
-# --- distributed -------------------------------------------------------------------------------
-
-def _dist_info() -> tuple[int, int]:
-    if torch.distributed.is_available() and torch.distributed.is_initialized():
-        return torch.distributed.get_rank(), torch.distributed.get_world_size()
-    return 0, 1
-
-
-def init_distributed() -> tuple[int, int]:
-    """Join the torchrun process group if launched by torchrun (gloo on CPU); (rank, world)."""
-    if int(os.environ.get("WORLD_SIZE", "1")) <= 1:
-        return 0, 1
-    if not torch.distributed.is_initialized():
-        backend = "nccl" if torch.cuda.is_available() else "gloo"
-        torch.distributed.init_process_group(backend)
-    return _dist_info()

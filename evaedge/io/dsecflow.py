@@ -1,7 +1,11 @@
-"""DSEC optical-flow ground truth: 16-bit RGB PNGs, decoded with zlib + numpy (no image library).
+"""DSEC optical flow as files: 16-bit RGB PNGs (ground truth and benchmark submissions) and the
+timestamp tables beside them, read and written with zlib + numpy (no image library, no torch).
 
 DSEC (`check_optical_flow_submission.py: flow_16bit_to_float`): u = (R − 2^15)/128,
-v = (G − 2^15)/128, valid = B == 1 (read as RGB). Timestamps file: `#` header, rows "from_us, to_us".
+v = (G − 2^15)/128, valid = B == 1 (read as RGB); written as round(flow·128 + 2^15), clipped to
+16 bits (|flow| < 256 px). Ground-truth timestamps (`forward_timestamps.txt`): `#` header, rows
+"from_us, to_us". The benchmark's test timestamps (`test_forward_flow_timestamps/<seq>.csv`): a
+`#` header, rows "from_us, to_us, file_index"; a submission holds `<seq>/<file_index:06d>.png`.
 """
 
 from __future__ import annotations
@@ -13,6 +17,8 @@ import zlib
 import numpy as np
 
 from evaedge.errors import EvaedgeError
+from evaedge.fileio import atomic_output
+from evaedge.io.viz import png_bytes
 
 _SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _CHANNELS = {0: 1, 2: 3, 4: 2, 6: 4}  # colour type -> samples per pixel (no palette)
@@ -118,13 +124,47 @@ def read_dsec_flow_png(path) -> tuple[np.ndarray, np.ndarray]:
     return np.ascontiguousarray(flow.transpose(2, 0, 1)), img[:, :, 2] == 1
 
 
-def read_flow_timestamps(path) -> np.ndarray:
-    """DSEC forward flow timestamps file -> int64 [K,2] (from_us, to_us)."""
+def png_size(path) -> tuple[int, int]:
+    """(height, width) from a PNG's header alone (the image data is not read)."""
+    path = os.fspath(path)
+    with open(path, "rb") as f:
+        head = f.read(24)
+    if not head.startswith(_SIGNATURE) or head[12:16] != b"IHDR":
+        raise EvaedgeError(f"{path}: not a PNG file")
+    width, height = struct.unpack(">II", head[16:24])
+    return height, width
+
+
+def encode_dsec_flow(flow: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
+    """flow [2,H,W] px (+ valid [H,W]) -> uint16 [H,W,3] as DSEC stores it."""
+    img = np.empty(flow.shape[1:] + (3,), np.uint16)
+    img[..., :2] = np.clip(np.rint(np.moveaxis(flow, 0, -1) * 128.0 + 2.0 ** 15), 0, 65535)
+    img[..., 2] = 1 if valid is None else valid
+    return img
+
+
+def write_dsec_flow_png(path, flow: np.ndarray, valid: np.ndarray | None = None) -> None:
+    """One DSEC flow PNG, written atomically (a temporary name, then renamed)."""
+    data = png_bytes(encode_dsec_flow(flow, valid))
+    with atomic_output(path) as tmp:
+        with open(tmp, "wb") as f:
+            f.write(data)
+
+
+def read_flow_timestamps(path, columns: int = 2) -> np.ndarray:
+    """A DSEC timestamps table -> int64 [K, columns]: (from_us, to_us) of forward_timestamps.txt,
+    or (from_us, to_us, file_index) of a test sequence's csv (columns=3). Every interval must end
+    after it starts and start after the previous one."""
     path = os.fspath(path)
     try:
         rows = np.loadtxt(path, dtype=np.int64, delimiter=",", comments="#", ndmin=2)
     except (OSError, ValueError) as exc:
         raise EvaedgeError(f"{path}: not a flow timestamps file ({exc})") from None
-    if rows.shape[1] < 2 or np.any(rows[:, 1] <= rows[:, 0]):
-        raise EvaedgeError(f"{path}: expected rows 'from_us, to_us' with to_us > from_us")
-    return rows[:, :2]
+    names = "'from_us, to_us'" + (", file_index" if columns == 3 else "")
+    if rows.shape[1] < columns or np.any(rows[:, 1] <= rows[:, 0]):
+        raise EvaedgeError(f"{path}: expected rows {names} with to_us > from_us")
+    late = np.flatnonzero(np.diff(rows[:, 0]) <= 0)
+    if late.size:
+        raise EvaedgeError(f"{path}: timestamps out of order (row {late[0] + 2} starts at "
+                           f"{rows[late[0] + 1, 0]} µs, not after row {late[0] + 1}'s {rows[late[0], 0]} µs)")
+    return rows[:, :columns]
