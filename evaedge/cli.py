@@ -111,6 +111,7 @@ COMMANDS = [
     ("inspect", "inspect", "inspect"),
     ("eval", "evaluate", "evaluate"),
     ("convert", "convert", "convert"),
+    ("dsec-submit", "dsec_submit", "dsec_submit"),
 ]
 
 

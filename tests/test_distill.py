@@ -7,9 +7,8 @@ torch = pytest.importorskip("torch")
 
 from evaedge.errors import EvaedgeError  # noqa: E402
 from evaedge.models import get_preset, load_checkpoint  # noqa: E402
-from evaedge.models.data import load_windows  # noqa: E402
-from evaedge.models.distill import blend_teacher_flows, load_teacher  # noqa: E402
-from evaedge.models.supervised import pad_to_multiple  # noqa: E402
+from evaedge.models.data import index_windows  # noqa: E402
+from evaedge.models.distill import blend_targets, load_teacher  # noqa: E402
 
 BINS, TAU_US, H, W = 5, 5000, 64, 96  # the tiny preset's bins; fixtures/synth.py's sensor
 
@@ -25,30 +24,25 @@ def synth_dir(tmp_path_factory):
     return out
 
 
-def _teacher_flows(path, data):
-    teacher = load_checkpoint(path).eval()
-    with torch.no_grad():
-        bins = torch.from_numpy(data.bins.astype(np.float32))
-        return teacher(pad_to_multiple(bins))[:, list(data.gt_bins), :, :H, :W].numpy()
-
-
 @pytest.mark.parametrize("weight", [0.0, 0.25, 1.0])
 def test_targets_are_the_weighted_blend_of_ground_truth_and_teacher(synth_dir, tiny_flow_checkpoint, weight):
-    data = load_windows([synth_dir], bins=BINS, tau_us=TAU_US, dense=True)
-    gt = data.flows.astype(np.float32)
-    predicted = _teacher_flows(tiny_flow_checkpoint, data)
-    assert np.abs(predicted - gt).mean() > 0.1  # the check below could fail
-    blend_teacher_flows(data, load_teacher(str(tiny_flow_checkpoint), get_preset("tiny")), weight, batch=3)
-    expected = (1 - weight) * gt + weight * predicted
-    assert data.flows.dtype == np.float16
-    np.testing.assert_allclose(data.flows.astype(np.float32), expected, rtol=2e-3, atol=2e-3)  # f16
+    data = index_windows([synth_dir], bins=BINS, tau_us=TAU_US, dense=True)
+    crops = [data.read(i, (0, 0, 64, 64)) for i in range(3)]  # crops, as training blends them
+    bins, gt = (torch.from_numpy(np.stack(a)) for a in list(zip(*crops))[:2])
+    teacher = load_checkpoint(tiny_flow_checkpoint).eval()
+    with torch.no_grad():
+        predicted = teacher(bins)[:, list(data.gt_bins)]
+    assert float((predicted - gt).abs().mean()) > 0.1  # the check below could fail
+    blended = blend_targets(load_teacher(str(tiny_flow_checkpoint), get_preset("tiny")), bins, gt,
+                            data.gt_bins, weight)
+    torch.testing.assert_close(blended, (1 - weight) * gt + weight * predicted, rtol=1e-5, atol=1e-5)
 
 
 def test_teacher_must_bin_events_as_the_student_does(tiny_flow_checkpoint):
     with pytest.raises(EvaedgeError, match="teacher bins events differently"):
         load_teacher(str(tiny_flow_checkpoint), get_preset("tiny").replace(bins=7))
     with pytest.raises(EvaedgeError, match="--distill-weight"):
-        blend_teacher_flows(None, None, 1.5)
+        blend_targets(None, None, None, (), 1.5)
 
 
 def test_cli_train_distill_records_the_teacher(synth_dir, tiny_flow_checkpoint, tmp_path):

@@ -3,10 +3,8 @@
 import os
 import re
 import shutil
-import struct
 import subprocess
 import sys
-import zlib
 
 import h5py
 import numpy as np
@@ -21,54 +19,9 @@ from evaedge.models.data import index_windows  # noqa: E402
 from evaedge.models.stream import TrainSamples, labelled_crop  # noqa: E402
 from evaedge.models.supervised import final_epe, flow_loss  # noqa: E402
 from evaedge.models.train import Trainer, TrainOptions  # noqa: E402
+from fixtures.dsec_tree import encode_dsec_flow, write_png16_rgb  # noqa: E402
 
 BINS, TAU_US, H, W = 5, 5000, 64, 96
-
-
-# --- a PNG encoder for the tests (every filter type), so the decoder is checked independently ----
-
-def _paeth(a, b, c):
-    p = a + b - c
-    pa, pb, pc = abs(p - a), abs(p - b), abs(p - c)
-    return a if pa <= pb and pa <= pc else (b if pb <= pc else c)
-
-
-def _filter_row(kind, row, prev, bpp):
-    out = bytearray(len(row))
-    for i, x in enumerate(row):
-        a = row[i - bpp] if i >= bpp else 0
-        b = prev[i]
-        c = prev[i - bpp] if i >= bpp else 0
-        pred = (0, a, b, (a + b) // 2, _paeth(a, b, c))[kind]
-        out[i] = (x - pred) & 255
-    return bytes([kind]) + bytes(out)
-
-
-def write_png16_rgb(path, img: np.ndarray, filters=(0, 1, 2, 3, 4)):
-    h, w, _ = img.shape
-    raw = img.astype(">u2").tobytes()
-    stride = w * 6
-    rows, prev = [], bytes(stride)
-    for y in range(h):
-        row = raw[y * stride:(y + 1) * stride]
-        rows.append(_filter_row(filters[y % len(filters)], row, prev, 6))
-        prev = row
-
-    def chunk(kind, body):
-        return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
-
-    data = (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 16, 2, 0, 0, 0))
-            + chunk(b"IDAT", zlib.compress(b"".join(rows))) + chunk(b"IEND", b""))
-    with open(path, "wb") as f:
-        f.write(data)
-
-
-def encode_dsec_flow(flow, valid):
-    img = np.zeros(flow.shape[1:] + (3,), np.uint16)
-    img[..., 0] = np.round(flow[0] * 128 + 2 ** 15)
-    img[..., 1] = np.round(flow[1] * 128 + 2 ** 15)
-    img[..., 2] = valid
-    return img
 
 
 def test_png_decoder_all_filters(tmp_path):
