@@ -20,7 +20,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 import torch  # noqa: E402
 
 from evaedge.models.config import get_preset  # noqa: E402
-from evaedge.models.data import load_windows  # noqa: E402
+from evaedge.models.data import index_windows  # noqa: E402
 from evaedge.models.realdata import load_real_windows  # noqa: E402
 from evaedge.models.train import Trainer, TrainOptions  # noqa: E402
 
@@ -62,7 +62,7 @@ def main() -> None:
     args = ap.parse_args()
     crop = tuple(int(v) for v in args.crop.split("x"))
     cfg = get_preset(args.preset)
-    synth = load_windows(args.synth, bins=cfg.bins, tau_us=cfg.tau_us, normalize=cfg.normalization, dense=True)
+    synth = index_windows(args.synth, bins=cfg.bins, tau_us=cfg.tau_us, normalize=cfg.normalization, dense=True)
     real = load_real_windows(args.real, bins=cfg.bins, tau_us=cfg.tau_us, normalize=cfg.normalization)
     print(cpu_line())
     print(f"preset {args.preset}, crop {args.crop}, {len(synth)} synth and {len(real)} real windows, "

@@ -22,7 +22,7 @@ from evaedge.events import open_events
 from evaedge.synth.recording import synthesize
 from evaedge.evaluation.metrics import npe, rfwl
 from evaedge.models import load_checkpoint
-from evaedge.models.data import load_windows
+from evaedge.models.data import index_windows
 from evaedge.models.supervised import pad_to_multiple
 
 # (name, motion, seed, seconds, other synth options): seeds disjoint from scripts/train_default.sh.
@@ -52,7 +52,7 @@ def _epe_map(a, b):
 
 def evaluate_recording(model, path, meta) -> dict:
     n, tau = meta["bins"], meta["tau_us"]
-    data = load_windows([path], bins=n, tau_us=tau, dense=True)
+    data = index_windows([path], bins=n, tau_us=tau, dense=True)
     h, w = data.size
     sums = {k: 0.0 for k in ("final", "zero", "inter", "interp_pred", "interp_gt", "rfwl_pred",
                              "rfwl_gt")}
@@ -62,11 +62,10 @@ def evaluate_recording(model, path, meta) -> dict:
     one_pe, three_pe = [], []
     with open_events(os.path.join(path, "events.h5")) as src:
         for k in range(len(data)):
-            bins = torch.from_numpy(data.bins[k:k + 1].astype(np.float32))
+            window_bins, gt, valid = data.read(k)  # gt [N-1,2,H,W] for bins 1..N-1
+            bins = torch.from_numpy(window_bins[None])
             with torch.no_grad():
                 pred = model(pad_to_multiple(bins))[0, :, :, :h, :w].numpy()
-            gt = data.flows[k].astype(np.float32)  # [N-1,2,H,W] for bins 1..N-1
-            valid = data.valid[k]
             final_pred, final_gt, v = pred[-1], gt[-1], valid[-1]
             sums["final"] += _epe_map(final_pred, final_gt)[v].sum()
             sums["zero"] += np.linalg.norm(final_gt, axis=0)[v].sum()

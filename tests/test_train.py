@@ -96,6 +96,12 @@ def test_synth_windows_dense_and_final(synth_dir):
     last = (gt.window_start_us == gt.window_start_us.min()) & (gt.bin_index == BINS - 1)
     assert np.allclose(final.flows[0, 0], gt.flow[last][0], atol=0.02)
     assert np.abs(dense.bins).max() > 0
+    from evaedge.events import read_events
+    from evaedge.uvg import unified_voxel_grid
+
+    ev, t0 = read_events(synth_dir / "events.h5"), int(gt.window_start_us.min())
+    batch = unified_voxel_grid(ev.x, ev.y, ev.t_us, ev.p, t0_us=t0, tau_us=TAU_US, bins=BINS, height=H, width=W)
+    assert np.array_equal(dense.bins[0], batch)  # the streaming builder's bins are the batch UVG's
 
 
 def test_windows_of_several_recordings_are_concatenated_in_order(synth_dir):

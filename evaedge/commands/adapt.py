@@ -46,6 +46,10 @@ def adapt(
     augment: Annotated[bool, typer.Option(help="augment the windows (time scaling and reversal, turns, "
                                           "mirrors, dropout, noise: docs/adapt.md)")] = True,
     time_scale: Annotated[str, typer.Option(help="time-scaling range S0:S1 (s < 1 makes motion faster)")] = "0.4:1.6",
+    device: Annotated[str, typer.Option(help="auto (a GPU if torch sees one), cpu, cuda or cuda:N")] = "auto",
+    workers: Annotated[Optional[int], typer.Option(min=0, help="worker processes that read and augment "
+                                                   "the windows beside the compute [half the cores, "
+                                                   "at most 8]")] = None,
     export: Annotated[Optional[Path], typer.Option(
         "--export", metavar="OUT.onnx", help="finish by exporting the adapted checkpoint as `evaedge export "
         "OUT_CKPT --dynamic -o OUT.onnx` does (any sensor size; extra `export`), for `evaedge run --model`")] = None,
@@ -68,7 +72,7 @@ def adapt(
     run_training(data=[str(p) for p in mix_synth or []], preset=config.name, steps=steps, out=str(out),
                  batch=batch, lr=lr, crop=parse_crop(crop), bins=None, tau_us=None, val=[],
                  ckpt_every=ckpt_every, resume=resume, all_bins_loss=bool(mix_synth), seed=seed,
-                 threads=threads, init=str(init), config=config,
+                 threads=threads, init=str(init), config=config, device=device, workers=workers,
                  time_limit_s=duration_us(time_limit) / 1e6 if time_limit else 0.0, ssl=ssl)
     if export is not None and int(os.environ.get("RANK", "0")) == 0:  # under torchrun: one export
         export_checkpoint(out, export, dynamic=True)

@@ -104,8 +104,8 @@ def train(
     """Train EVA-Flow (L1 on the final flow, Adam, crop + flip) on samples streamed from disk;
     CPU or GPU; resumable; DDP under torchrun (docs/training.md)."""
     require_extra("train")
-    if keep_best and not val:
-        raise typer.BadParameter("--keep-best picks by the validation EPE: give --val too")
+    if keep_best and not val and dsec_split is None:
+        raise typer.BadParameter("--keep-best picks by the validation EPE: give --val or --dsec-split too")
     check_output(out, [*data, *(val or []), init, init_encoder, distill])
     # lazy: torch (the train extra) loads only when the command runs, not at every CLI start
     from evaedge.commands.training import run_training

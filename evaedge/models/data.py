@@ -31,7 +31,7 @@ from evaedge.errors import EvaedgeError
 from evaedge.events.dsec import DsecReader
 from evaedge.events.rectify import Rectifier
 from evaedge.io.dsecflow import png_size, read_dsec_flow_png, read_flow_timestamps
-from evaedge.uvg import unified_voxel_grid
+from evaedge.uvg import UVGStream, unified_voxel_grid
 
 Box = tuple[int, int, int, int]  # y0, x0, height, width
 
@@ -79,12 +79,13 @@ class _Source:
         y0, x0, h, w = box
         if rectifier is not None:
             x, y, t, p = _rectify(rectifier, x, y, t, p, width, height)
+            grid = unified_voxel_grid(x, y, t, p, t0_us=t0, tau_us=tau, bins=n, height=height,
+                                      width=width, normalize=timing.normalize)
         elif timing.normalize == "none":  # no frame-wide statistics: bin only the crop's events
             inside = (x >= x0) & (x < x0 + w) & (y >= y0) & (y < y0 + h)
-            return unified_voxel_grid(x[inside] - x0, y[inside] - y0, t[inside], p[inside], t0_us=t0,
-                                      tau_us=tau, bins=n, height=h, width=w, normalize="none")
-        grid = unified_voxel_grid(x, y, t, p, t0_us=t0, tau_us=tau, bins=n, height=height,
-                                  width=width, normalize=timing.normalize)
+            return _window_bins(x[inside] - x0, y[inside] - y0, t[inside], p[inside], t0, timing, h, w)
+        else:
+            grid = _window_bins(x, y, t, p, t0, timing, height, width)
         return np.ascontiguousarray(grid[:, y0:y0 + h, x0:x0 + w])
 
 
@@ -125,12 +126,20 @@ class SynthRecording(_Source):
         gt = self._handle("gt", lambda: h5py.File(self.gt_path, "r"))
         y0, x0, h, w = box
         frames = self.frames[k]
-        flows = np.stack([gt["flow"][int(f), :, y0:y0 + h, x0:x0 + w] for f in frames])
+        flows = _frames(gt["flow"], frames, (slice(None), slice(y0, y0 + h), slice(x0, x0 + w)))
         if self.has_valid:
-            valid = np.stack([gt["valid"][int(f), y0:y0 + h, x0:x0 + w] for f in frames]).astype(bool)
+            valid = _frames(gt["valid"], frames, (slice(y0, y0 + h), slice(x0, x0 + w))).astype(bool)
         else:
             valid = np.ones((len(frames), h, w), bool)
         return self._bins(self.events, self.starts[k], box, timing), flows.astype(np.float32), valid
+
+
+def _frames(dataset, frames: np.ndarray, box: tuple) -> np.ndarray:
+    """dataset[frames][box]: one read for consecutive frames (h5py's per-call cost is a
+    millisecond or more), else frame by frame."""
+    if np.all(np.diff(frames) == 1):
+        return dataset[(slice(int(frames[0]), int(frames[-1]) + 1),) + box]
+    return np.stack([dataset[(int(f),) + box] for f in frames])
 
 
 # --- DSEC layout --------------------------------------------------------------------------------
@@ -305,6 +314,18 @@ def _sources_of(path: str, timing: Timing, gt_bins, dense: bool) -> list[_Source
     raise EvaedgeError(f"{path}: neither a synth recording (events.h5 + flow_gt.h5), a "
                        "DSEC-layout sequence (events.h5 + flow PNGs + timestamps) nor a DSEC root "
                        "(train_events/ + train_optical_flow/)")
+
+
+def _window_bins(x, y, t, p, t0: int, timing: Timing, height: int, width: int) -> np.ndarray:
+    """The N bins of a window of integer-pixel events (sorted by time) from the streaming UVG
+    builder: the same bins as unified_voxel_grid, about twice as fast here (docs/benchmarks.md)."""
+    n, tau = timing.bins, timing.tau_us
+    stream = UVGStream(t0, tau, height, width, normalize=timing.normalize)
+    ready = stream.push(x, y, t, p) + stream.advance_to(t0 + n * tau)
+    if len(ready) < n:  # no events at all: nothing was pushed to start the bins
+        return unified_voxel_grid(x, y, t, p, t0_us=t0, tau_us=tau, bins=n, height=height, width=width,
+                                  normalize=timing.normalize)
+    return np.stack([b for _, b in ready[:n]])
 
 
 def _rectify(rectifier: Rectifier, x, y, t, p, width, height):

@@ -95,6 +95,12 @@ class Batch:
     real_bins: torch.Tensor | None = None
     real_events: list | None = None
 
+    def pin_memory(self) -> "Batch":
+        """Page-locked copies (the DataLoader's pin_memory=True on a GPU: faster, async copies)."""
+        labelled = tuple(t.pin_memory() for t in self.labelled) if self.labelled is not None else None
+        real = self.real_bins.pin_memory() if self.real_bins is not None else None
+        return Batch(labelled, real, self.real_events)
+
 
 def collate(items) -> Batch:
     synth = [s for kind, s in items if kind == SYNTH]

@@ -110,24 +110,35 @@ class Trainer:
         self.scaler = grad_scaler(opts.precision, self.device)
         self.step, self.elapsed_s, self.history = 0, 0.0, []
         self.average: EvaFlow | None = None  # opts.ema: the moving average of self.model's weights
-        if opts.resume and os.path.exists(opts.out):
-            self._resume()
-        else:
-            if opts.init:
-                self._init_from(opts.init)
-            if opts.init_encoder:
-                self._init_encoder_from(opts.init_encoder)
-            self._start_average()
+        self._start()
         self.net = self.model
         if self.world > 1:
             ids = [self.device.index] if self.device.type == "cuda" else None
             self.net = torch.nn.parallel.DistributedDataParallel(self.model, device_ids=ids)
+        self.samples, self.shard = self._sampling(train, real)
+
+    def _start(self):
+        """Resume from opts.out, or start from --init / --init-encoder weights (or afresh)."""
+        if self.opts.resume and os.path.exists(self.opts.out):
+            self._resume()
+            return
+        if self.opts.init:
+            self._init_from(self.opts.init)
+        if self.opts.init_encoder:
+            self._init_encoder_from(self.opts.init_encoder)
+        self._start_average()
+
+    def _sampling(self, train, real) -> tuple[TrainSamples, Shard]:
+        """The samples and this process's share of each step: `batch` labelled windows (if any)
+        and the real ones (ssl_batch, default batch)."""
+        opts = self.opts
         labelled = train if train is not None and len(train) else None
-        self.samples = TrainSamples(labelled, opts.crop, opts.seed, real, opts.ssl_events)
-        self.shard = Shard(opts.batch if labelled is not None else 0,
-                           (opts.ssl_batch or opts.batch) if real is not None else 0, self.rank, self.world)
-        if not self.shard.batch and not self.shard.real_batch:
+        samples = TrainSamples(labelled, opts.crop, opts.seed, real, opts.ssl_events)
+        shard = Shard(opts.batch if labelled is not None else 0,
+                      (opts.ssl_batch or opts.batch) if real is not None else 0, self.rank, self.world)
+        if not shard.batch and not shard.real_batch:
             raise EvaedgeError("no training data: give labelled data, --self-supervised recordings or both")
+        return samples, shard
 
     def _load_weights(self, path: str, option: str, data: dict | None = None) -> dict:
         """The checkpoint at `path` (its weights loaded; `data`: already read), which must have
