@@ -6,8 +6,9 @@ throughput: training windows/s of the same Trainer (same model, crop, batch), in
   - streaming with W workers: a fresh DataLoader per round (worker start-up counted), samples
     built in W worker processes (0: in the training process).
 compile: a training step of the model eager and under torch.compile, interleaved.
-rss: the peak resident memory of `evaedge train` (the training process + its workers, summed,
-sampled from /proc every 0.1 s) for each data list given.
+rss: the peak memory of `evaedge train` for each data list given: the training process and its
+workers summed (PSS, and RSS, which counts pages the forked workers share with it once in each),
+sampled from /proc every 0.2 s, and the training process's own peak RSS (VmHWM).
 
     python benchmarks/bench_streaming.py throughput DIR... [--rounds 5 --steps 10 --workers 0 1 2]
     python benchmarks/bench_streaming.py compile [--preset small --crop 96x128 --batch 4]
@@ -160,8 +161,8 @@ def compile_speed(args) -> None:
 
 # --- peak RSS ------------------------------------------------------------------------------------
 
-def _tree_rss_kib(pid: int) -> int:
-    """Resident KiB of pid and every descendant (from /proc)."""
+def _tree(pid: int) -> list[int]:
+    """pid and every descendant (from /proc)."""
     children = {}
     for entry in os.listdir("/proc"):
         if entry.isdigit():
@@ -171,44 +172,48 @@ def _tree_rss_kib(pid: int) -> int:
                 children.setdefault(ppid, []).append(int(entry))
             except (OSError, IndexError, ValueError):
                 pass
-    total, todo = 0, [pid]
+    out, todo = [], [pid]
     while todo:
         p = todo.pop()
+        out.append(p)
         todo += children.get(p, [])
-        try:
-            with open(f"/proc/{p}/status") as f:
-                total += next(int(line.split()[1]) for line in f if line.startswith("VmRSS:"))
-        except (OSError, StopIteration):
-            pass
-    return total
+    return out
 
 
-def peak_rss(cmd: list[str]) -> tuple[float, float, int]:
-    """(peak MiB of the process tree, peak MiB of the main process, exit code) of cmd."""
+def _kib(path: str, key: str) -> int:
+    try:
+        with open(path) as f:
+            return next(int(line.split()[1]) for line in f if line.startswith(key))
+    except (OSError, StopIteration):
+        return 0
+
+
+def peak_memory(cmd: list[str]) -> tuple[float, float, float, int]:
+    """(peak MiB summed over the process tree as PSS (shared pages split between the processes
+    that share them) and as RSS (counted in each), the training process's own peak RSS, exit code)."""
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    peak_tree = peak_main = 0
+    pss = rss_sum = main = 0
     while proc.poll() is None:
-        peak_tree = max(peak_tree, _tree_rss_kib(proc.pid))
-        try:
-            with open(f"/proc/{proc.pid}/status") as f:
-                peak_main = max(peak_main, next(int(x.split()[1]) for x in f if x.startswith("VmHWM:")))
-        except (OSError, StopIteration):
-            pass
-        time.sleep(0.1)
+        tree = _tree(proc.pid)
+        pss = max(pss, sum(_kib(f"/proc/{p}/smaps_rollup", "Pss:") for p in tree))
+        rss_sum = max(rss_sum, sum(_kib(f"/proc/{p}/status", "VmRSS:") for p in tree))
+        main = max(main, _kib(f"/proc/{proc.pid}/status", "VmHWM:"))
+        time.sleep(0.2)
     err = proc.stderr.read()
     if proc.returncode:
         print(err[-2000:], file=sys.stderr)
-    return peak_tree / 1024, peak_main / 1024, proc.returncode
+    return pss / 1024, rss_sum / 1024, main / 1024, proc.returncode
 
 
 def rss(args) -> None:
     print(cpu_line())
+    print("| data | peak PSS, all processes | peak RSS summed | training process peak RSS | |")
     for run in args.runs:
         data = shlex.split(run)
         cmd = [sys.executable, "-m", "evaedge.cli", "train", *data, *args.train_options]
-        tree, main, code = peak_rss(cmd)
-        print(f"| {len(data)} data paths | {tree:.0f} MiB (all processes) | {main:.0f} MiB (training "
-              f"process) | exit {code} |", flush=True)
+        pss, rss_sum, main, code = peak_memory(cmd)
+        print(f"| {len(data)} data paths | {pss:.0f} MiB | {rss_sum:.0f} MiB | {main:.0f} MiB | exit {code} |",
+              flush=True)
     print("command: evaedge train DATA... " + " ".join(args.train_options))
 
 

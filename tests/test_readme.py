@@ -118,7 +118,7 @@ def test_quick_start_uses_real_commands_and_options():
 
 def test_readme_lists_every_command_and_every_doc():
     commands = _section("Commands")
-    listed = set(re.findall(r"^\| `evaedge (\w+)", commands, re.M))
+    listed = set(re.findall(r"^\| `evaedge ([\w-]+)", commands, re.M))
     assert listed == set(_cli().commands), "the Commands table and `evaedge --help` differ"
     text = README.read_text()
     for doc in sorted((REPO / "docs").glob("*.md")):

@@ -41,7 +41,7 @@ class Rectifier:
                                f"expected [H, W, 2]")
         self.height, self.width = int(rmap.shape[0]), int(rmap.shape[1])
         self.map = rmap.astype(np.float64)
-        self._targets, self._weights = _splat_table(self.map, self.height, self.width)
+        self._table = None  # rectify_bin's splat table, built on its first call (events need none)
 
     @classmethod
     def from_map(cls, rectify_map: np.ndarray) -> "Rectifier":
@@ -52,6 +52,13 @@ class Rectifier:
         xy = self.map[np.asarray(y, np.intp), np.asarray(x, np.intp)]
         return xy[:, 0].astype(np.float32), xy[:, 1].astype(np.float32)
 
+    def prepare_bins(self):
+        """Build rectify_bin's splat table now (the runtime does, so a stream's first bin does
+        not pay for it); returns (targets, weights)."""
+        if self._table is None:
+            self._table = _splat_table(self.map, self.height, self.width)
+        return self._table
+
     def rectify_bin(self, bin_hw: np.ndarray) -> np.ndarray:
         """[H, W] bin at distorted pixels -> [H, W] float32 bin in the rectified frame."""
         b = np.asarray(bin_hw)
@@ -60,8 +67,9 @@ class Rectifier:
                                f"{self.height}x{self.width} rectify map")
         flat = b.reshape(-1)
         src = np.flatnonzero(flat)  # bins are sparse: only pixels with events contribute
-        values = (self._weights[src] * flat[src, None].astype(np.float64)).ravel()
-        out = np.bincount(self._targets[src].ravel(), weights=values,
+        targets, weights = self.prepare_bins()
+        values = (weights[src] * flat[src, None].astype(np.float64)).ravel()
+        out = np.bincount(targets[src].ravel(), weights=values,
                           minlength=self.height * self.width)
         return out.reshape(self.height, self.width).astype(np.float32)
 

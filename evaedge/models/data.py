@@ -10,8 +10,8 @@ Sources, chosen per path:
 - a DSEC root as published (`train_events/<seq>/events/left/{events,rectify_map}.h5` beside
   `train_optical_flow/<seq>/flow/forward/*.png` + `forward_timestamps.txt`): every sequence of it.
 
-Files are opened lazily, once per process (a DataLoader worker opens its own handles), so memory
-holds the index and one window at a time, whatever the data's length. A window read for a crop
+Files are opened lazily, once per process (a DataLoader worker opens its own handles), at most
+16 at a time, so memory holds the index and one window at a time, whatever the data's length. A window read for a crop
 reads only the crop of its flows; its bins are built over the whole sensor and then cropped, since
 per-bin normalisation ("bin") depends on the whole frame, except without normalisation, where only
 the crop's events are binned.
@@ -20,7 +20,9 @@ the crop's events are binned.
 from __future__ import annotations
 
 import glob
+import itertools
 import os
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import hdf5plugin  # noqa: F401  (flow_gt.h5 and DSEC files use its filters)
@@ -45,26 +47,43 @@ class Timing:
     normalize: str = "bin"
 
 
+class _OpenFiles:
+    """The files this process has open, the least recently used closed beyond `limit`: each open
+    HDF5 file keeps chunk caches, so memory would otherwise grow with the number of recordings.
+    After a fork (a DataLoader worker) the parent's handles are left alone and reopened."""
+
+    def __init__(self, limit: int = 16):
+        self.limit, self.pid, self.handles = limit, None, OrderedDict()
+
+    def get(self, key, opener):
+        if self.pid != os.getpid():
+            self.pid, self.handles = os.getpid(), OrderedDict()
+        if key in self.handles:
+            self.handles.move_to_end(key)
+            return self.handles[key]
+        handle = self.handles[key] = opener()
+        while len(self.handles) > self.limit:
+            _, old = self.handles.popitem(last=False)
+            if hasattr(old, "close"):
+                old.close()
+        return handle
+
+
+_OPEN = _OpenFiles()
+_TOKENS = itertools.count()
+
+
 class _Source:
-    """One recording or sequence: its windows' start times, read lazily per process."""
+    """One recording or sequence: its windows' start times, its files opened when read."""
 
     name: str
     starts: list[int]
     size: tuple[int, int]
 
-    def __init__(self):
-        self._pid, self._open = None, {}
-
-    def __getstate__(self):  # handles stay behind: each process opens its own
-        return {k: v for k, v in self.__dict__.items() if k not in ("_pid", "_open")} | {
-            "_pid": None, "_open": {}}
-
-    def _handle(self, key, opener):
-        if self._pid != os.getpid():
-            self._pid, self._open = os.getpid(), {}
-        if key not in self._open:
-            self._open[key] = opener()
-        return self._open[key]
+    def _handle(self, kind: str, opener):
+        if not hasattr(self, "_token"):  # one per source object: a re-indexed file is read afresh
+            self._token = next(_TOKENS)
+        return _OPEN.get((self._token, kind), opener)
 
     def read(self, k: int, box: Box, timing: Timing):
         raise NotImplementedError
@@ -95,7 +114,6 @@ class SynthRecording(_Source):
     """`evaedge synth` output: windows with ground truth at every bin of `gt_bins`."""
 
     def __init__(self, path: str, timing: Timing, gt_bins: tuple[int, ...]):
-        super().__init__()
         self.name, self.events = path, os.path.join(path, "events.h5")
         self.gt_path = os.path.join(path, "flow_gt.h5")
         with h5py.File(self.gt_path, "r") as gt:
@@ -123,7 +141,8 @@ class SynthRecording(_Source):
                                f"{gt.attrs.get('bins_per_window')} bins, training needs {timing.bins}")
 
     def read(self, k: int, box: Box, timing: Timing):
-        gt = self._handle("gt", lambda: h5py.File(self.gt_path, "r"))
+        # no chunk cache: a sample reads each chunk once (frames are whole chunks)
+        gt = self._handle("gt", lambda: h5py.File(self.gt_path, "r", rdcc_nbytes=0))
         y0, x0, h, w = box
         frames = self.frames[k]
         flows = _frames(gt["flow"], frames, (slice(None), slice(y0, y0 + h), slice(x0, x0 + w)))
@@ -149,7 +168,6 @@ class DsecSequence(_Source):
 
     def __init__(self, name: str, events: str, rectify_map: str | None, pngs: list[str], stamps_path: str,
                  timing: Timing):
-        super().__init__()
         self.name, self.events, self.rectify_map, self.pngs = name, events, rectify_map, pngs
         stamps = read_flow_timestamps(stamps_path)
         if len(stamps) != len(pngs):

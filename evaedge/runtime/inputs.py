@@ -30,6 +30,7 @@ class RectifyBins:
                                f"{rectifier.height} but the events are {sensor_size[1]}x{sensor_size[0]}")
         self.rectifier, self.normalization = rectifier, normalization
         self.timer = timer_or_null(timer)
+        rectifier.prepare_bins()
 
     def __call__(self, b: np.ndarray) -> np.ndarray:
         t = perf_counter()
