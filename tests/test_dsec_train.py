@@ -167,9 +167,8 @@ def _trained(synth_dir, out, steps, resume=False, workers=0):
     return trainer
 
 
-def test_resume_is_exact(synth_dir, tmp_path):
+def test_resume_is_exact(synth_dir, tmp_path, one_torch_thread):
     """2N steps in one run == N steps, stop, --resume, N more (same seed, CPU), whatever the workers."""
-    torch.set_num_threads(2)
     straight = _trained(synth_dir, tmp_path / "a.pt", 6)
     first = _trained(synth_dir, tmp_path / "b.pt", 3, workers=2)
     assert first.step == 3
