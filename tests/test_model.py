@@ -169,6 +169,17 @@ def test_warp_forms_agree_including_outside_the_image():
     assert torch.all(warp_gather(feat[:1], far) == 0)
 
 
+def test_warp_in_bfloat16_indexes_past_256_pixels():
+    # bf16 counts exactly only to 256: a frame of 24x32 cells needs float32 pixel indices
+    torch.manual_seed(2)
+    feat = torch.randn(1, 3, 24, 32)
+    flow = torch.randn(1, 2, 24, 32) * 3
+    exact = warp_gather(feat.bfloat16().float(), flow.bfloat16().float())
+    half = warp_gather(feat.bfloat16(), flow.bfloat16())
+    assert half.dtype == torch.bfloat16
+    assert (half.float() - exact).abs().max() <= 0.05
+
+
 def test_warp_forms_agree_in_gradients():
     torch.manual_seed(2)
     feat = torch.randn(1, 3, 8, 8, requires_grad=True)

@@ -41,6 +41,11 @@ def warp_gather(feat: torch.Tensor, flow: torch.Tensor) -> torch.Tensor:
     All four corners in one GatherElements over [B,C,4·H·W] (then weights, a sum over the corners):
     ~15 ONNX nodes instead of ~40 for a loop over the corners, and at this model size onnxruntime's
     per-node cost, not arithmetic, is most of a step (docs/edge.md)."""
+    out_dtype = feat.dtype
+    if feat.dtype != torch.float32 or flow.dtype != torch.float32:
+        # under bf16/fp16 autocast: pixel coordinates and flat indices need float32 (bf16's 8-bit
+        # mantissa cannot even count past 256 pixels)
+        feat, flow = feat.float(), flow.float()
     b, c, h, w = feat.shape
     px, py = _pixel_grid(flow)
     x0, y0 = torch.floor(px), torch.floor(py)
@@ -56,7 +61,8 @@ def warp_gather(feat: torch.Tensor, flow: torch.Tensor) -> torch.Tensor:
     idx = (cyc * w + cxc).to(torch.int64)
     idx = idx.reshape(b, 1, 4 * h * w).expand(b, c, 4 * h * w)
     corners = torch.gather(feat.reshape(b, c, h * w), 2, idx).reshape(b, c, 4, h * w)
-    return (corners * weight.reshape(b, 1, 4, h * w)).sum(dim=2).reshape(b, c, h, w)
+    out = (corners * weight.reshape(b, 1, 4, h * w)).sum(dim=2).reshape(b, c, h, w)
+    return out if out.dtype == out_dtype else out.to(out_dtype)
 
 
 class Warp(nn.Module):
