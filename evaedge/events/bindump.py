@@ -30,6 +30,7 @@ import numpy as np
 from evaedge.errors import EvaedgeError
 from evaedge.fileio import AtomicOutput
 from evaedge.events.array import EventArray
+from evaedge.events.limits import first_decrease
 from evaedge.events.scan import Decoded, ScannedSource
 
 MAGIC = b"EVEDGEB1"
@@ -71,7 +72,7 @@ class BinDumpWriter:
         if int(x.max()) >= self.width or int(y.max()) >= self.height or int(x.min()) < 0 \
                 or int(y.min()) < 0:
             raise EvaedgeError(f"{self.path}: event coordinates beyond {self.width}x{self.height}")
-        if np.any(np.diff(t) < 0) or (self._last_t is not None and t[0] < self._last_t):
+        if first_decrease(t, self._last_t) is not None:
             raise EvaedgeError(f"{self.path}: events are not in time order")
 
     def close(self, ok: bool = True) -> None:

@@ -25,7 +25,8 @@ import numpy as np
 from evaedge.errors import EvaedgeError
 from evaedge.fileio import AtomicOutput
 from evaedge.events.array import EventArray
-from evaedge.events.limits import H5_ERRORS, check_event_times, check_sensor_size, check_time_offset
+from evaedge.events.limits import (H5_ERRORS, check_event_times, check_sensor_size, check_time_offset,
+                                   check_time_order, first_decrease)
 from evaedge.events.source import EventSource
 
 DSEC_WIDTH, DSEC_HEIGHT = 640, 480
@@ -145,9 +146,10 @@ class DsecReader(EventSource):
         t = self._d["t"]
         self._t_first = int(t[0])
         self._t_last = int(t[self.num_events - 1])
-        for t_rel in (self._t_first, self._t_last):  # Python ints: a uint64 time cannot wrap here
+        ends = ((0, self._t_first), (self.num_events - 1, self._t_last))
+        for i, t_rel in ends:  # Python ints: a uint64 time cannot wrap here
             check_event_times(self.path, np.array([t_rel + self.t_offset_us], object),
-                              "events/t + t_offset")
+                              "events/t + t_offset", first=i)
         self.t_start_us = self._t_first + self.t_offset_us
         self.t_end_us = self._t_last + self.t_offset_us + 1
 
@@ -158,23 +160,13 @@ class DsecReader(EventSource):
         for start in range(0, self.num_events, _SCAN_BLOCK):
             stop = min(start + _SCAN_BLOCK, self.num_events)
             t = self._d["t"][start:stop].astype(np.int64)
-            self._check_order(t, prev_t, start)
+            check_time_order(self.path, t, prev_t, start)
             self._check_ms_block(t, start, prev_t)
             prev_t = int(t[-1])
             self._check_coords(start, stop)
             max_x = max(max_x, int(self._d["x"][start:stop].max()))
             max_y = max(max_y, int(self._d["y"][start:stop].max()))
         return max_x, max_y
-
-    def _check_order(self, t: np.ndarray, prev_t: int | None, start: int) -> None:
-        bad = np.flatnonzero(np.diff(t) < 0)
-        if bad.size:
-            i = start + int(bad[0]) + 1
-            raise EvaedgeError(f"{self.path}: event time decreases at event {i} "
-                               f"({int(t[bad[0]])} -> {int(t[bad[0] + 1])} µs)")
-        if prev_t is not None and t[0] < prev_t:
-            raise EvaedgeError(f"{self.path}: event time decreases at event {start} "
-                               f"({prev_t} -> {int(t[0])} µs)")
 
     def _check_coords(self, start: int, stop: int) -> None:
         for name in ("x", "y"):
@@ -357,7 +349,7 @@ class DsecWriter:
                 or int(y.max()) >= self.height:
             raise EvaedgeError(f"{self.path}: event coordinates beyond the "
                                f"{self.width}x{self.height} sensor")
-        if np.any(np.diff(rel) < 0) or (self._last_rel is not None and rel[0] < self._last_rel):
+        if first_decrease(rel, self._last_rel) is not None:
             raise EvaedgeError(f"{self.path}: events are not in time order")
         if rel[0] < 0 or rel[-1] > _UINT32_MAX:
             raise EvaedgeError(f"{self.path}: event time {int(rel[0] if rel[0] < 0 else rel[-1])} µs "

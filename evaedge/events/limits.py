@@ -38,12 +38,39 @@ def check_time_offset(path: str, offset_us: int, what: str) -> int:
     return int(offset_us)
 
 
-def check_event_times(path: str, t_us: np.ndarray, where: str) -> None:
-    """Every time in range (t_us sorted: checking its ends is enough)."""
-    if t_us.size and (int(t_us[0]) < -MAX_ABS_TIME_US or int(t_us[-1]) > MAX_ABS_TIME_US):
-        bad = int(t_us[0]) if int(t_us[0]) < -MAX_ABS_TIME_US else int(t_us[-1])
-        raise EvaedgeError(f"{path}: event time {bad} µs is out of range ({where}; "
+def check_event_times(path: str, t_us: np.ndarray, where: str = "", first: int = 0) -> None:
+    """Every time in range, naming the first event out of it (numbered from `first`). Both
+    extremes are checked, not the ends: a block whose last record is -2^63 is not sorted."""
+    if not t_us.size:
+        return
+    lo, hi = int(t_us.min()), int(t_us.max())
+    if lo < -MAX_ABS_TIME_US or hi > MAX_ABS_TIME_US:
+        bad = lo if lo < -MAX_ABS_TIME_US else hi
+        at = first + int(np.flatnonzero(t_us == bad)[0])
+        raise EvaedgeError(f"{path}: event time {bad} µs is out of range ({where + ', ' if where else ''}event {at}; "
                            f"|t| <= 2^62 µs)")
+
+
+def first_decrease(t_us: np.ndarray, before: int | None = None) -> int | None:
+    """Index of the first time earlier than the one before it (for index 0: than `before`), or
+    None. Compares instead of np.diff, whose int64 differences wrap (2^62 - (-2^63) > 0)."""
+    if not t_us.size:
+        return None
+    if before is not None and int(t_us[0]) < before:
+        return 0
+    back = np.flatnonzero(t_us[1:] < t_us[:-1])
+    return int(back[0]) + 1 if back.size else None
+
+
+def check_time_order(path: str, t_us: np.ndarray, before: int | None, first: int) -> None:
+    """An EvaedgeError naming the first event (numbered from the file's start: `first` is the
+    number of t_us[0]) whose time is earlier than the one before it."""
+    at = first_decrease(t_us, before)
+    if at is None:
+        return
+    prev = before if at == 0 else int(t_us[at - 1])
+    raise EvaedgeError(f"{path}: event time decreases at event {first + at} "
+                       f"({prev} -> {int(t_us[at])} µs)")
 
 
 def parse_int(path: str, text: str | None, what: str) -> int:

@@ -22,7 +22,8 @@ import numpy as np
 
 from evaedge.errors import EvaedgeError
 from evaedge.events.array import EventArray
-from evaedge.events.limits import MAX_ABS_TIME_US, check_event_times, check_sensor_size
+from evaedge.events.limits import (MAX_ABS_TIME_US, check_event_times, check_sensor_size,
+                                   check_time_order)
 from evaedge.events.source import EventSource
 
 
@@ -98,14 +99,14 @@ class ScannedSource(EventSource):
         self._cache: OrderedDict[int, Decoded] = OrderedDict()
         self._cache_bytes = 0
         max_x = max_y = -1
-        last_t = None
+        last_t, seen = None, 0
         if self.declared_size is not None:
             check_sensor_size(self.path, *self.declared_size, self.size_origin)
         for handle, dec in self._scan():
             if len(dec) == 0:
                 continue
-            self._check_block(dec, last_t)
-            last_t = int(dec.t_us[-1])
+            self._check_block(dec, last_t, seen)
+            last_t, seen = int(dec.t_us[-1]), seen + len(dec)
             max_x, max_y = max(max_x, int(dec.x.max())), max(max_y, int(dec.y.max()))
             self._check_inside(max_x, max_y)
             self._blocks.append(Block(handle, int(dec.t_us[0]), last_t, len(dec)))
@@ -119,14 +120,11 @@ class ScannedSource(EventSource):
         self._firsts = np.array([b.t_first_us for b in self._blocks], np.int64)
         self._lasts = np.array([b.t_last_us for b in self._blocks], np.int64)
 
-    def _check_block(self, dec: Decoded, last_t: int | None) -> None:
-        """Decoders guarantee monotonic time; this guards against a decoder bug, never silent."""
-        back = np.flatnonzero(np.diff(dec.t_us) < 0)
-        if back.size or (last_t is not None and dec.t_us[0] < last_t):
-            at = int(back[0]) + 1 if back.size else 0
-            raise EvaedgeError(f"{self.path}: event time decreases (event {at} of block "
-                               f"{len(self._blocks)})")
-        check_event_times(self.path, dec.t_us, f"block {len(self._blocks)}")
+    def _check_block(self, dec: Decoded, last_t: int | None, first: int) -> None:
+        """Decoders guarantee monotonic time; this guards against a decoder bug or a format that
+        stores times as they come (bindump, ROS 2 bags), and names the first offending event."""
+        check_event_times(self.path, dec.t_us, first=first)
+        check_time_order(self.path, dec.t_us, last_t, first)
 
     def _check_inside(self, max_x: int, max_y: int) -> None:
         if self.declared_size is None:
