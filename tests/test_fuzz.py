@@ -1,23 +1,33 @@
-"""The short seeded fuzz run of issue 15 (the long one: benchmarks/fuzz.py, docs/reliability.md):
-mutated files of every format, each read in a forked child; none may end in a traceback, a hang,
-a crash, an error that does not name the file, a broken decode or a CLI failure that is not one
-clean line."""
+"""The short seeded fuzz run (the long one: benchmarks/fuzz.py, docs/reliability.md): mutated
+inputs of every kind (the eight event-file formats, ROS 2 bags, ONNX models), each run in a
+forked child; none may end in a traceback, a hang, a crash, an error that does not name the
+file, a broken result or a CLI failure that is not one clean line."""
+
+import json
 
 import pytest
 
 from fuzz.harness import fuzz, run_case
+from fuzz.kinds import all_kinds
+from fuzz.ledger import Ledger, SettingsDiffer, read_results
 from fuzz.seeds import FORMATS, make_seeds
 
-CASES_PER_FORMAT = 40
+CASES = {**{fmt: 40 for fmt in FORMATS}, "rosbag": 60, "onnx": 30}
 
 
 @pytest.mark.slow
-def test_short_fuzz_run_has_no_failures(tmp_path):
-    report = fuzz(FORMATS, CASES_PER_FORMAT, seed=0, work=tmp_path, timeout_s=30, cli_every=20)
+@pytest.mark.parametrize("group", [FORMATS, ("rosbag", "onnx")], ids=["formats", "bags-models"])
+def test_short_fuzz_run_has_no_failures(tmp_path, group):
+    report = fuzz(group, max(CASES[k] for k in group), seed=0, work=tmp_path, timeout_s=30,
+                  cli_every=20)
     assert report.bad() == 0, report.table()
-    for fmt in FORMATS:  # the mutations reach both good outcomes in every format
-        counts = report.counts[fmt]
-        assert counts["ok"] > 0 and counts["error"] > 0, (fmt, counts)
+    for kind in group:  # the mutations reach both good outcomes in every kind
+        counts = report.counts[kind]
+        assert counts["ok"] > 0 and counts["error"] > 0, (kind, counts)
+
+
+def test_every_kind_is_registered_once():
+    assert set(FORMATS) | {"rosbag", "onnx"} <= set(all_kinds())
 
 
 def test_harness_classifies_a_hang_and_a_traceback(tmp_path, monkeypatch):
@@ -32,3 +42,25 @@ def test_harness_classifies_a_hang_and_a_traceback(tmp_path, monkeypatch):
     assert outcome.kind == "traceback" and "IndexError" in outcome.detail
     monkeypatch.undo()
     assert run_case(seeds["bindump"][0], timeout_s=10).kind == "ok"
+
+
+def test_a_stopped_run_resumes_where_it_was(tmp_path):
+    """A ledger skips what it holds: a run killed mid-write (a torn last line) goes on, running
+    the torn case again, and ends with each case once; other settings are refused."""
+    settings = dict(seed=3, timeout_s=10, command="x")
+    ledger = Ledger(tmp_path / "state", settings, (0, 1))
+    first = fuzz(["bindump"], 3, seed=3, work=tmp_path / "w1", timeout_s=10, ledger=ledger)
+    ledger.close()
+    results = tmp_path / "state" / "results-0-of-1.jsonl"
+    lines = results.read_text().splitlines()
+    results.write_text("\n".join(lines[:2]) + "\n" + lines[2][:10])  # case 2's line torn
+    ledger = Ledger(tmp_path / "state", settings, (0, 1))
+    again = fuzz(["bindump"], 5, seed=3, work=tmp_path / "w2", timeout_s=10, ledger=ledger)
+    ledger.close()
+    cases = sorted(r["case"] for r in read_results(tmp_path / "state"))
+    assert cases == [0, 1, 2, 3, 4]
+    assert sum(again.counts["bindump"].values()) == 5
+    assert sorted(json.loads(line)["case"] for line in results.read_text().splitlines()) == cases
+    assert sum(first.counts["bindump"].values()) == 3
+    with pytest.raises(SettingsDiffer):
+        Ledger(tmp_path / "state", dict(settings, seed=4), (0, 1))

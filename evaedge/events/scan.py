@@ -135,8 +135,9 @@ class ScannedSource(EventSource):
                                f"{self.size_origin} (max x = {max_x}, max y = {max_y})")
 
     def _set_size(self, max_x: int, max_y: int) -> None:
-        if self.declared_size is not None:
-            self.width, self.height = self.declared_size
+        if self.declared_size is not None:  # again: a bag declares it in its first message
+            self.width, self.height = check_sensor_size(self.path, *self.declared_size,
+                                                        self.size_origin)
         elif self.known_size and max_x < self.known_size[0] and max_y < self.known_size[1]:
             self.width, self.height = self.known_size
             self.size_origin = "format"

@@ -1,0 +1,27 @@
+"""One regression test for each traceback / hang / crash / garbage the fuzzing of issue 33 found
+(tests/fuzz/; the case that found it is named in each docstring)."""
+
+import numpy as np
+import pytest
+
+from evaedge.errors import EvaedgeError
+from evaedge.events import open_events
+from evaedge.io.flowbag import write_event_bag
+
+
+def _libcaer_packet(width, height):
+    x, y, p, ts = np.array([1, 2]), np.array([3, 4]), np.array([0, 1]), np.array([10, 20])
+    data = (x.astype(np.uint32) << 17) | (y.astype(np.uint32) << 2) | (p.astype(np.uint32) << 1) | 1
+    payload = np.stack([data, ts.astype(np.uint32)], 1).astype("<u4").tobytes()
+    return dict(encoding="libcaer", events=payload, time_base=10**9, width=width, height=height,
+                stamp_ns=0)
+
+
+def test_bag_declaring_a_sensor_beyond_the_bound_is_refused(tmp_path):
+    """rosbag case 161 (seed 0): `height=65535` in the first message's CDR opened as a 64×65535
+    sensor; the size a bag's message declares is bounded like a header's."""
+    bag = write_event_bag(tmp_path / "bag", [_libcaer_packet(64, 65535)])
+    with pytest.raises(EvaedgeError, match=r"bag: sensor size 64x65535 from the message is outside"):
+        open_events(bag)
+    with open_events(write_event_bag(tmp_path / "ok", [_libcaer_packet(64, 8192)])) as src:
+        assert (src.width, src.height) == (64, 8192)
