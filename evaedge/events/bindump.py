@@ -63,7 +63,8 @@ class BinDumpWriter:
         self._check(events)
         rec = np.zeros(n, RECORD)
         rec["t_us"], rec["x"], rec["y"], rec["p"] = events.t_us, events.x, events.y, events.p
-        self._file.write(rec.tobytes())
+        with self._output.faults():
+            self._file.write(rec.tobytes())
         self.count += n
         self._last_t = int(events.t_us[-1])
 

@@ -294,7 +294,7 @@ class DsecWriter:
         self._output = AtomicOutput(self.path)
         with contextlib.ExitStack() as undo:  # a failure while setting up leaves nothing behind
             undo.callback(self._output.discard)
-            self._file = h5py.File(self._output.tmp, "w")
+            self._file = h5py.File(self._output.open_latched(), "w")
             undo.callback(self._file.close)
             self._create_datasets()
             undo.pop_all()
@@ -321,10 +321,11 @@ class DsecWriter:
         self._check(events, rel)
         n, k = self.count, len(events)
         values = dict(x=events.x, y=events.y, p=events.p, t=rel)
-        for name, dset in self._d.items():
-            dset.resize(n + k, axis=0)
-            dset[n:] = np.asarray(values[name]).astype(dset.dtype)
-        self._extend_ms(rel, n)
+        with self._output.faults():
+            for name, dset in self._d.items():
+                dset.resize(n + k, axis=0)
+                dset[n:] = np.asarray(values[name]).astype(dset.dtype)
+            self._extend_ms(rel, n)
         self.count = n + k
         self._last_rel = int(rel[-1])
 

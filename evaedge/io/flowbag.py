@@ -14,16 +14,16 @@ stamps are small, near 1970).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
 from rosbags.rosbag2 import StoragePlugin, Writer
 
 from evaedge.errors import EvaedgeError
-from evaedge.fileio import atomic_output
+from evaedge.fileio import atomic_output, remove_stale_temporaries, write_fault
 from evaedge.events.rosbag import EVENT_PACKET, typestore
 
 FLOW_TOPIC = "/evaedge/flow"
@@ -57,13 +57,36 @@ class FlowBagWriter:
         self.height, self.width = height, width
         self.count = 0
         self._store = typestore()
-        self._tmp = Path(tempfile.mkdtemp(prefix=".evaedge-bag-", dir=Path(self.path).parent))
-        self._folder = self._tmp / Path(self.path).stem
-        self._writer = _open_writer(self._folder, "mcap")
-        self._flow = self._writer.add_connection(FLOW_TOPIC, "sensor_msgs/msg/Image",
-                                                 typestore=self._store)
-        self._start = self._writer.add_connection(WINDOW_START_TOPIC, "std_msgs/msg/Header",
-                                                  typestore=self._store)
+        remove_stale_temporaries(self.path)
+        # a folder named like AtomicOutput's temporary files, so a later run knows it for a
+        # killed run's (.NAME.tmp-PID.d)
+        self._tmp = Path(self.path).with_name(f".{Path(self.path).name}.tmp-{os.getpid()}.d")
+        self._folder, self._writer = self._tmp / Path(self.path).stem, None
+        with self._faults():
+            shutil.rmtree(self._tmp, ignore_errors=True)
+            self._tmp.mkdir(parents=True)
+            self._writer = _open_writer(self._folder, "mcap")
+            self._flow = self._writer.add_connection(FLOW_TOPIC, "sensor_msgs/msg/Image",
+                                                     typestore=self._store)
+            self._start = self._writer.add_connection(WINDOW_START_TOPIC, "std_msgs/msg/Header",
+                                                      typestore=self._store)
+
+    @contextlib.contextmanager
+    def _faults(self):
+        """A write fault (full disk, size limit) as one EvaedgeError naming the output; the
+        temporary folder goes."""
+        try:
+            yield
+        except OSError as exc:
+            self._abandon()
+            raise write_fault(self.path, exc) from None
+
+    def _abandon(self) -> None:
+        with contextlib.suppress(Exception):  # the writer may fail again on its way out
+            if getattr(self, "_writer", None) is not None:
+                self._writer.close()
+        self._writer = None
+        shutil.rmtree(self._tmp, ignore_errors=True)
 
     def append(self, flow: np.ndarray, t_us: int, window_start_us: int, valid=None) -> None:
         if self._final_bin and (t_us - window_start_us) != self._final_bin:
@@ -73,20 +96,22 @@ class FlowBagWriter:
         image = self._store.types["sensor_msgs/msg/Image"](
             header=_header(self._store, t_ns, FLOW_FRAME_ID), height=self.height, width=self.width,
             encoding="32FC2", is_bigendian=0, step=8 * self.width, data=data.reshape(-1))
-        self._writer.write(self._flow, t_ns, self._store.serialize_cdr(image, image.__msgtype__))
         start = _header(self._store, int(window_start_us) * 1000, FLOW_FRAME_ID)
-        self._writer.write(self._start, t_ns, self._store.serialize_cdr(start, start.__msgtype__))
+        with self._faults():
+            self._writer.write(self._flow, t_ns, self._store.serialize_cdr(image, image.__msgtype__))
+            self._writer.write(self._start, t_ns, self._store.serialize_cdr(start, start.__msgtype__))
         self.count += 1
 
     def close(self, ok: bool = True) -> None:
         if self._writer is None:
             return
         try:
-            self._writer.close()
-            self._writer = None
-            if ok:
-                with atomic_output(self.path) as tmp:
-                    os.replace(self._folder / f"{self._folder.name}.mcap", tmp)
+            with self._faults():
+                self._writer.close()
+                self._writer = None
+                if ok:
+                    with atomic_output(self.path) as tmp:
+                        os.replace(self._folder / f"{self._folder.name}.mcap", tmp)
         finally:
             self._writer = None
             shutil.rmtree(self._tmp, ignore_errors=True)

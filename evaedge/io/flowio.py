@@ -78,7 +78,7 @@ class FlowWriter:
         self.path = os.fspath(path)
         self._final_bin = _final_bin(attrs, store, dtype, self.path)
         self._output = AtomicOutput(self.path)
-        self._file = h5py.File(self._output.tmp, "w")
+        self._file = h5py.File(self._output.open_latched(), "w")
         self._create_datasets(height, width, dtype, with_valid)
         for key, value in attrs.items():
             self._file.attrs[key] = value
@@ -112,7 +112,9 @@ class FlowWriter:
         if self._final_bin and (t_us - window_start_us) != self._final_bin:
             return  # --store final: only each window's last bin
         if self._error is not None:
+            self._output.check()  # the write fault behind the thread's error, named
             raise self._error
+        self._output.check()
         frame = np.array(flow, self._dtype)  # a copy: the caller may reuse its array
         if frame.shape != self._frame_shape:
             raise EvaedgeError(f"{self.path}: a flow frame of shape {frame.shape}, the file holds "
@@ -120,7 +122,8 @@ class FlowWriter:
         item = (self.count, frame, int(t_us), int(window_start_us),
                 None if self._valid is None else np.array(valid, bool))
         if self._thread is None:
-            self._write(*item)
+            with self._output.faults():
+                self._write(*item)
         else:
             self._queue.put(item)
         self.count += 1
@@ -164,6 +167,7 @@ class FlowWriter:
         finally:
             self._file = None
         if ok and error is not None:
+            self._output.check()
             raise error
 
     def __enter__(self):
