@@ -19,7 +19,7 @@ import re
 from dataclasses import asdict, dataclass, field
 
 from evaedge.errors import ContractError
-from evaedge.units import MAX_TAU_US
+from evaedge.units import MAX_TAU_US, MIN_TAU_US
 
 CONTRACT_VERSION = "1"
 CONTRACT_KEY = "evaedge.contract"
@@ -181,8 +181,9 @@ class Contract:
                                 f"{len(self.state_shapes)} state shapes")
         if self.normalization not in NORMALIZATIONS:
             raise ContractError(f"{source}: unknown normalization {self.normalization!r}")
-        if not 0 < self.tau_us <= MAX_TAU_US or self.bins_per_window < 2:
-            raise ContractError(f"{source}: needs 0 < tau_us <= {MAX_TAU_US} and bins_per_window >= 2 "
+        if not MIN_TAU_US <= self.tau_us <= MAX_TAU_US or self.bins_per_window < 2:
+            raise ContractError(f"{source}: needs {MIN_TAU_US} <= tau_us <= {MAX_TAU_US} and "
+                                f"bins_per_window >= 2 "
                                 f"(got {self.tau_us}, {self.bins_per_window})")
         if not 1 <= self.size_multiple <= 1024:
             raise ContractError(f"{source}: size_multiple {self.size_multiple} is not in 1..1024")

@@ -24,7 +24,9 @@ import re
 
 _UNIT_TO_US = {"us": 1, "µs": 1, "ms": 1000, "s": 1_000_000}
 _PATTERN = re.compile(r"^\s*([0-9]*\.?[0-9]+)\s*(us|µs|ms|s)?\s*$")
-# the longest bin spacing a model or a run accepts: beyond it a "τ" is a typo or a corrupt file
+# the bin spacings a model or a run accepts: beyond them a "τ" is a typo or a corrupt file (below
+# 100 µs a bin holds a handful of events, and a run costs one model step per 100 µs of recording)
+MIN_TAU_US = 100
 MAX_TAU_US = 10_000_000
 
 

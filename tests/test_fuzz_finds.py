@@ -25,3 +25,20 @@ def test_bag_declaring_a_sensor_beyond_the_bound_is_refused(tmp_path):
         open_events(bag)
     with open_events(write_event_bag(tmp_path / "ok", [_libcaer_packet(64, 8192)])) as src:
         assert (src.width, src.height) == (64, 8192)
+
+
+def test_model_whose_tau_is_1us_is_refused(tmp_path):
+    """onnx case 155 (seed 0): metadata `tau_us='1'` was accepted, and 60 ms of events became
+    60,000 model steps (past the 20 s limit); τ below MIN_TAU_US (100 µs) is refused at load."""
+    from typer.testing import CliRunner
+
+    from evaedge.cli import app
+    from evaedge.units import MIN_TAU_US
+    from fixtures.toy_onnx import save_toy_model
+
+    model = save_toy_model(tmp_path / "m.onnx", 32, 64, meta_overrides={"tau_us": 1})
+    result = CliRunner().invoke(app, ["inspect", str(model)])
+    assert result.exit_code == 1 and result.stderr.startswith(f"error: {model}: "), result.stderr
+    assert f"{MIN_TAU_US} <= tau_us" in result.stderr
+    assert CliRunner().invoke(app, ["inspect", str(save_toy_model(
+        tmp_path / "ok.onnx", 32, 64, meta_overrides={"tau_us": MIN_TAU_US}))]).exit_code == 0

@@ -16,7 +16,7 @@ from typing import Protocol
 import numpy as np
 
 from evaedge.contract import Contract
-from evaedge.units import MAX_TAU_US, format_duration
+from evaedge.units import MAX_TAU_US, MIN_TAU_US, format_duration
 from evaedge.runtime.timing import timer_or_null
 
 
@@ -59,9 +59,9 @@ def window_timing(contract: Contract, tau_us: int | None = None, bins_per_window
     """The run's τ and N: the options given, else the model's. `window_us`, the window length
     (N−1)·τ, is another way to give N."""
     tau = contract.tau_us if tau_us is None else int(tau_us)
-    if not 0 < tau <= MAX_TAU_US:
-        raise WindowTimingError(f"τ must be positive and at most {format_duration(MAX_TAU_US)}, "
-                                f"got {tau} us", "tau_us")
+    if not MIN_TAU_US <= tau <= MAX_TAU_US:
+        raise WindowTimingError(f"τ must be at least {format_duration(MIN_TAU_US)} and at most "
+                                f"{format_duration(MAX_TAU_US)}, got {tau} us", "tau_us")
     if bins_per_window is not None and window_us is not None:
         raise WindowTimingError("give the bins per window or the window length, not both",
                                 "bins_per_window")
