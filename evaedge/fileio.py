@@ -251,6 +251,10 @@ class FaultLatch(io.RawIOBase):
             return None
 
 
+class StaleTemporaryWarning(UserWarning):
+    """A temporary file of an interrupted run was removed."""
+
+
 _TEMPORARY = re.compile(r"\.tmp-(\d+)(\.d)?$")
 
 
@@ -268,7 +272,7 @@ def remove_stale_temporaries(path: str | os.PathLike) -> list[Path]:
                 shutil.rmtree(entry) if entry.is_dir() and not entry.is_symlink() else entry.unlink()
                 removed.append(entry)
                 warnings.warn(f"{entry}: removed, the temporary file of an interrupted run "
-                              f"(process {m.group(1)} is gone)", stacklevel=3)
+                              f"(process {m.group(1)} is gone)", StaleTemporaryWarning, stacklevel=3)
     return removed
 
 
