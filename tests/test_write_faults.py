@@ -63,10 +63,10 @@ def _assert_clean_failure(result, out: Path, old: bytes | None) -> None:
 @pytest.mark.parametrize("limit", [0, 100_000])
 def test_file_size_limit_fails_cleanly(tmp_path, inputs, kind, limit):
     out = tmp_path / kind
-    out.write_bytes(OLD) if kind.startswith("flows") else None  # run replaces with --force
+    out.write_bytes(OLD)  # run replaces it with --force, convert always
     result = subprocess.run(_command(kind, inputs, out), capture_output=True, text=True, env=_env(),
                             preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit)))
-    _assert_clean_failure(result, out, OLD if kind.startswith("flows") else None)
+    _assert_clean_failure(result, out, OLD)
     assert "file too large" in result.stderr
 
 
@@ -95,8 +95,7 @@ def test_full_file_system_fails_cleanly(tmp_path, inputs, kind):
     assert len(lines) == 1 and lines[0].startswith(f"error: {out}: cannot write it: no space left"), \
         result.stderr
     assert "rc=1" in result.stdout and ".tmp-" not in result.stdout, result.stdout
-    old_kept = kind.startswith("flows")  # convert refuses an existing output before writing
-    assert result.stdout.rstrip().endswith(OLD.decode()) if old_kept else True
+    assert result.stdout.rstrip().endswith(OLD.decode()), result.stdout  # the old output is whole
 
 
 @pytest.mark.parametrize("kind", OUTPUTS)
@@ -112,13 +111,14 @@ def test_folder_read_only_at_the_rename(tmp_path, inputs, kind, monkeypatch):
 
     monkeypatch.setattr(fileio.os, "replace", read_only)
     out = tmp_path / kind
+    out.write_bytes(OLD)
     fill = dict(inputs, OUT=str(out))
     result = CliRunner().invoke(app, [fill.get(a, a) for a in OUTPUTS[kind]])
     monkeypatch.undo()
     assert result.exit_code == 1, (result.stderr, result.exception)
     assert result.stderr.strip() == f"error: {out}: cannot write it: the file system is read-only; " \
                                     f"nothing was written under this name"
-    assert not out.exists() and not [p for p in tmp_path.iterdir() if ".tmp-" in p.name]
+    assert out.read_bytes() == OLD and not [p for p in tmp_path.iterdir() if ".tmp-" in p.name]
 
 
 def _live_process():
