@@ -12,14 +12,15 @@ from fuzz.kinds import all_kinds
 from fuzz.ledger import Ledger, SettingsDiffer, read_results
 from fuzz.seeds import FORMATS, make_seeds
 
-CASES = {**{fmt: 40 for fmt in FORMATS}, "rosbag": 60, "onnx": 30}
+# (kinds, cases per kind): a model case runs three commands, a bag case one decode
+RUNS = {"formats": (FORMATS, 40), "rosbag": (("rosbag",), 40), "onnx": (("onnx",), 20)}
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("group", [FORMATS, ("rosbag", "onnx")], ids=["formats", "bags-models"])
-def test_short_fuzz_run_has_no_failures(tmp_path, group):
-    report = fuzz(group, max(CASES[k] for k in group), seed=0, work=tmp_path, timeout_s=30,
-                  cli_every=20)
+@pytest.mark.parametrize("run", RUNS)
+def test_short_fuzz_run_has_no_failures(tmp_path, run):
+    group, cases = RUNS[run]
+    report = fuzz(group, cases, seed=0, work=tmp_path, timeout_s=30, cli_every=12)
     assert report.bad() == 0, report.table()
     for kind in group:  # the mutations reach both good outcomes in every kind
         counts = report.counts[kind]

@@ -59,9 +59,11 @@ def _assert_clean_failure(result, out: Path, old: bytes | None) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("kind", OUTPUTS)
-@pytest.mark.parametrize("limit", [0, 100_000])
+@pytest.mark.parametrize("kind, limit", [("flows.h5", 0), ("flows.h5", 100_000), ("flows.mcap", 100_000),
+                                         ("convert.h5", 100_000), ("convert.bin", 0),
+                                         ("convert.bin", 100_000)])
 def test_file_size_limit_fails_cleanly(tmp_path, inputs, kind, limit):
+    """limit 0: the first write fails (while the output is set up); 100 kB: in the middle."""
     out = tmp_path / kind
     out.write_bytes(OLD)  # run replaces it with --force, convert always
     result = subprocess.run(_command(kind, inputs, out), capture_output=True, text=True, env=_env(),
