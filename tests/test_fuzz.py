@@ -65,3 +65,23 @@ def test_a_stopped_run_resumes_where_it_was(tmp_path):
     assert sum(first.counts["bindump"].values()) == 3
     with pytest.raises(SettingsDiffer):
         Ledger(tmp_path / "state", dict(settings, seed=4), (0, 1))
+
+
+def test_model_check_tells_ok_error_and_garbage(tmp_path):
+    import numpy as np
+
+    from evaedge.io.flowio import write_flow_file
+    from fuzz.models import _flows_garbage, check_model, make_model_seeds
+
+    toy = make_model_seeds(tmp_path, real=False)[0]
+    assert check_model(str(toy), cli=False).kind == "ok"
+    cut = tmp_path / "cut.onnx"
+    cut.write_bytes(toy.read_bytes()[:300])
+    outcome = check_model(str(cut), cli=False)
+    assert outcome.kind == "error" and outcome.detail.startswith(f"error: {cut}: "), outcome
+    flows = tmp_path / "f.h5"
+    attrs = {"tau_us": 5000, "bins_per_window": 5}
+    write_flow_file(flows, np.zeros((2, 2, 32, 64)), [1000, 7000], [0, 0], attrs)
+    assert "off the τ = 5000 µs grid" in _flows_garbage(flows)
+    write_flow_file(flows, np.zeros((2, 2, 16, 16)), [5000, 10000], [0, 0], attrs)
+    assert "flow shape" in _flows_garbage(flows)

@@ -168,6 +168,9 @@ def _flows_garbage(path: Path) -> str | None:
     t, start = np.asarray(flows.t_us), np.asarray(flows.window_start_us)
     if np.any(t[1:] <= t[:-1]) or np.any(start > t):
         return "frame times not increasing, or a window starting after its frame"
+    tau, bins = int(flows.attrs["tau_us"]), int(flows.attrs["bins_per_window"])
+    if np.any((t - start) % tau) or np.any(t - start > (bins - 1) * tau):
+        return f"frames off the τ = {tau} µs grid of their windows, or beyond {bins} bins"
     return None
 
 
