@@ -1,6 +1,10 @@
 """One regression test for each traceback / hang / crash / garbage the fuzzing of issue 33 found
 (tests/fuzz/; the case that found it is named in each docstring)."""
 
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -42,3 +46,38 @@ def test_model_whose_tau_is_1us_is_refused(tmp_path):
     assert f"{MIN_TAU_US} <= tau_us" in result.stderr
     assert CliRunner().invoke(app, ["inspect", str(save_toy_model(
         tmp_path / "ok.onnx", 32, 64, meta_overrides={"tau_us": MIN_TAU_US}))]).exit_code == 0
+
+
+def _model_failing_at_run(path):
+    """The toy graph with its flow output reshaped to a size it cannot have: it loads, and every
+    step fails inside onnxruntime (as the edge model with a corrupt index tensor did)."""
+    import onnx
+    from onnx import TensorProto, helper
+
+    from fixtures.toy_onnx import build_toy_model
+
+    model = build_toy_model(32, 64)
+    (concat,) = [n for n in model.graph.node if n.output[0] == "flow"]
+    concat.output[0] = "flow_raw"
+    model.graph.initializer.append(helper.make_tensor("bad_shape", TensorProto.INT64, [4], [1, 2, 32, 65]))
+    model.graph.node.append(helper.make_node("Reshape", ["flow_raw", "bad_shape"], ["flow"]))
+    onnx.save(model, str(path))
+    return path
+
+
+def test_model_failing_inside_onnxruntime_is_one_line(tmp_path):
+    """onnx case 150 (seed 33): a corrupt index tensor of edge.onnx made GatherElements fail at
+    the first step: onnxruntime's Fail escaped `run` as a traceback, after its own log line."""
+    from evaedge.events.bindump import write_bindump
+    from fuzz.seeds import random_events
+
+    model = _model_failing_at_run(tmp_path / "m.onnx")
+    events = tmp_path / "ev.bin"
+    write_bindump(events, random_events(2000, (64, 32), seed=1, duration_us=40_000))
+    result = subprocess.run([sys.executable, "-m", "evaedge.cli", "run", "--model", str(model),
+                             str(events), "-o", str(tmp_path / "f.h5")], capture_output=True,
+                            text=True, env=dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path)))
+    assert result.returncode == 1, result.stderr
+    assert result.stderr.strip().splitlines() == [result.stderr.strip()], result.stderr
+    assert result.stderr.startswith(f"error: {model}: the model fails while running a step (")
+    assert not (tmp_path / "f.h5").exists() and not list(tmp_path.glob(".*tmp-*"))

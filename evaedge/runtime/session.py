@@ -27,6 +27,11 @@ from evaedge.errors import ContractError, EvaedgeError
 from evaedge.native.spin import SPIN_MODES, spin_mode  # noqa: F401 (re-exported)
 from evaedge.runtime.stream import FlowStream
 
+# what onnxruntime raises from InferenceSession.run (its classes derive from Exception only)
+_ORT_ERRORS = tuple(getattr(ort.capi.onnxruntime_pybind11_state, name) for name in
+                    ("Fail", "InvalidArgument", "RuntimeException", "NotImplemented", "EPFail",
+                     "InvalidGraph"))
+
 State = dict[str, np.ndarray]
 
 
@@ -60,7 +65,9 @@ def session_options(threads: int, spin: bool | str = False) -> ort.SessionOption
     opts.add_session_config_entry("session.intra_op.allow_spinning", "0" if mode == "off" else "1")
     opts.add_session_config_entry("session.inter_op.allow_spinning", "0")
     opts.add_session_config_entry("session.force_spinning_stop", "1" if mode == "step" else "0")
-    opts.log_severity_level = 3
+    # fatal only: an error comes back as an exception, which the caller reports in one line;
+    # onnxruntime's own log line on stderr would be a second one
+    opts.log_severity_level = 4
     return opts
 
 
@@ -142,7 +149,12 @@ class Runtime:
 
     def step_feeds(self, feeds: dict[str, np.ndarray]):
         """`step` on inputs already checked by `feeds` -> (flow float32 [2,H,W], new state)."""
-        outs = self.session_for(feeds[INPUT_BIN].shape[2:]).run(self._outputs, feeds)
+        session = self.session_for(feeds[INPUT_BIN].shape[2:])
+        try:
+            outs = session.run(self._outputs, feeds)
+        except _ORT_ERRORS as exc:  # a graph that loads but cannot run (a corrupt weight, an index)
+            first = str(exc).strip().splitlines()[0][:300] if str(exc).strip() else type(exc).__name__
+            raise EvaedgeError(f"{self.path}: the model fails while running a step ({first})") from None
         return outs[0][0], dict(zip(self.state_names, outs[1:]))
 
     def session_for(self, size: tuple[int, int]) -> ort.InferenceSession:
