@@ -105,7 +105,10 @@ class AtomicOutput:
 
     def open_latched(self) -> "FaultLatch":
         """The temporary file as a FaultLatch (for HDF5, which must never see a failed write)."""
-        self.latch = FaultLatch(self.tmp)
+        try:
+            self.latch = FaultLatch(self.tmp)
+        except OSError as exc:  # the folder turned read-only (or full) since the checks
+            raise write_fault(self.path, exc) from None
         return self.latch
 
     def check(self) -> None:

@@ -174,3 +174,42 @@ def test_another_users_temporary_is_never_removed(tmp_path):
     with pytest.warns(UserWarning, match="temporary file of an interrupted run"):
         assert remove_stale_temporaries(tmp_path / "out.h5") == [ours]
     assert theirs.exists() and not ours.exists()
+
+
+def _read_only(*args, **kwargs):
+    raise OSError(errno.EROFS, os.strerror(errno.EROFS))
+
+
+def _read_only_for_writing(file, mode="r", *args, **kwargs):
+    """open() of a read-only file system: reading still works (the input is a bindump too)."""
+    if any(c in mode for c in "wax+"):
+        _read_only()
+    return open(file, mode, *args, **kwargs)
+
+
+# where each kind first opens its temporary output (the folder turned read-only after the checks)
+FIRST_OPEN = {"flows.h5": ("evaedge.fileio", "FaultLatch"), "convert.h5": ("evaedge.fileio", "FaultLatch"),
+              "convert.bin": ("evaedge.events.bindump", "open"),
+              "flows.mcap": ("evaedge.io.flowbag", "_open_writer")}
+
+
+@pytest.mark.parametrize("kind", OUTPUTS)
+def test_folder_read_only_at_the_first_write(tmp_path, inputs, kind, monkeypatch):
+    import importlib
+
+    from typer.testing import CliRunner
+
+    from evaedge.cli import app
+
+    module, name = FIRST_OPEN[kind]
+    fake = _read_only_for_writing if name == "open" else _read_only
+    monkeypatch.setattr(importlib.import_module(module), name, fake, raising=False)
+    out = tmp_path / kind
+    out.write_bytes(OLD)
+    fill = dict(inputs, OUT=str(out))
+    result = CliRunner().invoke(app, [fill.get(a, a) for a in OUTPUTS[kind]])
+    monkeypatch.undo()
+    assert result.exit_code == 1, (result.stderr, result.exception)
+    assert result.stderr.strip() == f"error: {out}: cannot write it: the file system is read-only; " \
+                                    f"nothing was written under this name"
+    assert out.read_bytes() == OLD and not [p for p in tmp_path.iterdir() if ".tmp-" in p.name]

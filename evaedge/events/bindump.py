@@ -51,9 +51,10 @@ class BinDumpWriter:
         self._output = AtomicOutput(self.path)
         with contextlib.ExitStack() as undo:  # a failure while setting up leaves nothing behind
             undo.callback(self._output.discard)
-            self._file = open(self._output.tmp, "wb")
-            undo.callback(self._file.close)
-            self._file.write(HEADER.pack(MAGIC, self.width, self.height, 0))
+            with self._output.faults():
+                self._file = open(self._output.tmp, "wb")
+                undo.callback(self._file.close)
+                self._file.write(HEADER.pack(MAGIC, self.width, self.height, 0))
             undo.pop_all()
 
     def append(self, events: EventArray) -> None:
