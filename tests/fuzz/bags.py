@@ -45,7 +45,7 @@ def _payloads(encoding: str, n_packets: int = 6, per_packet: int = 100) -> list[
         s = slice(k * per_packet, (k + 1) * per_packet)
         base_us = int(t[s][0])
         if encoding == "evt3":
-            payload = encode_evt3(t[s], x[s], y[s], p[s]).tobytes() if k == 0 else None
+            payload = b""  # the whole stream's words, split below
         elif encoding == "libcaer":
             data = (x[s].astype(np.uint32) << 17) | (y[s].astype(np.uint32) << 2) \
                 | (p[s].astype(np.uint32) << 1) | 1
@@ -55,7 +55,7 @@ def _payloads(encoding: str, n_packets: int = 6, per_packet: int = 100) -> list[
         packets.append(dict(encoding=encoding, events=payload, time_base=base_us * 1000,
                             width=64, height=48, stamp_ns=base_us * 1000))
     if encoding == "evt3":  # one stream split into packets (EVT 3 carries its state across them)
-        words = np.frombuffer(packets[0]["events"], "<u2")
+        words = encode_evt3(t, x, y, p)
         for k, part in enumerate(np.array_split(words, n_packets)):
             packets[k]["events"], packets[k]["time_base"] = part.tobytes(), 0
     return packets
