@@ -70,3 +70,19 @@ def test_first_decrease_does_not_trust_wrapping_differences():
     assert first_decrease(np.array([3, 3, 4], np.int64), before=3) is None
     with pytest.raises(EvaedgeError, match="f: event time decreases at event 11 "):
         check_time_order("f", np.array([0, 7, 6], np.int64), None, first=9)
+
+
+def test_dsec_unscanned_reads_check_time_in_the_chunks(tmp_path):
+    from evaedge.events.dsec import DsecReader
+
+    path = tmp_path / "e.h5"
+    write_dsec(path, random_events(400, (64, 48), seed=2), t_offset_us=0)
+    with h5py.File(path, "r+") as f:
+        t = f["events/t"][()]
+        t[300] = t[299] - 1
+        f["events/t"][...] = t
+    _refused_on_open(path, "event time decreases at event 300")
+    with DsecReader(path, validate=False) as src:  # a trusted file: no scan on open
+        assert len(src.read_range(0, 300)) == 300
+        with pytest.raises(EvaedgeError, match=r"e.h5: event time decreases at event 300 "):
+            src.read_range(200, 400)

@@ -85,7 +85,9 @@ class DsecReader(EventSource):
         self._set_time_range()
         self._ms = self._ms_table()
         self._check_ms_table()
-        # without the scan the sizes come from the attributes (coordinates are checked on read)
+        # without the scan the sizes come from the attributes (coordinates and time order are
+        # checked on read)
+        self._scanned = validate
         max_x, max_y = self._scan() if validate else (-1, -1)
         self._set_size(max_x, max_y)
 
@@ -259,6 +261,8 @@ class DsecReader(EventSource):
             raise EvaedgeError(f"{self.path}: event coordinates beyond the "
                                f"{self.width}x{self.height} sensor")
         t_us = d["t"][lo:hi].astype(np.int64) + self.t_offset_us
+        if not self._scanned:
+            check_time_order(self.path, t_us, None, lo)
         p = d["p"][lo:hi].astype(np.uint8, copy=False)
         return EventArray(x, y, t_us, p, self.width, self.height)
 
