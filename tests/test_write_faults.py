@@ -73,9 +73,11 @@ def test_file_size_limit_fails_cleanly(tmp_path, inputs, kind, limit):
 
 
 def _tmpfs_works(folder: Path) -> bool:
+    if shutil.which("unshare") is None:
+        return False
     probe = subprocess.run(["unshare", "-rm", "sh", "-c", f"mount -t tmpfs -o size=64k tmpfs {folder}"],
                            capture_output=True)
-    return shutil.which("unshare") is not None and probe.returncode == 0
+    return probe.returncode == 0
 
 
 @pytest.mark.slow

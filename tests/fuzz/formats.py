@@ -71,7 +71,8 @@ def check_events(path: str, cli: bool) -> Outcome:
     except EvaedgeError as exc:
         outcome = error_outcome(path, exc)
     if cli:
-        with tempfile.TemporaryDirectory() as work:
+        # in the run's folder: what a killed case leaves goes with it
+        with tempfile.TemporaryDirectory(dir=Path(path).parent) as work:
             bad = check_cli(path, Path(work))
         if bad:
             return Outcome("cli", bad)

@@ -134,7 +134,8 @@ def _graph_edit(model, rng: np.random.Generator) -> str:
 
 def check_model(path: str, cli: bool) -> Outcome:
     events = str(Path(path).parent / EVENTS_NAME)
-    with tempfile.TemporaryDirectory() as work:
+    # in the run's folder: what a killed case leaves goes with it
+    with tempfile.TemporaryDirectory(dir=Path(path).parent) as work:
         out = Path(work) / "out.h5"
         steps = [(["inspect", path], None),
                  (["run", "--model", path, events, "-o", str(out)], out)]
