@@ -5,13 +5,15 @@ ONNX models, and any kind registered in tests/fuzz/kinds.py), each case run in a
                               [--timeout 20] [--mem-gib 4] [--keep bad-cases/] [--state run/]
                               [--shard K/N]
     python benchmarks/fuzz.py --summary run/
+    python benchmarks/fuzz.py --replay run/
 
 Prints the table of outcomes per kind (ok / error / unnamed / traceback / hang / crash / broken /
 cli) and up to five reproducible examples of each failure (case index, mutation). With --state
 the run keeps a ledger there: stopped (Ctrl-C, SIGKILL) and started again with the same command
 it goes on where it was; N processes with --shard 0/N .. N-1/N share one ledger; --summary prints
-the table of everything the ledger holds, with the command and seed. Exit status 1 if any case is
-not ok or a clean error. The harness is tests/fuzz/ (docs/reliability.md); the test suite runs a
+the table of everything the ledger holds, with the command and seed; --replay builds the failing
+cases of a ledger again and classifies them with the code as it is now (after a fix). Exit
+status 1 if any case is not ok or a clean error. The harness is tests/fuzz/ (docs/reliability.md); the test suite runs a
 short seeded run of it (tests/test_fuzz.py).
 """
 
@@ -25,7 +27,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from fuzz.harness import fuzz  # noqa: E402
+from fuzz.harness import BAD, fuzz, replay  # noqa: E402
 from fuzz.kinds import all_kinds  # noqa: E402
 from fuzz.ledger import Ledger, SettingsDiffer, read_results, report_of, settings_of  # noqa: E402
 
@@ -45,6 +47,8 @@ def _args():
     ap.add_argument("--shard", default="0/1", metavar="K/N", help="this process takes cases i %% N == K")
     ap.add_argument("--progress-every", type=int, default=50, help="a progress line every k rounds")
     ap.add_argument("--summary", type=Path, metavar="STATE", help="print the table of a ledger and exit")
+    ap.add_argument("--replay", type=Path, metavar="STATE",
+                    help="classify the failing cases of a ledger again (same settings) and exit")
     return ap.parse_args()
 
 
@@ -59,11 +63,23 @@ def summary(state: Path) -> str:
                       f"{seconds / 3600:.2f} h of case time", "", report.table()])
 
 
+def replay_failures(state: Path) -> int:
+    settings = settings_of(state)
+    failed = [(r["kind"], r["case"]) for r in read_results(state) if r["class"] in BAD]
+    report = replay(failed, settings["seed"], settings["timeout_s"],
+                    int(settings["mem_gib"] * (1 << 30)), settings["cli_every"], settings["real"])
+    print(f"{len(failed)} failing cases of {state} (seed {settings['seed']}) classified again:")
+    print(report.table())
+    return 1 if report.bad() else 0
+
+
 def main() -> int:
     args = _args()
     if args.summary:
         print(summary(args.summary))
         return 0
+    if args.replay:
+        return replay_failures(args.replay)
     k, n = (int(v) for v in args.shard.split("/"))
     kinds = args.kinds.split(",")
     unknown = sorted(set(kinds) - set(all_kinds()))

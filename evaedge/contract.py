@@ -148,6 +148,10 @@ class Contract:
         missing = [k for k in METADATA_KEYS if k not in meta]
         if missing:
             raise ContractError(f"{source}: metadata is missing {', '.join(missing)}")
+        with_nul = [k for k, v in meta.items() if "\0" in k or "\0" in str(v)]
+        if with_nul:  # no text holds one; HDF5 attributes (the flows file's copy) cannot
+            raise ContractError(f"{source}: metadata {with_nul[0]!r} holds a NUL character "
+                                f"(corrupt model?)")
         try:
             contract = cls._parse(meta)
         except ValueError as exc:

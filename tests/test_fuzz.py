@@ -32,12 +32,17 @@ def test_every_kind_is_registered_once():
 
 
 def test_harness_classifies_a_hang_and_a_traceback(tmp_path, monkeypatch):
-    """The harness itself can fail: a decoder that sleeps is a hang, one that raises is a traceback."""
+    """The harness itself can fail: a decoder that sleeps or spins is a hang, one that raises is a
+    traceback."""
     seeds = make_seeds(tmp_path, real=False)
     import evaedge.events.bindump as bindump
 
     monkeypatch.setattr(bindump.BinDumpReader, "_decode", lambda self, h: __import__("time").sleep(30))
-    assert run_case(seeds["bindump"][0], timeout_s=1).kind == "hang"
+    outcome = run_case(seeds["bindump"][0], timeout_s=1)  # blocked: the wall-time limit (3 s)
+    assert outcome.kind == "hang" and "wall time" in outcome.detail, outcome
+    monkeypatch.setattr(bindump.BinDumpReader, "_decode", lambda self, h: sum(range(10**12)))
+    outcome = run_case(seeds["bindump"][0], timeout_s=1, wall_factor=30)  # busy: the CPU limit
+    assert outcome.kind == "hang" and "CPU time" in outcome.detail, outcome
     monkeypatch.setattr(bindump.BinDumpReader, "_decode", lambda self, h: [][1])
     outcome = run_case(seeds["bindump"][0], timeout_s=10)
     assert outcome.kind == "traceback" and "IndexError" in outcome.detail

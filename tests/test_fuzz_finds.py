@@ -81,3 +81,39 @@ def test_model_failing_inside_onnxruntime_is_one_line(tmp_path):
     assert result.stderr.strip().splitlines() == [result.stderr.strip()], result.stderr
     assert result.stderr.startswith(f"error: {model}: the model fails while running a step (")
     assert not (tmp_path / "f.h5").exists() and not list(tmp_path.glob(".*tmp-*"))
+
+
+def _inspect(model):
+    from typer.testing import CliRunner
+
+    from evaedge.cli import app
+
+    return CliRunner().invoke(app, ["inspect", str(model)])
+
+
+@pytest.mark.parametrize("target", [b"zz-preset-zz", b"coarse_in"])  # metadata value, a graph name
+def test_model_strings_that_are_not_utf8_are_refused(tmp_path, target):
+    """onnx cases 225, 296, 344 (seed 33): 0xff bytes inside a metadata value or a graph name made
+    onnxruntime's UnicodeDecodeError escape `inspect` and `run`."""
+    from fixtures.toy_onnx import save_toy_model
+
+    model = save_toy_model(tmp_path / "m.onnx", 32, 64, meta_overrides={"preset": "zz-preset-zz"})
+    data = model.read_bytes()
+    assert target in data
+    model.write_bytes(data.replace(target, b"\xff" * len(target), 1))
+    result = _inspect(model)
+    assert result.exit_code == 1, (result.stderr, result.exception)
+    assert result.stderr.strip() == f"error: {model}: metadata or graph names are not valid UTF-8 " \
+                                    f"(corrupt model?)"
+
+
+def test_model_metadata_with_a_nul_is_refused(tmp_path):
+    """onnx case 361 (seed 33): a NUL inside checkpoint_sha256 loaded, and `run` then failed to
+    store it as a flows.h5 attribute (h5py's ValueError, a traceback)."""
+    from fixtures.toy_onnx import save_toy_model
+
+    model = save_toy_model(tmp_path / "m.onnx", 32, 64,
+                           meta_overrides={"checkpoint_sha256": "0" * 31 + "\0" + "0" * 32})
+    result = _inspect(model)
+    assert result.exit_code == 1, (result.stderr, result.exception)
+    assert result.stderr.startswith(f"error: {model}: metadata 'checkpoint_sha256' holds a NUL")

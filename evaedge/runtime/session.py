@@ -107,10 +107,14 @@ class Runtime:
         self.spin_mode, self.specialize = spin_mode(spin), specialize
         self.spin = self.spin_mode != "off"
         self.session = _open_session(self.path, self.threads, self.spin_mode)
-        meta = self.session.get_modelmeta().custom_metadata_map
-        self.contract: Contract = Contract.from_metadata(meta, self.path)
-        self.state_names = self.contract.state_names
-        _check_graph(self.session, self.contract, self.path)
+        try:
+            meta = self.session.get_modelmeta().custom_metadata_map
+            self.contract: Contract = Contract.from_metadata(meta, self.path)
+            self.state_names = self.contract.state_names
+            _check_graph(self.session, self.contract, self.path)
+        except UnicodeDecodeError:  # onnxruntime decodes the file's strings as it hands them out
+            raise ContractError(f"{self.path}: metadata or graph names are not valid UTF-8 "
+                                f"(corrupt model?)") from None
         self._outputs = [OUTPUT_FLOW] + [state_output_name(s) for s in self.state_names]
         self._shapes: dict[tuple[int, int], dict[str, tuple]] = {}
         self._sized: dict[tuple[int, int], ort.InferenceSession] = {}

@@ -2,7 +2,9 @@
 
 Classes: ok (handled, every invariant holds), error (a clean EvaedgeError or one `error:` line
 naming the case), unnamed (an EvaedgeError that does not name it), traceback (any other
-exception), hang (past the timeout), crash (MemoryError, a signal, or the child died), broken
+exception), hang (past the time limit: `timeout_s` of CPU time, or `wall_factor` times it of
+wall time, so a case starved by a busy shared machine is not a hang but one that blocks is), crash
+(MemoryError, a signal, or the child died), broken
 (accepted, but the result is garbage: an invariant fails), cli (a command's exit or stderr is
 not exit 0 / exit 1 with one clean line, or a failed command changed or left an output).
 What each kind checks is its own (kinds.py); a run keeps a ledger (ledger.py) so it can stop,
@@ -12,6 +14,7 @@ resume and be split over processes.
 from __future__ import annotations
 
 import json
+import math
 import os
 import resource
 import select
@@ -29,12 +32,13 @@ CLASSES = ("ok", "error", "unnamed", "traceback", "hang", "crash", "broken", "cl
 BAD = ("unnamed", "traceback", "hang", "crash", "broken", "cli")
 
 
-def _child(path: str, check, cli: bool, mem_bytes: int) -> Outcome:
+def _child(path: str, check, cli: bool, mem_bytes: int, cpu_s: int) -> Outcome:
     import warnings
 
     from evaedge.errors import EvaedgeError
 
     resource.setrlimit(resource.RLIMIT_AS, (mem_bytes, mem_bytes))
+    resource.setrlimit(resource.RLIMIT_CPU, (cpu_s, cpu_s + 2))  # SIGXCPU, then SIGKILL
     warnings.simplefilter("ignore")  # TruncatedFileWarning is an expected outcome
     try:
         return check(path, cli)
@@ -49,9 +53,9 @@ def _child(path: str, check, cli: bool, mem_bytes: int) -> Outcome:
 
 
 def run_case(path: str | os.PathLike, timeout_s: float = 20.0, mem_bytes: int = 4 << 30,
-             cli: bool = False, check=None) -> Outcome:
-    """Classify one case in a forked child (memory limit, timeout); `check` defaults to the
-    event-file check (formats.check_events)."""
+             cli: bool = False, check=None, wall_factor: float = 3.0) -> Outcome:
+    """Classify one case in a forked child (memory limit, CPU and wall time limits); `check`
+    defaults to the event-file check (formats.check_events)."""
     if check is None:
         from .formats import check_events as check
     path = os.fspath(path)
@@ -61,7 +65,7 @@ def run_case(path: str | os.PathLike, timeout_s: float = 20.0, mem_bytes: int = 
         code = 0
         try:
             os.close(read_fd)
-            outcome = _child(path, check, cli, mem_bytes)
+            outcome = _child(path, check, cli, mem_bytes, max(1, math.ceil(timeout_s)))
             os.write(write_fd, json.dumps([outcome.kind, outcome.detail]).encode()[:60000])
         except BaseException:
             code = 3
@@ -69,12 +73,14 @@ def run_case(path: str | os.PathLike, timeout_s: float = 20.0, mem_bytes: int = 
             os._exit(code)
     os.close(write_fd)
     try:
-        chunks = _collect(read_fd, pid, timeout_s)
+        chunks = _collect(read_fd, pid, timeout_s * wall_factor)
     finally:
         os.close(read_fd)
     if chunks is None:
-        return Outcome("hang", f"no result after {timeout_s:g} s")
+        return Outcome("hang", f"no result after {timeout_s * wall_factor:g} s of wall time")
     _, status = os.waitpid(pid, 0)
+    if not chunks and os.WIFSIGNALED(status) and os.WTERMSIG(status) in (signal.SIGXCPU, signal.SIGKILL):
+        return Outcome("hang", f"over {timeout_s:g} s of CPU time")
     if not chunks:
         how = f"signal {os.WTERMSIG(status)}" if os.WIFSIGNALED(status) else f"exit {os.waitstatus_to_exitcode(status)}"
         return Outcome("crash", f"child died ({how})")
@@ -127,6 +133,42 @@ class Report:
         return "\n".join(lines)
 
 
+@dataclass
+class Run:
+    """What every case of a run shares: its seed, limits, CLI cadence and where it works."""
+    seed: int
+    work: Path
+    seeds: dict[str, list[Path]]
+    timeout_s: float = 20.0
+    mem_bytes: int = 4 << 30
+    cli_every: int = 0
+    keep_dir: str | os.PathLike | None = None
+
+    def case(self, kind, i: int) -> tuple[str, Outcome, float]:
+        """Build case i of `kind` from case_rng(seed, kind, i) and classify it: (what, outcome,
+        seconds); a failing input is kept in keep_dir."""
+        rng = case_rng(self.seed, kind.name, i)
+        seed_path = self.seeds[kind.name][int(rng.integers(0, len(self.seeds[kind.name])))]
+        case_path = self.work / f"case{kind.suffix(seed_path)}"
+        what = f"{seed_path.name}: " + kind.mutate(seed_path, case_path, rng)
+        cli = bool(self.cli_every) and i % self.cli_every == 0
+        started = time.monotonic()
+        outcome = run_case(case_path, self.timeout_s, self.mem_bytes, cli, kind.check)
+        seconds = time.monotonic() - started
+        if self.keep_dir is not None and outcome.kind in BAD:
+            Path(self.keep_dir).mkdir(parents=True, exist_ok=True)
+            os.replace(case_path, Path(self.keep_dir) / f"{kind.name}-{i}{kind.suffix(seed_path)}")
+        return what, outcome, seconds
+
+
+def _prepared(kinds, work: Path, real: bool) -> tuple[list, dict[str, list[Path]]]:
+    registry = all_kinds()
+    chosen = [registry[name] for name in kinds]
+    for kind in chosen:
+        kind.preload()
+    return chosen, {k.name: k.make_seeds(work / "seeds", real) for k in chosen}
+
+
 def fuzz(kinds, cases: int, seed: int = 0, work: str | os.PathLike | None = None,
          timeout_s: float = 20.0, mem_bytes: int = 4 << 30, cli_every: int = 0,
          real: bool = True, keep_dir: str | os.PathLike | None = None, progress=None,
@@ -136,32 +178,33 @@ def fuzz(kinds, cases: int, seed: int = 0, work: str | os.PathLike | None = None
     through the CLI. Cases run in rounds over the kinds (a run stopped early has tried each
     about equally); shard (k, n) takes the cases i with i % n == k, so n processes can share a
     run; a ledger (ledger.Ledger) skips the cases it holds and records the new ones."""
-    registry = all_kinds()
-    chosen = [registry[name] for name in kinds]
-    for kind in chosen:
-        kind.preload()
     report = ledger.report() if ledger is not None else Report()
     with tempfile.TemporaryDirectory(prefix="evaedge-fuzz-") as tmp:
         work = Path(work or tmp)
-        seeds = {k.name: k.make_seeds(work / "seeds", real) for k in chosen}
+        chosen, seeds = _prepared(kinds, work, real)
+        run = Run(seed, work, seeds, timeout_s, mem_bytes, cli_every, keep_dir)
         for i in range(shard[0], cases, shard[1]):
             for kind in chosen:
                 if ledger is not None and ledger.done(kind.name, i):
                     continue
-                rng = case_rng(seed, kind.name, i)
-                seed_path = seeds[kind.name][int(rng.integers(0, len(seeds[kind.name])))]
-                case_path = work / f"case{kind.suffix(seed_path)}"
-                what = f"{seed_path.name}: " + kind.mutate(seed_path, case_path, rng)
-                cli = bool(cli_every) and i % cli_every == 0
-                started = time.monotonic()
-                outcome = run_case(case_path, timeout_s, mem_bytes, cli, kind.check)
-                seconds = time.monotonic() - started
+                what, outcome, seconds = run.case(kind, i)
                 report.add(kind.name, i, what, outcome, seconds)
                 if ledger is not None:
                     ledger.record(kind.name, i, what, outcome, seconds)
-                if keep_dir is not None and outcome.kind in BAD:
-                    Path(keep_dir).mkdir(parents=True, exist_ok=True)
-                    os.replace(case_path, Path(keep_dir) / f"{kind.name}-{i}{kind.suffix(seed_path)}")
             if progress is not None:
                 progress(i, report)
     return report
+
+
+def replay(cases: list[tuple[str, int]], seed: int, timeout_s: float = 20.0,
+           mem_bytes: int = 4 << 30, cli_every: int = 0, real: bool = True) -> Report:
+    """The given (kind, case) pairs of a run rebuilt and classified again (after a fix)."""
+    with tempfile.TemporaryDirectory(prefix="evaedge-fuzz-") as tmp:
+        chosen, seeds = _prepared(sorted({k for k, _ in cases}), Path(tmp), real)
+        run = Run(seed, Path(tmp), seeds, timeout_s, mem_bytes, cli_every)
+        kinds = {k.name: k for k in chosen}
+        report = Report()
+        for name, i in cases:
+            what, outcome, seconds = run.case(kinds[name], i)
+            report.add(name, i, what, outcome, seconds)
+        return report
