@@ -38,7 +38,8 @@ def _args():
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--kinds", "--formats", default=",".join(all_kinds()),
                     help="comma-separated kinds (default: all)")
-    ap.add_argument("--timeout", type=float, default=20.0, help="seconds per case")
+    ap.add_argument("--timeout", type=float, default=20.0,
+                    help="CPU seconds per case (three times as many of wall time)")
     ap.add_argument("--mem-gib", type=float, default=4.0, help="address-space limit per case")
     ap.add_argument("--cli-every", type=int, default=0, help="also run the CLI on every k-th case")
     ap.add_argument("--no-real", action="store_true", help="only synthetic seeds")
@@ -59,7 +60,7 @@ def summary(state: Path) -> str:
     report = report_of(results)
     seconds = sum(r["seconds"] for r in results)
     return "\n".join([f"command: {settings['command']}", f"seed: {settings['seed']}, "
-                      f"timeout {settings['timeout_s']:g} s per case, {len(results)} cases, "
+                      f"{settings['timeout_s']:g} s of CPU per case, {len(results)} cases, "
                       f"{seconds / 3600:.2f} h of case time", "", report.table()])
 
 
