@@ -24,7 +24,7 @@ import numpy as np
 
 from .formats import check_events, preload_readers
 from .kinds import Kind, register
-from .mutate import _BYTE_EDITS
+from .mutate import BYTE_EDITS, byte_edit
 from .seeds import REAL_DIR, random_events
 
 _REAL = [("ros2-evt3-db3/test_events_1.db3", "real-evt3.db3"),
@@ -139,11 +139,7 @@ def mutate_bag(seed: Path, out: Path, rng: np.random.Generator) -> str:
     levels = ["bytes", "container", "cdr", "codec", "messages"]
     level = str(rng.choice(levels, p=[0.25, 0.3, 0.15, 0.2, 0.1]))
     if level == "bytes":
-        data = bytearray(seed.read_bytes())
-        kind = str(rng.choice(["flip", "overwrite", "field", "truncate", "duplicate", "delete"]))
-        done = _BYTE_EDITS[kind](data, rng)
-        out.write_bytes(bytes(data))
-        return done
+        return byte_edit(seed, out, rng)
     if level == "container":
         shutil.copyfile(seed, out)
         if out.suffix == ".db3":
@@ -295,7 +291,7 @@ def _message_edit(messages: list[tuple], level: str, rng: np.random.Generator) -
     topic, msgtype, stamp, raw = messages[i]
     if level == "cdr" and rng.random() < 0.4:
         data = bytearray(raw)
-        done = _BYTE_EDITS[_pick(rng, ["flip", "overwrite", "field", "truncate"])](data, rng)
+        done = BYTE_EDITS[_pick(rng, ["flip", "overwrite", "field", "truncate"])](data, rng)
         messages[i] = (topic, msgtype, stamp, bytes(data))
         return f"cdr bytes of message {i}: {done}"
     store = typestore()

@@ -19,7 +19,7 @@ import numpy as np
 
 from .cli import invoke, judge, leftovers
 from .kinds import Kind, Outcome, register
-from .mutate import _BYTE_EDITS
+from .mutate import byte_edit
 from .seeds import random_events
 
 EVENTS_NAME = "events-64x32.bin"  # beside the seeds: the recording every run case reads
@@ -59,11 +59,7 @@ def mutate_model(seed: Path, out: Path, rng: np.random.Generator) -> str:
         events.write_bytes((seed.parent / EVENTS_NAME).read_bytes())
     level = str(rng.choice(["bytes", "graph", "metadata"], p=[0.35, 0.25, 0.4]))
     if level == "bytes":
-        data = bytearray(seed.read_bytes())
-        kind = str(rng.choice(["flip", "overwrite", "field", "truncate", "duplicate", "delete"]))
-        done = _BYTE_EDITS[kind](data, rng)
-        out.write_bytes(bytes(data))
-        return done
+        return byte_edit(seed, out, rng)
     import onnx
 
     model = onnx.load(str(seed))

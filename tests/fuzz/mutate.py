@@ -31,9 +31,18 @@ def mutate(fmt: str, seed: Path, out: Path, rng: np.random.Generator) -> str:
                3 if fmt == "aedat4" else 0]
     p = np.asarray(weights, float) / sum(weights)
     steps = [str(rng.choice(kinds, p=p)) for _ in range(int(rng.integers(1, 3)))]
-    done = [_BYTE_EDITS[kind](data, rng) for kind in steps]
+    done = [BYTE_EDITS[kind](data, rng) for kind in steps]
     out.write_bytes(bytes(data))
     return "; ".join(done)
+
+
+def byte_edit(seed: Path, out: Path, rng: np.random.Generator) -> str:
+    """One generic byte edit of `seed` (no text tokens) written to `out`; returns what it did."""
+    data = bytearray(seed.read_bytes())
+    kind = str(rng.choice(["flip", "overwrite", "field", "truncate", "duplicate", "delete"]))
+    done = BYTE_EDITS[kind](data, rng)
+    out.write_bytes(bytes(data))
+    return done
 
 
 def _offset(data: bytearray, rng: np.random.Generator) -> int:
@@ -131,7 +140,7 @@ def _xml_token(data, rng) -> str:
     return f"xml {m.group().decode()}={token.decode()!r}"
 
 
-_BYTE_EDITS = {"flip": _flip, "overwrite": _overwrite, "field": _field, "truncate": _truncate,
+BYTE_EDITS = {"flip": _flip, "overwrite": _overwrite, "field": _field, "truncate": _truncate,
                "duplicate": _duplicate, "delete": _delete, "token": _token, "xml": _xml_token}
 
 
