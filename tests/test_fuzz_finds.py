@@ -117,3 +117,24 @@ def test_model_metadata_with_a_nul_is_refused(tmp_path):
     result = _inspect(model)
     assert result.exit_code == 1, (result.stderr, result.exception)
     assert result.stderr.startswith(f"error: {model}: metadata 'checkpoint_sha256' holds a NUL")
+
+
+def test_a_library_message_with_line_breaks_stays_one_line(tmp_path):
+    """rosbag case 600 (seed 33): topics.offered_qos_profiles = '- {{:' made rosbags quote a
+    multi-line YAML error; `convert` printed it over several lines."""
+    import sqlite3
+
+    from typer.testing import CliRunner
+
+    from evaedge.cli import app
+
+    folder = write_event_bag(tmp_path / "bag", [_libcaer_packet(64, 48)])
+    (db3,) = folder.glob("*.db3")
+    with sqlite3.connect(db3) as con:
+        con.execute("UPDATE topics SET offered_qos_profiles = '- {{:'")
+    result = CliRunner().invoke(app, ["convert", str(db3), str(tmp_path / "out.h5")])
+    assert result.exit_code == 1, (result.stderr, result.exception)
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"error: {db3}: cannot open as a ROS 2 bag"), lines
+    assert str(EvaedgeError("f: cannot read (HDF5:\n  time = now\r\n, file = x)")) == \
+        "f: cannot read (HDF5: time = now , file = x)"
