@@ -30,6 +30,7 @@ import numpy as np
 from evaedge.errors import EvaedgeError
 from evaedge.fileio import AtomicOutput
 from evaedge.events.array import EventArray
+from evaedge.events.limits import first_decrease
 from evaedge.events.scan import Decoded, ScannedSource
 
 MAGIC = b"EVEDGEB1"
@@ -50,9 +51,10 @@ class BinDumpWriter:
         self._output = AtomicOutput(self.path)
         with contextlib.ExitStack() as undo:  # a failure while setting up leaves nothing behind
             undo.callback(self._output.discard)
-            self._file = open(self._output.tmp, "wb")
-            undo.callback(self._file.close)
-            self._file.write(HEADER.pack(MAGIC, self.width, self.height, 0))
+            with self._output.faults():
+                self._file = open(self._output.tmp, "wb")
+                undo.callback(self._file.close)
+                self._file.write(HEADER.pack(MAGIC, self.width, self.height, 0))
             undo.pop_all()
 
     def append(self, events: EventArray) -> None:
@@ -62,7 +64,8 @@ class BinDumpWriter:
         self._check(events)
         rec = np.zeros(n, RECORD)
         rec["t_us"], rec["x"], rec["y"], rec["p"] = events.t_us, events.x, events.y, events.p
-        self._file.write(rec.tobytes())
+        with self._output.faults():
+            self._file.write(rec.tobytes())
         self.count += n
         self._last_t = int(events.t_us[-1])
 
@@ -71,7 +74,7 @@ class BinDumpWriter:
         if int(x.max()) >= self.width or int(y.max()) >= self.height or int(x.min()) < 0 \
                 or int(y.min()) < 0:
             raise EvaedgeError(f"{self.path}: event coordinates beyond {self.width}x{self.height}")
-        if np.any(np.diff(t) < 0) or (self._last_t is not None and t[0] < self._last_t):
+        if first_decrease(t, self._last_t) is not None:
             raise EvaedgeError(f"{self.path}: events are not in time order")
 
     def close(self, ok: bool = True) -> None:

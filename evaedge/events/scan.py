@@ -27,7 +27,8 @@ import numpy as np
 
 from evaedge.errors import EvaedgeError
 from evaedge.events.array import EventArray
-from evaedge.events.limits import MAX_ABS_TIME_US, check_event_times, check_sensor_size
+from evaedge.events.limits import (MAX_ABS_TIME_US, check_event_times, check_sensor_size,
+                                   check_time_order)
 from evaedge.events.source import EventSource
 from evaedge.native import decoders
 
@@ -177,15 +178,15 @@ class ScannedSource(EventSource):
         self._cache: OrderedDict[int, Decoded] = OrderedDict()
         self._cache_bytes = 0
         max_x = max_y = -1
-        last_t = None
+        last_t, seen = None, 0
         if self.declared_size is not None:
             check_sensor_size(self.path, *self.declared_size, self.size_origin)
         self._whole = WholeFile(self._bound()) if self.keep_all else None
         for handle, dec in self._scan():
             if len(dec) == 0:
                 continue
-            self._check_block(dec, last_t)
-            last_t = int(dec.t_us[-1])
+            self._check_block(dec, last_t, seen)
+            last_t, seen = int(dec.t_us[-1]), seen + len(dec)
             max_x, max_y = max(max_x, int(dec.x.max())), max(max_y, int(dec.y.max()))
             self._check_inside(max_x, max_y)
             self._blocks.append(Block(handle, int(dec.t_us[0]), last_t, len(dec)))
@@ -203,15 +204,13 @@ class ScannedSource(EventSource):
         self._firsts = np.array([b.t_first_us for b in self._blocks], np.int64)
         self._lasts = np.array([b.t_last_us for b in self._blocks], np.int64)
 
-    def _check_block(self, dec: Decoded, last_t: int | None) -> None:
-        """Decoders guarantee monotonic time; this guards against a decoder bug, never silent."""
+    def _check_block(self, dec: Decoded, last_t: int | None, first: int) -> None:
+        """Decoders guarantee monotonic time; this guards against a decoder bug or a format that
+        stores times as they come (bindump, ROS 2 bags), and names the first offending event."""
         t = dec.t_us
-        back = first_decrease(t)
-        if back < len(t) or (last_t is not None and t[0] < last_t):
-            at = back if back < len(t) else 0
-            raise EvaedgeError(f"{self.path}: event time decreases (event {at} of block "
-                               f"{len(self._blocks)})")
-        check_event_times(self.path, dec.t_us, f"block {len(self._blocks)}")
+        check_event_times(self.path, t, first=first)
+        if first_decrease(t) < len(t) or (last_t is not None and t.size and t[0] < last_t):
+            check_time_order(self.path, t, last_t, first)  # one native pass above; this names it
 
     def _check_inside(self, max_x: int, max_y: int) -> None:
         if self.declared_size is None:
@@ -222,8 +221,9 @@ class ScannedSource(EventSource):
                                f"{self.size_origin} (max x = {max_x}, max y = {max_y})")
 
     def _set_size(self, max_x: int, max_y: int) -> None:
-        if self.declared_size is not None:
-            self.width, self.height = self.declared_size
+        if self.declared_size is not None:  # again: a bag declares it in its first message
+            self.width, self.height = check_sensor_size(self.path, *self.declared_size,
+                                                        self.size_origin)
         elif self.known_size and max_x < self.known_size[0] and max_y < self.known_size[1]:
             self.width, self.height = self.known_size
             self.size_origin = "format"

@@ -1,8 +1,8 @@
 """Fuzz the live source (`dv://`): a fake DV server replays the byte stream a real dv-processing
 NetworkWriter sent (its IOHeader, then packets {int32 stream id, uint32 size, payload}) with seeded
 mutations: flipped bytes, packets that lie about their size, garbage and reordered packets, a
-mutated header, stalls and disconnects, mid-packet too. Each case runs in a forked child
-(harness.run_case): the child serves the case on 127.0.0.1 from a thread and reads it with
+mutated header, stalls and disconnects, mid-packet too. Registered as the kind "live"
+(kinds.py); each case runs in the harness's forked child, which serves the case on 127.0.0.1 from a thread and reads it with
 DvStream, or with `evaedge convert dv://... OUT` (every cli_every-th case), stopped by SIGTERM
 after `budget_s` if the stream has not ended by then. Outcomes as the file kinds: ok (every event
 inside the sensor, time non-decreasing, p in {0, 1}; the CLI: exit 0 and OUT complete and
@@ -27,9 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .harness import Outcome, Report, run_case
+from .kinds import Kind, Outcome, register
 
-KIND = "live"
 LIVE_BUDGET_S = 2.0  # a case's stream is stopped (SIGTERM) after this long
 _FIXTURES = Path(__file__).resolve().parents[1] / "fixtures"
 
@@ -231,66 +230,56 @@ def check_cli(url: str, work: Path) -> str | None:
     return None
 
 
-def _live_child(case: str, cli: bool, mem_bytes: int) -> Outcome:
-    """harness.run_case's child for a live case: `case` is the script's JSON file."""
+def _make_seeds(folder: Path, real: bool) -> list[Path]:
+    """One seed: what a real NetworkWriter sends for a random 0.05 s recording (its IOHeader and
+    packets, as hex in JSON)."""
+    from evaedge.synth.recording import random_recording
+
+    folder.mkdir(parents=True, exist_ok=True)
+    recording = folder / "live-seed.h5"
+    random_recording(recording, height=48, width=64, duration_us=50_000, event_rate=2e5)
+    header, packets = capture_stream(recording, ("--packet-ms", "2"))
+    seed = folder / "live.json"
+    seed.write_text(json.dumps({"header": header.hex(), "packets": [p.hex() for p in packets]}))
+    return [seed]
+
+
+def _mutate(seed: Path, out: Path, rng: np.random.Generator) -> str:
+    stream = json.loads(seed.read_text())
+    script, what = mutate_stream(bytes.fromhex(stream["header"]),
+                                 [bytes.fromhex(p) for p in stream["packets"]], rng)
+    out.write_text(json.dumps(script))
+    return what
+
+
+def _check(case: str, cli: bool) -> Outcome:
+    """The harness child's check of one case: `case` is the fake server's script (JSON)."""
     script = json.loads(Path(case).read_text())
     with fake_server(script) as url:
-        return _classify(url, cli, mem_bytes)
+        return _classify(url, cli)
 
 
-def _classify(url: str, cli: bool, mem_bytes: int) -> Outcome:
-    import resource
-    import traceback
-    import warnings
-
+def _classify(url: str, cli: bool) -> Outcome:
     from evaedge.errors import EvaedgeError
 
     if cli:
         with tempfile.TemporaryDirectory() as work:
             bad = check_cli(url, Path(work))
         return Outcome("cli", bad) if bad else Outcome("ok")
-    resource.setrlimit(resource.RLIMIT_AS, (mem_bytes, mem_bytes))
-    warnings.simplefilter("ignore")
     stopper = threading.Timer(LIVE_BUDGET_S, os.kill, (os.getpid(), signal.SIGTERM))
     stopper.start()
     try:
         broken = check_stream(url)
-        stopper.cancel()
-        return Outcome("broken", broken) if broken else Outcome("ok")
-    except EvaedgeError as exc:
+    except EvaedgeError as exc:  # a clean refusal names the stream's URL, not the case file
         return Outcome("error" if str(exc).startswith(url) else "unnamed", str(exc)[:300])
-    except MemoryError:
-        return Outcome("crash", "MemoryError")
-    except Exception as exc:
-        where = traceback.extract_tb(exc.__traceback__)[-1]
-        return Outcome("traceback", f"{type(exc).__name__}: {str(exc)[:200]} "
-                                    f"({Path(where.filename).name}:{where.lineno})")
+    finally:
+        stopper.cancel()
+    return Outcome("broken", broken) if broken else Outcome("ok")
 
 
-def fuzz_live(cases: int, seed: int = 0, report: Report | None = None, recording=None,
-              timeout_s: float = 20.0, mem_bytes: int = 4 << 30, cli_every: int = 0,
-              progress=None, shard: tuple[int, int] = (0, 1)) -> Report:
-    """`cases` mutated streams, case i from rng([seed, "live", i]); rows of kind "live" in
-    `report`. `recording`: what the real NetworkWriter serves (default: a random 0.05 s)."""
+def _preload() -> None:
     import evaedge.events.dvstream  # noqa: F401  (imported before forking, as the readers)
     import evaedge.runtime.live_run  # noqa: F401
 
-    report = report or Report()
-    with tempfile.TemporaryDirectory(prefix="evaedge-fuzz-live-") as tmp:
-        work = Path(tmp)
-        if recording is None:
-            from evaedge.synth.recording import random_recording
 
-            recording = work / "seed.h5"
-            random_recording(recording, height=48, width=64, duration_us=50_000, event_rate=2e5)
-        header, packets = capture_stream(recording, ("--packet-ms", "2"))
-        for i in range(shard[0], cases, shard[1]):
-            rng = np.random.default_rng([seed, 1 << 20, i])
-            script, what = mutate_stream(header, packets, rng)
-            case = work / "case.json"
-            case.write_text(json.dumps(script))
-            cli = bool(cli_every) and i % cli_every == 0
-            report.add(KIND, i, what, run_case(case, timeout_s, mem_bytes, cli, child=_live_child))
-            if progress is not None:
-                progress(i, report)
-    return report
+register(Kind("live", _make_seeds, _mutate, _check, _preload, suffix=lambda seed: ".json"))
