@@ -105,15 +105,22 @@ def test_full_file_system_fails_cleanly(tmp_path, inputs, kind):
 @pytest.mark.parametrize("kind", OUTPUTS)
 def test_folder_read_only_at_the_rename(tmp_path, inputs, kind, monkeypatch):
     """The folder turns read-only after the output checks passed: the final rename fails (EROFS)."""
-    from typer.testing import CliRunner
-
     import evaedge.fileio as fileio
-    from evaedge.cli import app
 
     def read_only(src, dst):
         raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(src), None, str(dst))
 
     monkeypatch.setattr(fileio.os, "replace", read_only)
+    _refused_as_read_only(tmp_path, inputs, kind, monkeypatch)
+
+
+def _refused_as_read_only(tmp_path, inputs, kind, monkeypatch):
+    """The CLI writing `kind` over an old file (with the fault patched in): one line, exit 1, the
+    old file whole, no temporary left."""
+    from typer.testing import CliRunner
+
+    from evaedge.cli import app
+
     out = tmp_path / kind
     out.write_bytes(OLD)
     fill = dict(inputs, OUT=str(out))
@@ -199,19 +206,7 @@ FIRST_OPEN = {"flows.h5": ("evaedge.fileio", "FaultLatch"), "convert.h5": ("evae
 def test_folder_read_only_at_the_first_write(tmp_path, inputs, kind, monkeypatch):
     import importlib
 
-    from typer.testing import CliRunner
-
-    from evaedge.cli import app
-
     module, name = FIRST_OPEN[kind]
     fake = _read_only_for_writing if name == "open" else _read_only
     monkeypatch.setattr(importlib.import_module(module), name, fake, raising=False)
-    out = tmp_path / kind
-    out.write_bytes(OLD)
-    fill = dict(inputs, OUT=str(out))
-    result = CliRunner().invoke(app, [fill.get(a, a) for a in OUTPUTS[kind]])
-    monkeypatch.undo()
-    assert result.exit_code == 1, (result.stderr, result.exception)
-    assert result.stderr.strip() == f"error: {out}: cannot write it: the file system is read-only; " \
-                                    f"nothing was written under this name"
-    assert out.read_bytes() == OLD and not [p for p in tmp_path.iterdir() if ".tmp-" in p.name]
+    _refused_as_read_only(tmp_path, inputs, kind, monkeypatch)

@@ -20,11 +20,11 @@ inside a record keeps the complete records, with a TruncatedFileWarning.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, replace
 
 import numpy as np
 
 from evaedge.errors import EvaedgeError
+from evaedge.events.dat import DatState
 from evaedge.events.jaer import Sensor, given_sensor, header_value, read_header_lines, sensor_named
 from evaedge.events.scan import Decoded, ScannedSource, byte_blocks, read_exact
 
@@ -34,14 +34,7 @@ RECORD = np.dtype([("addr", ">u4"), ("t", ">u4")])
 _WRAP = 1 << 32
 
 
-@dataclass
-class TimeState:
-    last_raw: int = -1  # raw 32-bit time of the record before
-    offset: int = 0  # µs added by the roll-overs so far
-    t_us: int = -1  # running maximum
-
-    def copy(self) -> "TimeState":
-        return replace(self)
+TimeState = DatState  # the same bookkeeping of 32-bit microsecond roll-overs as DAT
 
 
 def unwrap_times(raw: np.ndarray, state: TimeState) -> tuple[np.ndarray, TimeState]:
