@@ -64,8 +64,15 @@ def test_train_init_widens_a_narrower_checkpoint(tmp_path):
     old = _trained_like(separable=True, upsample="bilinear")
     save_checkpoint(tmp_path / "narrow.pt", old)
     wide = old.config.replace(hidden=tuple(h + 8 for h in old.config.hidden))
+    from evaedge.models.data import index_windows
+    from evaedge.synth.recording import synthesize
+
+    synthesize(tmp_path / "rec", seconds=0.05, height=H, width=W, seed=5, motion="mixed",
+               tau_us=int(old.meta["tau_us"]) if "tau_us" in old.meta else 5000, bins=old.config.bins)
+    data = index_windows([tmp_path / "rec"], bins=old.config.bins,
+                         tau_us=int(old.meta.get("tau_us", 5000)))
     logged = []
-    trainer = Trainer(wide, None, TrainOptions(out=str(tmp_path / "out.pt"), steps=1,
+    trainer = Trainer(wide, data, TrainOptions(out=str(tmp_path / "out.pt"), steps=1, crop=(H, W),
                                                init=str(tmp_path / "narrow.pt")), log=logged.append)
     assert any("widened" in line for line in logged)
     bins = torch.randn(1, old.config.bins, H, W)

@@ -188,6 +188,8 @@ class FlowStream:
         """Skip the ready bins (but the newest, which then starts a window: a window never skips
         bins) and end the window."""
         keep = 1 if keep_newest else 0
+        if len(pending) <= keep:
+            return  # nothing to skip: restarting the window at this bin would only cost its frame
         self.dropped_bins += len(pending) - keep
         while len(pending) > keep:
             pending.popleft()
