@@ -67,10 +67,10 @@ def test_train_init_widens_a_narrower_checkpoint(tmp_path):
     from evaedge.models.data import index_windows
     from evaedge.synth.recording import synthesize
 
+    tau_us = int(old.meta.get("tau_us", 5000))
     synthesize(tmp_path / "rec", seconds=0.05, height=H, width=W, seed=5, motion="mixed",
-               tau_us=int(old.meta["tau_us"]) if "tau_us" in old.meta else 5000, bins=old.config.bins)
-    data = index_windows([tmp_path / "rec"], bins=old.config.bins,
-                         tau_us=int(old.meta.get("tau_us", 5000)))
+               tau_us=tau_us, bins=old.config.bins)
+    data = index_windows([tmp_path / "rec"], bins=old.config.bins, tau_us=tau_us)
     logged = []
     trainer = Trainer(wide, data, TrainOptions(out=str(tmp_path / "out.pt"), steps=1, crop=(H, W),
                                                init=str(tmp_path / "narrow.pt")), log=logged.append)

@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from evaedge.errors import EvaedgeError
+from evaedge.native import decoders
 
 MAX_SENSOR_SIDE = 8192
 MAX_ABS_TIME_US = 1 << 62
@@ -58,6 +59,9 @@ def first_decrease(t_us: np.ndarray, before: int | None = None) -> int | None:
         return None
     if before is not None and int(t_us[0]) < before:
         return 0
+    if decoders.available():  # one pass in C, no temporary arrays
+        at = decoders.first_decrease(t_us)
+        return at if at < len(t_us) else None
     back = np.flatnonzero(t_us[1:] < t_us[:-1])
     return int(back[0]) + 1 if back.size else None
 

@@ -30,7 +30,6 @@ from evaedge.events.array import EventArray
 from evaedge.events.limits import (MAX_ABS_TIME_US, check_event_times, check_sensor_size,
                                    check_time_order)
 from evaedge.events.source import EventSource
-from evaedge.native import decoders
 
 
 # Formats that store float seconds (ECD text, MVSEC): small backward steps are clamped, a step back
@@ -102,14 +101,6 @@ class Decoded:
 
 
 _COLUMNS = ("x", "y", "t_us", "p")
-
-
-def first_decrease(t: np.ndarray) -> int:
-    """The first index whose time is below the one before it (len(t) when none)."""
-    if decoders.available():
-        return decoders.first_decrease(t)
-    back = np.flatnonzero(t[1:] < t[:-1])
-    return int(back[0]) + 1 if back.size else len(t)
 
 
 def native_columns(out: Decoded | None):
@@ -207,10 +198,8 @@ class ScannedSource(EventSource):
     def _check_block(self, dec: Decoded, last_t: int | None, first: int) -> None:
         """Decoders guarantee monotonic time; this guards against a decoder bug or a format that
         stores times as they come (bindump, ROS 2 bags), and names the first offending event."""
-        t = dec.t_us
-        check_event_times(self.path, t, first=first)
-        if first_decrease(t) < len(t) or (last_t is not None and t.size and t[0] < last_t):
-            check_time_order(self.path, t, last_t, first)  # one native pass above; this names it
+        check_event_times(self.path, dec.t_us, first=first)
+        check_time_order(self.path, dec.t_us, last_t, first)
 
     def _check_inside(self, max_x: int, max_y: int) -> None:
         if self.declared_size is None:
