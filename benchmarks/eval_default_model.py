@@ -35,7 +35,9 @@ EVAL_SETS = [("mixed_1000", "mixed", 1000, 2.0, {}), ("curved_1001", "curved", 1
               dict(speed_px_s=25.0, spin=0.25, noise_rate_hz=1.0, hot_pixel_fraction=2e-4)),
              # camera shake (issue 12): motion that turns inside a window, where intermediate flows
              # must beat interpolating the final flow
-             ("shake_1006", "shake", 1006, 2.0, {})]
+             ("shake_1006", "shake", 1006, 2.0, {}),
+             # handheld and vehicle speeds (5-20 px per window, as on the real samples)
+             ("fast_1007", "mixed", 1007, 2.0, dict(speed_px_s=500.0, texture="photo-val"))]
 
 
 def make_recording(work, name, motion, seed, seconds, meta, options):
@@ -82,7 +84,7 @@ def evaluate_recording(model, path, meta) -> dict:
                     sums["interp_pred"] += _epe_map(j / (n - 1) * final_pred, gt[j - 1])[vj].sum()
                     sums["interp_gt"] += _epe_map(j / (n - 1) * final_gt, gt[j - 1])[vj].sum()
                     counts["inter"] += int(vj.sum())
-            t0 = int(data.sources[k].rsplit("@", 1)[1])
+            t0 = int(data.name(k).rsplit("@", 1)[1])
             t1 = t0 + (n - 1) * tau
             ev = src.read(t0, t1 + 1)
             if len(ev):

@@ -11,7 +11,9 @@ sensor padded to /32) and scored with nearest-vote RFWL (docs/rfwl.md) of its fi
   for the model, the shift and zero flow: a higher RFWL with a far higher share is collapse;
 - magnitude: mean |flow| at the events, and on windows that one shift explains (the shift's RFWL
   within 5 % of the model's and at least 1.05) the model's |flow| over the quarter-pixel-refined
-  shift's |d|;
+  shift's |d|; since a window whose edges run mostly one way fixes the shift only across them (the
+  aperture problem: its length along them is chance), also the ratio along the direction the
+  events determine (evaluation/motion.peak_shape), and the full ratio on round peaks only;
 - still windows (no shift beats zero flow): the model's RFWL there (1.0 is right).
 --per-bin adds the time-dense rows (RFWL of F(t0 -> t_j) on the events in [t0, t_j]).
 """
@@ -29,9 +31,10 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from evaedge.errors import EvaedgeError  # noqa: E402
-from evaedge.evaluation.events_report import best_global_shift  # noqa: E402
+from evaedge.evaluation.events_report import WindowScorer, best_of  # noqa: E402
 from evaedge.evaluation.metrics import rfwl  # noqa: E402
-from evaedge.evaluation.motion import collapse_share, flow_magnitude_at_events, refine_shift  # noqa: E402
+from evaedge.evaluation.motion import (collapse_share, flow_along, flow_magnitude_at_events,  # noqa: E402
+                                       peak_shape, refine_shift)
 from evaedge.events import open_events  # noqa: E402
 from evaedge.models import load_checkpoint  # noqa: E402
 from evaedge.models.realdata import load_real_windows  # noqa: E402
@@ -43,6 +46,7 @@ FILES = ["ros2-davis346-mcap", "dvxplorer-aedat4-tonic/sample.aedat4", "ros2-evt
 WHOLE = ["prophesee-gen3-evt2-faery/evt2.raw", "ncars-atis-dat-tonic/sample_ncars.dat"]
 EXPLAINED = 0.95  # a shift "explains" a window when its RFWL is within 5 % of the model's ...
 MOVING = 1.05  # ... and finds motion (on noise a shift scoring ~1.0 points anywhere)
+ROUND = 0.5  # a peak whose flattest curvature is at least half its steepest fixes the shift in 2-D
 
 
 def span_of(path: str) -> tuple[int, int]:
@@ -63,22 +67,27 @@ def reference(win, tau_us: int) -> dict:
     n, h, w = win.bins.shape
     kw = dict(t0_us=0, t1_us=(n - 1) * tau_us, height=h, width=w)
     t = win.t_us.astype(np.int64)
-    score, shift = best_global_shift(win.x, win.y, t, win.p, radius=10, vote="nearest", **kw)
+    scores = WindowScorer(win.x, win.y, t, vote="nearest", **kw).shift_scores(radius=10)
+    score, shift = best_of(scores)
+    shape = peak_shape(scores, shift)
     shift_flow = np.zeros((2, h, w), np.float32)
     shift_flow[0], shift_flow[1] = shift
     fine = refine_shift(win.x, win.y, t, win.p, shift, **kw)[1] if shift != (0, 0) else (0.0, 0.0)
     return {"shift": score, "shift_px": float(np.hypot(*shift)), "fine_px": float(np.hypot(*fine)),
+            "strong": shape.strong, "round": shape.conditioning >= ROUND,
+            "fine_along": float(np.dot(fine, shape.strong)),
             "shift_collapse": collapse_share(win.x, win.y, t, win.p, shift_flow, **kw),
             "zero_collapse": collapse_share(win.x, win.y, t, win.p, np.zeros_like(shift_flow), **kw)}
 
 
-def score_model(model, win, tau_us: int, per_bin: bool) -> dict:
+def score_model(model, win, ref: dict, tau_us: int, per_bin: bool) -> dict:
     flows = model_flows(model, win)
     n, h, w = win.bins.shape
     t = win.t_us.astype(np.int64)
     kw = dict(t0_us=0, height=h, width=w)
     final = rfwl(win.x, win.y, t, win.p, flows[-1], t1_us=(n - 1) * tau_us, vote="nearest", **kw)
     row = {"final": final, "mag": flow_magnitude_at_events(win.x, win.y, flows[-1]),
+           "along": flow_along(win.x, win.y, flows[-1], ref["strong"]),
            "collapse": collapse_share(win.x, win.y, t, win.p, flows[-1], t1_us=(n - 1) * tau_us, **kw)}
     if per_bin:
         row["per_bin"] = [rfwl(win.x, win.y, t, win.p, flows[j], t1_us=j * tau_us, vote="nearest", **kw)
@@ -94,6 +103,9 @@ def summarise(rows: list[dict], refs: list[dict]) -> dict:
                           for r, m in zip(refs, rows)])
     mags = np.array([m["mag"] for m in rows])
     fine = np.array([r["fine_px"] for r in refs])
+    fine_along = np.array([r["fine_along"] for r in refs])
+    along = np.array([m["along"] for m in rows]) * np.sign(fine_along)
+    posed = explained & np.array([r["round"] for r in refs])
     return {"windows": len(rows), "final": np.nanmean(final), "shift": np.nanmean(shift),
             "ratio": np.nanmean(final) / np.nanmean(shift),
             "collapse": np.nanmean([m["collapse"] for m in rows]),
@@ -102,6 +114,10 @@ def summarise(rows: list[dict], refs: list[dict]) -> dict:
             "mag": np.nanmean(mags), "shift_mag": np.nanmean(fine[~still]) if (~still).any() else 0.0,
             "explained": int(explained.sum()),
             "mag_ratio": (mags[explained].sum() / fine[explained].sum()) if explained.any() else np.nan,
+            "along_ratio": (along[explained].sum() / np.abs(fine_along[explained]).sum())
+            if explained.any() else np.nan,
+            "round": int(posed.sum()),
+            "round_ratio": (mags[posed].sum() / fine[posed].sum()) if posed.any() else np.nan,
             "still": int(still.sum()), "still_final": np.nanmean(final[still]) if still.any() else np.nan,
             "per_bin": (np.nanmean([m["per_bin"] for m in rows], 0) if "per_bin" in rows[0] else None)}
 
@@ -109,13 +125,14 @@ def summarise(rows: list[dict], refs: list[dict]) -> dict:
 def print_table(table) -> None:
     print("\n| recording [part] | windows | model | final RFWL | best global integer shift | final / shift "
           "| collapse: model / shift / zero | mean \\|flow\\| at events: model / shift | magnitude ratio "
-          "(windows) | still windows: final |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+          "(windows) | along the determined direction | round peaks only (windows) | still windows: final |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for (rel, part, name), s in table:
         still = f"{s['still']}: {s['still_final']:.3f}" if s["still"] else "–"
         print(f"| {rel} [{part}] | {s['windows']} | {name} | {s['final']:.3f} | {s['shift']:.3f} | "
               f"{s['ratio']:.3f} | {s['collapse']:.3f} / {s['shift_collapse']:.3f} / {s['zero_collapse']:.3f} | "
-              f"{s['mag']:.2f} / {s['shift_mag']:.2f} | {s['mag_ratio']:.2f} ({s['explained']}) | {still} |")
+              f"{s['mag']:.2f} / {s['shift_mag']:.2f} | {s['mag_ratio']:.2f} ({s['explained']}) | "
+              f"{s['along_ratio']:.2f} | {s['round_ratio']:.2f} ({s['round']}) | {still} |")
 
 
 def parts_of(rel: str, path: str, split: float) -> dict:
@@ -155,10 +172,11 @@ def main() -> int:
                 continue
             refs = [reference(w, tau) for w in windows]
             for name, model in models:
-                s = summarise([score_model(model, w, tau, args.per_bin) for w in windows], refs)
+                s = summarise([score_model(model, w, r, tau, args.per_bin) for w, r in zip(windows, refs)], refs)
                 table.append(((rel, part, name), s))
                 print(f"{rel} [{part}] {name}: final {s['final']:.3f} shift {s['shift']:.3f} "
-                      f"({s['ratio']:.3f}x), magnitude {s['mag_ratio']:.2f}", flush=True)
+                      f"({s['ratio']:.3f}x), magnitude {s['mag_ratio']:.2f}, along {s['along_ratio']:.2f}, "
+                      f"round {s['round_ratio']:.2f} ({s['round']})", flush=True)
                 if s["per_bin"] is not None:
                     print("   per bin: " + " ".join(f"{v:.3f}" for v in s["per_bin"]))
     print_table(table)

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from evaedge.evaluation.metrics import rfwl
-from evaedge.evaluation.motion import collapse_share, refine_shift
+from evaedge.evaluation.events_report import WindowScorer, best_of
+from evaedge.evaluation.motion import collapse_share, flow_along, peak_shape, refine_shift
 from evaedge.models import augment as aug
 from evaedge.models.augment import Events
 from evaedge.synth import generate
@@ -179,3 +180,41 @@ def test_refined_shift_reads_a_sub_pixel_translation(linear):
     _, fine = refine_shift(ev.x, ev.y, ev.t_us, ev.p, tuple(np.rint(true)), t0_us=0, t1_us=WINDOW,
                            height=ev.height, width=ev.width)
     assert np.hypot(fine[0] - true[0], fine[1] - true[1]) <= 0.5
+
+
+def _moving_marks(kind: str, motion=(3.0, 2.0), height=96, width=128, seed=5) -> Events:
+    """Events of marks moving by `motion` px over the window: "stripes" (horizontal lines, whose
+    motion along x no event shows) or "dots"."""
+    rng = np.random.default_rng(seed)
+    t = np.sort(rng.integers(0, WINDOW + 1, 6000))
+    if kind == "stripes":
+        y0 = rng.choice(np.arange(8, height - 8, 6), t.size)
+        x = rng.uniform(0, width, t.size)
+    else:
+        marks = rng.uniform([8, 8], [width - 8, height - 8], (60, 2))
+        x, y0 = marks[rng.integers(0, 60, t.size)].T
+    x = x + motion[0] * t / WINDOW
+    y = y0 + motion[1] * t / WINDOW
+    keep = (x >= 0) & (x < width) & (y >= 0) & (y < height)
+    return Events.of(x[keep].astype(np.int64), np.rint(y[keep]).astype(np.int64), t[keep],
+                     np.ones(keep.sum(), np.int64), height, width)
+
+
+def test_peak_shape_sees_the_aperture_problem():
+    shapes = {}
+    for kind in ("stripes", "dots"):
+        ev = _moving_marks(kind)
+        scores = WindowScorer(ev.x, ev.y, ev.t_us, t0_us=0, t1_us=WINDOW, height=ev.height,
+                              width=ev.width).shift_scores(radius=6)
+        shapes[kind] = (best_of(scores)[1], peak_shape(scores, best_of(scores)[1]))
+    (_, stripes), (best, dots) = shapes["stripes"], shapes["dots"]
+    assert stripes.conditioning < 0.2 and abs(stripes.strong[1]) > 0.95  # fixed across the lines only
+    assert dots.conditioning >= 0.5 and best == (3, 2)
+
+
+def test_flow_along_reads_the_determined_component():
+    ev = _moving_marks("stripes")
+    normal_only = np.zeros((2, ev.height, ev.width), np.float32)
+    normal_only[1] = 2.0  # right across the stripes, nothing along them
+    assert flow_along(ev.x, ev.y, normal_only, (0.0, 1.0)) == pytest.approx(2.0)
+    assert flow_along(ev.x, ev.y, normal_only, (1.0, 0.0)) == pytest.approx(0.0)

@@ -48,21 +48,20 @@ class WindowScorer:
 
     def best_shift(self, radius: int = 10) -> tuple[float, tuple[int, int]]:
         """(RFWL, (dx, dy)) of the best uniform integer displacement, |dx|, |dy| <= radius; (1.0,
-        (0, 0)) when none beats zero flow. Shifts are tried row by row (dy, then dx), the first of
-        equal scores kept."""
+        (0, 0)) when none beats zero flow. Of equal scores the first in row order (dy, then dx)."""
+        return best_of(self.shift_scores(radius))
+
+    def shift_scores(self, radius: int = 10) -> np.ndarray:
+        """RFWL of every uniform integer displacement: [2r+1, 2r+1], row dy + r, column dx + r
+        (zero flow, at the centre, scores 1.0; a shift that leaves no event in the image, NaN)."""
         ev = self.events
         shifts = range(-radius, radius + 1)
-        along_x = {d: axis_votes(ev.x - ev.alpha * d, self.width, self.vote) for d in shifts}
-        along_y = {d: axis_votes(ev.y - ev.alpha * d, self.height, self.vote) for d in shifts}
-        best, arg = 1.0, (0, 0)
-        for dy in shifts:
-            for dx in shifts:
-                if dx == 0 and dy == 0:
-                    continue
-                score = self._score(self._moments(combine_votes(along_x[dx], along_y[dy], self.width)))
-                if np.isfinite(score) and score > best:
-                    best, arg = score, (dx, dy)
-        return best, arg
+        along_x = [axis_votes(ev.x - ev.alpha * d, self.width, self.vote) for d in shifts]
+        along_y = [axis_votes(ev.y - ev.alpha * d, self.height, self.vote) for d in shifts]
+        scores = np.array([[self._score(self._moments(combine_votes(vx, vy, self.width))) for vx in along_x]
+                           for vy in along_y])
+        scores[radius, radius] = 1.0
+        return scores
 
     def _votes(self, xw: np.ndarray, yw: np.ndarray):
         return combine_votes(axis_votes(xw, self.width, self.vote), axis_votes(yw, self.height, self.vote),
@@ -87,6 +86,17 @@ class WindowScorer:
             return float("nan")
         base = pixels * square0 / (total0 * total0) - 1.0
         return (pixels * square / (total * total) - 1.0) / base if base > 1e-12 else float("nan")
+
+
+def best_of(scores: np.ndarray) -> tuple[float, tuple[int, int]]:
+    """(RFWL, (dx, dy)) of the best shift of a `shift_scores` grid that beats zero flow, or (1.0,
+    (0, 0)); of equal scores the first in row order."""
+    radius = scores.shape[0] // 2
+    flat = np.where(np.isfinite(scores), scores, -np.inf).ravel()
+    k = int(np.argmax(flat))
+    if not flat[k] > 1.0:
+        return 1.0, (0, 0)
+    return float(flat[k]), (k % scores.shape[1] - radius, k // scores.shape[1] - radius)
 
 
 def best_global_shift(x, y, t_us, p, *, t0_us: int, t1_us: int, height: int, width: int,
