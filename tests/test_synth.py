@@ -474,3 +474,29 @@ def test_randomize_draws_shake_without_changing_other_seeds():
     assert {s: (configs[s].motion, configs[s].contrast) for s in before} == before
     assert configs[3].motion == "shake" and configs[3].contrast == 0.17535876050622112
     assert sum(c.motion == "shake" for c in configs.values()) >= 2
+
+
+def _edge_orientation_order(tex: np.ndarray) -> float:
+    """|mean of exp(4iθ)| over gradient directions θ, weighted by gradient size: 1 when every edge
+    runs along one of two perpendicular directions, about 0 for edges of every direction."""
+    gy, gx = np.gradient(tex.astype(np.float64))
+    weight = np.hypot(gx, gy)
+    return float(np.abs((weight * np.exp(4j * np.arctan2(gy, gx))).sum()) / weight.sum())
+
+
+def test_blocks_texture_is_squared_to_one_orientation():
+    from evaedge.synth.scene import dead_leaves
+
+    for seed in (1, 2):
+        blocks = dead_leaves(np.random.default_rng(seed), 256, structured=True)
+        leaves = dead_leaves(np.random.default_rng(seed), 256)
+        # (the smooth shading under the shapes and the pixel grain have no orientation)
+        assert _edge_orientation_order(blocks) > 0.3 > 0.15 > _edge_orientation_order(leaves)
+
+
+def test_blocks_recording_needs_no_photographs(monkeypatch):
+    import evaedge.synth.recording as recording
+
+    monkeypatch.setattr(recording, "require", lambda: pytest.fail("blocks asked for scikit-image"))
+    rec = generate(motion="linear", seed=3, seconds=0.1, height=48, width=64, texture="blocks")
+    assert rec.events.x.size > 0

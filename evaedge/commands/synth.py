@@ -60,10 +60,12 @@ def synth(
         help="Refractory period after an event, e.g. 100us.")] = "100us",
     t0_us: Annotated[int, typer.Option("--t0-us", help="Absolute start time in µs (the DSEC t_offset).")] = 0,
     texture: Annotated[Optional[str], typer.Option(
-        "--texture", metavar="leaves|photo|photo-val|mixed",
+        "--texture", metavar="leaves|photo|photo-val|mixed|blocks",
         help="Scene textures. leaves: dead leaves (default); photo: photographs (the training list, from "
              "scikit-image, in the train extra); photo-val: the held-out photographs, for "
-             "validation recordings; mixed: each layer a training photo or dead leaves.")] = None,
+             "validation recordings; mixed: each layer a training photo or dead leaves; blocks: man-made "
+             "structure, rectangles and long bars squared to one orientation (long straight edges, "
+             "whose motion along themselves shows only at corners).")] = None,
     photo_share: Annotated[float, typer.Option(
         "--photo-share", help="With --randomize: the share of seeds that draw photo textures (0 to 1; "
                               "default 0, dead leaves).")] = 0.0,

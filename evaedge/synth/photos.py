@@ -26,7 +26,8 @@ TRAIN_PHOTOS = ("astronaut", "brick", "chelsea", "coins", "grass", "hubble_deep_
                 "immunohistochemistry", "moon", "motorcycle", "rocket", "text")
 VAL_PHOTOS = ("camera", "coffee", "gravel", "page")
 
-TEXTURES = ("leaves", "photo", "photo-val", "mixed")  # mixed: each layer a train photo or leaves
+# mixed: each layer a train photo or leaves; blocks: man-made structure (scene.structured_shape)
+TEXTURES = ("leaves", "photo", "photo-val", "mixed", "blocks")
 # texture_contrast at which a photo keeps its own log contrast (SynthConfig's default): the photos'
 # log std is 0.3-1.6 there (median 0.8), beside 0.45 for dead leaves, whose std is 0.74×contrast
 NATIVE_CONTRAST = 0.6
@@ -34,7 +35,7 @@ DARK_FLOOR = 0.01  # of full-scale irradiance: a photoreceptor's dark current; h
 
 
 def photo_names(texture: str) -> tuple[str, ...]:
-    """The photographs a `texture` setting draws from (empty for "leaves")."""
+    """The photographs a `texture` setting draws from (empty for "leaves" and "blocks")."""
     return {"photo": TRAIN_PHOTOS, "mixed": TRAIN_PHOTOS, "photo-val": VAL_PHOTOS}.get(texture, ())
 
 

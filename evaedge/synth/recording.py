@@ -130,7 +130,7 @@ def _validate(cfg: SynthConfig) -> None:
         bad(f"unknown motion {cfg.motion!r} (choose one of {', '.join(MOTIONS)})")
     if cfg.texture not in TEXTURES:
         bad(f"unknown texture {cfg.texture!r} (choose one of {', '.join(TEXTURES)})")
-    if cfg.texture != "leaves":
+    if photo_names(cfg.texture):
         require()  # scikit-image, or one clear line on how to install it
     if not (8 <= cfg.height <= 4096 and 8 <= cfg.width <= 4096):
         bad(f"size {cfg.height}x{cfg.width} out of range (8..4096 per side)")
@@ -202,7 +202,8 @@ def build_scene(cfg: SynthConfig, rng: np.random.Generator) -> Scene:
     if photo():
         tex = photo_texture(rng, size, cfg.texture_contrast, photos)
     else:
-        tex = dead_leaves(rng, size, density=cfg.texture_density, contrast=cfg.texture_contrast)
+        tex = dead_leaves(rng, size, density=cfg.texture_density, contrast=cfg.texture_contrast,
+                          structured=cfg.texture == "blocks")
     anchor = rng.uniform(0, tex.shape[0], 2)
     pivot = np.array([w / 2, h / 2])
     if cfg.motion == "linear":

@@ -9,7 +9,7 @@ Values are log intensity (what the event camera model thresholds), on a torus of
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable
 
 import numpy as np
@@ -118,14 +118,27 @@ def _paint(tex: np.ndarray, cx: float, cy: float, shape: Shape, value: float, bl
     tex[rows, cols] = patch + alpha * (fill - patch)
 
 
+def structured_shape(rng: np.random.Generator, size: float, square: float) -> Shape:
+    """A rectangle or a long bar of typical radius `size`, at `square` or square + π/2 (± 3°)."""
+    kind = "rect" if rng.random() < 0.6 else "bar"
+    shape = random_shape(rng, size, kind)
+    angle = square + np.pi / 2 * rng.integers(2) + rng.normal(0.0, np.radians(3.0))
+    if kind == "bar":  # lines run long: edges of rooms, poles, lane markings
+        return replace(shape, a=shape.a * rng.uniform(1.5, 4.0), angle=angle)
+    return replace(shape, angle=angle)
+
+
 def dead_leaves(rng: np.random.Generator, size: int, *, density: float = 1.0, r_min: float = 2.0,
                 r_max: float | None = None, contrast: float = 0.6,
-                grain: float = 0.01) -> np.ndarray:
+                grain: float = 0.01, structured: bool = False) -> np.ndarray:
     """A periodic size×size log-intensity texture (float32, mean about 0).
 
     Shape radii follow a power law between r_min and r_max (density ∝ r^-2.5: many small shapes,
     a few large ones); values are Normal(0, contrast) in log units; edges are 0.6–2 px soft.
-    `density` scales the number of shapes (≈ coverage of the texture area by shape discs)."""
+    `density` scales the number of shapes (≈ coverage of the texture area by shape discs).
+    `structured`: man-made structure (facades, shelves, tiles, markings): only rectangles and long
+    bars, squared to one orientation of the texture within a few degrees, so long straight edges of
+    two directions dominate and their motion along themselves shows only at corners and ends."""
     r_max = r_max or size / 6
     tex = _smooth_noise(rng, size, size / 4, 0.3 * contrast)
     # inverse-CDF sampling of p(r) ∝ r^-2.5 on [r_min, r_max]
@@ -137,8 +150,9 @@ def dead_leaves(rng: np.random.Generator, size: int, *, density: float = 1.0, r_
     values = rng.normal(0.0, contrast, count)
     blurs = rng.uniform(0.6, 2.0, count)
     fill_rng = np.random.default_rng(rng.integers(2 ** 63))
+    square = rng.uniform(0, np.pi / 2)  # the structure's orientation
     for k in range(count):
-        shape = random_shape(rng, radii[k])
+        shape = structured_shape(rng, radii[k], square) if structured else random_shape(rng, radii[k])
         _paint(tex, centres[k, 0], centres[k, 1], shape, values[k], blurs[k], fill_rng)
     if grain > 0:
         tex += rng.normal(0, grain, tex.shape).astype(np.float32)
