@@ -16,6 +16,8 @@ sensor padded to /32) and scored with nearest-vote RFWL (docs/rfwl.md) of its fi
   events determine (evaluation/motion.peak_shape), and the full ratio on round peaks only;
 - still windows (no shift beats zero flow): the model's RFWL there (1.0 is right).
 --per-bin adds the time-dense rows (RFWL of F(t0 -> t_j) on the events in [t0, t_j]).
+--time-scale S plays each recording with t -> t0 + S·(t − t0) first: the same scene seen by a camera
+moving 1/S times as fast (S = 0.5: twice as fast), a check of speeds the samples do not hold.
 """
 
 from __future__ import annotations
@@ -37,7 +39,8 @@ from evaedge.evaluation.motion import (collapse_share, flow_along, flow_magnitud
                                        peak_shape, refine_shift)
 from evaedge.events import open_events  # noqa: E402
 from evaedge.models import load_checkpoint  # noqa: E402
-from evaedge.models.realdata import load_real_windows  # noqa: E402
+from evaedge.models.realdata import RealWindow, load_real_windows  # noqa: E402
+from evaedge.uvg import unified_voxel_grid  # noqa: E402
 
 REAL = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "shared", "data", "real")
 FILES = ["ros2-davis346-mcap", "dvxplorer-aedat4-tonic/sample.aedat4", "ros2-evt3-db3",
@@ -135,6 +138,29 @@ def print_table(table) -> None:
               f"{s['along_ratio']:.2f} | {s['round_ratio']:.2f} ({s['round']}) | {still} |")
 
 
+def time_scaled_windows(path: str, scale: float, start, end, n: int, tau_us: int,
+                        min_events: int = 100) -> list[RealWindow]:
+    """The windows of [first + start, first + end) after t -> first + scale·(t − first)."""
+    with open_events(path) as src:
+        first, height, width = src.t_start_us, src.height, src.width
+        ev = src.read(first + (start or 0), src.t_end_us + 1 if end is None else first + end)
+    t = np.rint((ev.t_us - first) * scale).astype(np.int64)
+    window = (n - 1) * tau_us
+    out = []
+    for t0 in range(int(t[0]), int(t[-1]) - window + 1, window):
+        near = slice(np.searchsorted(t, t0 - tau_us), np.searchsorted(t, t0 + n * tau_us))
+        x, y, tt, p = ev.x[near], ev.y[near], t[near], ev.p[near]
+        inside = (tt >= t0) & (tt <= t0 + window)
+        if np.count_nonzero(inside) < min_events:
+            continue
+        grid = unified_voxel_grid(x, y, tt, p, t0_us=t0, tau_us=tau_us, bins=n, height=height,
+                                  width=width, normalize="bin")
+        out.append(RealWindow(grid.astype(np.float16), x[inside].astype(np.uint16),
+                              y[inside].astype(np.uint16), (tt[inside] - t0).astype(np.int32),
+                              p[inside].astype(np.uint8), f"{path}@{t0}x{scale:g}"))
+    return out
+
+
 def parts_of(rel: str, path: str, split: float) -> dict:
     if rel in WHOLE:
         return {"whole": (None, None)}
@@ -150,6 +176,8 @@ def main() -> int:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--files", nargs="+", default=FILES)
     ap.add_argument("--per-bin", action="store_true", help="also the time-dense RFWL of every bin")
+    ap.add_argument("--time-scale", type=float, default=1.0,
+                    help="play the recordings S times as long first (S < 1: faster motion)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     models = [(os.path.basename(c), load_checkpoint(c).eval()) for c in args.checkpoints]
@@ -157,7 +185,8 @@ def main() -> int:
     n, tau = int(meta["bins"]), int(meta["tau_us"])
     started = time.perf_counter()
     table = []
-    print(f"bins {n}, τ {tau} µs, nearest votes; train = first {args.split:.0%} of each recording")
+    print(f"bins {n}, τ {tau} µs, nearest votes; train = first {args.split:.0%} of each recording"
+          + (f"; time scaled by {args.time_scale:g}" if args.time_scale != 1.0 else ""))
     for rel in args.files:
         path = os.path.join(REAL, rel)
         if not os.path.exists(path):
@@ -165,10 +194,14 @@ def main() -> int:
             continue
         for part, (start, end) in parts_of(rel, path, args.split).items():
             try:
-                windows = load_real_windows([path], bins=n, tau_us=tau, start_us=start, end_us=end,
-                                            min_events=100).windows
+                windows = (load_real_windows([path], bins=n, tau_us=tau, start_us=start, end_us=end,
+                                             min_events=100).windows if args.time_scale == 1.0 else
+                           time_scaled_windows(path, args.time_scale, start, end, n, tau))
             except EvaedgeError as exc:
                 print(f"{rel} [{part}]: {exc}")
+                continue
+            if not windows:
+                print(f"{rel} [{part}]: no window with 100 events")
                 continue
             refs = [reference(w, tau) for w in windows]
             for name, model in models:

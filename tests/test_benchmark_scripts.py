@@ -58,3 +58,18 @@ def test_real_time_dense_summarises_windows(benchmarks, recording, tiny_flow_mod
     assert summary["shift"] > 1.0 and summary["explained"] + summary["still"] <= len(windows)
     assert all(abs(np.hypot(*r["strong"]) - 1) < 1e-6 for r in refs)
     assert len(summary["per_bin"]) == 4
+
+
+def test_time_scaled_windows_at_scale_one_are_the_runtime_windows(benchmarks, recording):
+    from evaedge.models.realdata import load_real_windows
+
+    _, real_time_dense = benchmarks
+    path = str(recording / "events.h5")
+    plain = load_real_windows([path], bins=5, tau_us=5000).windows
+    same = real_time_dense.time_scaled_windows(path, 1.0, None, None, 5, 5000)
+    assert len(same) == len(plain)
+    for a, b in zip(plain, same):
+        assert np.array_equal(a.bins, b.bins) and np.array_equal(a.t_us, b.t_us)
+        assert np.array_equal(a.x, b.x) and np.array_equal(a.p, b.p)
+    slower = real_time_dense.time_scaled_windows(path, 2.0, None, None, 5, 5000)
+    assert len(slower) >= 2 * len(plain) - 1  # twice as long: twice the windows
