@@ -125,6 +125,13 @@ def summarise(rows: list[dict], refs: list[dict]) -> dict:
             "per_bin": (np.nanmean([m["per_bin"] for m in rows], 0) if "per_bin" in rows[0] else None)}
 
 
+def _figure(value: float, count: int | None = None) -> str:
+    """A ratio to 2 places with its window count; "–" where no window had one."""
+    if count == 0 or not np.isfinite(value):
+        return "–"
+    return f"{value:.2f}" + (f" ({count})" if count is not None else "")
+
+
 def print_table(table) -> None:
     print("\n| recording [part] | windows | model | final RFWL | best global integer shift | final / shift "
           "| collapse: model / shift / zero | mean \\|flow\\| at events: model / shift | magnitude ratio "
@@ -132,10 +139,12 @@ def print_table(table) -> None:
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for (rel, part, name), s in table:
         still = f"{s['still']}: {s['still_final']:.3f}" if s["still"] else "–"
+        shift_mag = f"{s['shift_mag']:.2f}" if s["still"] < s["windows"] else "–"
         print(f"| {rel} [{part}] | {s['windows']} | {name} | {s['final']:.3f} | {s['shift']:.3f} | "
               f"{s['ratio']:.3f} | {s['collapse']:.3f} / {s['shift_collapse']:.3f} / {s['zero_collapse']:.3f} | "
-              f"{s['mag']:.2f} / {s['shift_mag']:.2f} | {s['mag_ratio']:.2f} ({s['explained']}) | "
-              f"{s['along_ratio']:.2f} | {s['round_ratio']:.2f} ({s['round']}) | {still} |")
+              f"{s['mag']:.2f} / {shift_mag} | {_figure(s['mag_ratio'], s['explained'])} | "
+              f"{_figure(s['along_ratio'], s['explained'])} | {_figure(s['round_ratio'], s['round'])} | "
+              f"{still} |")
 
 
 def time_scaled_windows(path: str, scale: float, start, end, n: int, tau_us: int,
