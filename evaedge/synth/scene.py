@@ -150,7 +150,7 @@ def dead_leaves(rng: np.random.Generator, size: int, *, density: float = 1.0, r_
     values = rng.normal(0.0, contrast, count)
     blurs = rng.uniform(0.6, 2.0, count)
     fill_rng = np.random.default_rng(rng.integers(2 ** 63))
-    square = rng.uniform(0, np.pi / 2)  # the structure's orientation
+    square = rng.uniform(0, np.pi / 2) if structured else 0.0  # (drawn only here: leaves keep seeds)
     for k in range(count):
         shape = structured_shape(rng, radii[k], square) if structured else random_shape(rng, radii[k])
         _paint(tex, centres[k, 0], centres[k, 1], shape, values[k], blurs[k], fill_rng)
