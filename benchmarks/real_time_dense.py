@@ -39,8 +39,7 @@ from evaedge.evaluation.motion import (collapse_share, flow_along, flow_magnitud
                                        peak_shape, refine_shift)
 from evaedge.events import open_events  # noqa: E402
 from evaedge.models import load_checkpoint  # noqa: E402
-from evaedge.models.realdata import RealWindow, load_real_windows  # noqa: E402
-from evaedge.uvg import unified_voxel_grid  # noqa: E402
+from evaedge.models.realdata import RealWindow, load_real_windows, window_of  # noqa: E402
 
 REAL = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "shared", "data", "real")
 FILES = ["ros2-davis346-mcap", "dvxplorer-aedat4-tonic/sample.aedat4", "ros2-evt3-db3",
@@ -155,19 +154,14 @@ def time_scaled_windows(path: str, scale: float, start, end, n: int, tau_us: int
         ev = src.read(first + (start or 0), src.t_end_us + 1 if end is None else first + end)
     t = np.rint((ev.t_us - first) * scale).astype(np.int64)
     window = (n - 1) * tau_us
-    out = []
+    rng = np.random.default_rng(0)
+    found = []
     for t0 in range(int(t[0]), int(t[-1]) - window + 1, window):
         near = slice(np.searchsorted(t, t0 - tau_us), np.searchsorted(t, t0 + n * tau_us))
-        x, y, tt, p = ev.x[near], ev.y[near], t[near], ev.p[near]
-        inside = (tt >= t0) & (tt <= t0 + window)
-        if np.count_nonzero(inside) < min_events:
-            continue
-        grid = unified_voxel_grid(x, y, tt, p, t0_us=t0, tau_us=tau_us, bins=n, height=height,
-                                  width=width, normalize="bin")
-        out.append(RealWindow(grid.astype(np.float16), x[inside].astype(np.uint16),
-                              y[inside].astype(np.uint16), (tt[inside] - t0).astype(np.int32),
-                              p[inside].astype(np.uint8), f"{path}@{t0}x{scale:g}"))
-    return out
+        found.append(window_of(ev.x[near], ev.y[near], t[near], ev.p[near], t0, bins=n, tau_us=tau_us,
+                               height=height, width=width, normalize="bin", min_events=min_events,
+                               rng=rng, source=f"{path}@{t0}x{scale:g}"))
+    return [w for w in found if w is not None]
 
 
 def parts_of(rel: str, path: str, split: float) -> dict:

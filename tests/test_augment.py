@@ -206,7 +206,8 @@ def test_peak_shape_sees_the_aperture_problem():
         ev = _moving_marks(kind)
         scores = WindowScorer(ev.x, ev.y, ev.t_us, t0_us=0, t1_us=WINDOW, height=ev.height,
                               width=ev.width).shift_scores(radius=6)
-        shapes[kind] = (best_of(scores)[1], peak_shape(scores, best_of(scores)[1]))
+        best = best_of(scores)[1]
+        shapes[kind] = (best, peak_shape(scores, best))
     (_, stripes), (best, dots) = shapes["stripes"], shapes["dots"]
     assert stripes.conditioning < 0.2 and abs(stripes.strong[1]) > 0.95  # fixed across the lines only
     assert dots.conditioning >= 0.5 and best == (3, 2)

@@ -76,17 +76,27 @@ def _recording_windows(path, n, tau_us, normalize, start_us, end_us, min_events,
         windows = []
         for k, t0 in enumerate(starts):
             ev = src.read(max(t0 - tau_us, lo), min(t0 + n * tau_us, hi))
-            inside = (ev.t_us >= t0) & (ev.t_us <= t0 + window_us)
-            if np.count_nonzero(inside) >= min_events:
-                grid = unified_voxel_grid(ev.x, ev.y, ev.t_us, ev.p, t0_us=t0, tau_us=tau_us, bins=n,
-                                          height=src.height, width=src.width, normalize=normalize)
-                idx = np.flatnonzero(inside)
-                if len(idx) > STORED_EVENTS:
-                    idx = np.sort(rng.choice(idx, STORED_EVENTS, replace=False))
-                windows.append(RealWindow(grid.astype(np.float16), ev.x[idx].astype(np.uint16),
-                                          ev.y[idx].astype(np.uint16),
-                                          (ev.t_us[idx] - t0).astype(np.int32),
-                                          ev.p[idx].astype(np.uint8), f"{path}@{t0}"))
+            window = window_of(ev.x, ev.y, ev.t_us, ev.p, t0, bins=n, tau_us=tau_us, height=src.height,
+                               width=src.width, normalize=normalize, min_events=min_events, rng=rng,
+                               source=f"{path}@{t0}")
+            if window is not None:
+                windows.append(window)
             if progress is not None:
                 progress(os.path.basename(path.rstrip("/")), k + 1, len(starts))
     return windows
+
+
+def window_of(x, y, t_us, p, t0: int, *, bins: int, tau_us: int, height: int, width: int,
+              normalize: str, min_events: int, rng: np.random.Generator, source: str) -> RealWindow | None:
+    """The window starting at t0 from events covering [t0 − τ, t0 + N·τ) (the UVG's reach), or None
+    when fewer than `min_events` fall in [t0, t0 + (N−1)·τ]."""
+    inside = (t_us >= t0) & (t_us <= t0 + (bins - 1) * tau_us)
+    if np.count_nonzero(inside) < min_events:
+        return None
+    grid = unified_voxel_grid(x, y, t_us, p, t0_us=t0, tau_us=tau_us, bins=bins, height=height,
+                              width=width, normalize=normalize)
+    idx = np.flatnonzero(inside)
+    if len(idx) > STORED_EVENTS:
+        idx = np.sort(rng.choice(idx, STORED_EVENTS, replace=False))
+    return RealWindow(grid.astype(np.float16), x[idx].astype(np.uint16), y[idx].astype(np.uint16),
+                      (t_us[idx] - t0).astype(np.int32), p[idx].astype(np.uint8), source)
