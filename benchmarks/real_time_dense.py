@@ -1,6 +1,7 @@
 """Real recordings, scored on their own events: models beside the best global shift and zero flow.
 
     python benchmarks/real_time_dense.py CKPT [CKPT ...] [--split 0.62] [--per-bin] [--threads 1]
+        [--extra out/real-extra]
 
 For each file of ../shared/data/real/ and each part of its time split (train: the first --split of
 the recording; held-out: the rest; the two ~0.1 s samples whole), every 50 ms window (the
@@ -16,6 +17,7 @@ sensor padded to /32) and scored with nearest-vote RFWL (docs/rfwl.md) of its fi
   events determine (evaluation/motion.peak_shape), and the full ratio on round peaks only;
 - still windows (no shift beats zero flow): the model's RFWL there (1.0 is right).
 --per-bin adds the time-dense rows (RFWL of F(t0 -> t_j) on the events in [t0, t_j]).
+--extra DIR adds every recording in DIR, split the same way (scripts/fetch_real_extra.py fetches four).
 --time-scale S plays each recording with t -> t0 + S·(t − t0) first: the same scene seen by a camera
 moving 1/S times as fast (S = 0.5: twice as fast), a check of speeds the samples do not hold.
 """
@@ -172,15 +174,26 @@ def parts_of(rel: str, path: str, split: float) -> dict:
     return {"train": (None, cut), "held-out": (cut, None)}
 
 
+def recordings(files: list[str], extra: str | None) -> list[tuple[str, str]]:
+    """(label, path): the shared samples named, then every recording in the extra folder."""
+    found = [(rel, os.path.join(REAL, rel)) for rel in files]
+    if extra:
+        found += [(name, os.path.join(extra, name)) for name in sorted(os.listdir(extra))
+                  if os.path.isfile(os.path.join(extra, name))]
+    return found
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("checkpoints", nargs="+")
     ap.add_argument("--split", type=float, default=0.62, help="share of each recording in the train part")
     ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--files", nargs="+", default=FILES)
+    ap.add_argument("--files", nargs="*", default=FILES, help="shared samples (none: only --extra)")
     ap.add_argument("--per-bin", action="store_true", help="also the time-dense RFWL of every bin")
     ap.add_argument("--time-scale", type=float, default=1.0,
                     help="play the recordings S times as long first (S < 1: faster motion)")
+    ap.add_argument("--extra", metavar="DIR",
+                    help="also every recording in DIR (scripts/fetch_real_extra.py makes one)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     models = [(os.path.basename(c), load_checkpoint(c).eval()) for c in args.checkpoints]
@@ -190,8 +203,7 @@ def main() -> int:
     table = []
     print(f"bins {n}, τ {tau} µs, nearest votes; train = first {args.split:.0%} of each recording"
           + (f"; time scaled by {args.time_scale:g}" if args.time_scale != 1.0 else ""))
-    for rel in args.files:
-        path = os.path.join(REAL, rel)
+    for rel, path in recordings(args.files, args.extra):
         if not os.path.exists(path):
             print(f"skip {rel}: absent")
             continue

@@ -5,6 +5,7 @@
 # scaling 0.4-1.6, time reversal with polarity swap, turns, mirrors, dropout, noise, hot pixels),
 # beside the supervised, time-dense L1 on synth recordings. Usage:
 #   DATA=/path/to/synth scripts/train_real.sh [default|edge]   (DATA: made by the first block)
+#   EXTRA=out/real-extra: also every recording of scripts/fetch_real_extra.py's folder
 set -euo pipefail
 cd "$(dirname "$0")/.."
 WHICH=${1:-default}
@@ -26,6 +27,7 @@ gen train_linear_121 --motion linear --seed 121 --seconds 2
 gen train_rotation_131 --motion rotation --seed 131 --seconds 2
 SSL="--self-supervised $REAL/ros2-davis346-mcap --self-supervised $REAL/dvxplorer-aedat4-tonic/sample.aedat4
   --self-supervised $REAL/ros2-evt3-db3 --ssl-split 0.62 --ssl-weight 4 --ssl-batch 4 --ssl-time-scale 0.4:1.6"
+for f in ${EXTRA:+"$EXTRA"/*}; do [ -f "$f" ] && SSL="$SSL --self-supervised $f"; done
 VAL="--val $DATA/val_mixed_900 --val $DATA/val_shake_970"
 # shellcheck disable=SC2086
 case "$WHICH" in

@@ -1,5 +1,5 @@
 """The short seeded fuzz run (the long one: benchmarks/fuzz.py, docs/reliability.md): mutated
-inputs of every kind (the eight event-file formats, ROS 2 bags, ONNX models), each run in a
+inputs of every kind (the nine event-file formats, ROS 2 bags, ONNX models), each run in a
 forked child; none may end in a traceback, a hang, a crash, an error that does not name the
 file, a broken result or a CLI failure that is not one clean line."""
 

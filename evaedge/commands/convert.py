@@ -16,8 +16,8 @@ from evaedge.commands._progress import progress_bar
 
 def convert(
     source: Annotated[str, typer.Argument(
-        help="Event recording in any supported format (RAW EVT 2/3, DAT, AEDAT 4, AEDAT 2.0/3.1, ECD events.txt, "
-             "MVSEC, DSEC layout, ROS 2 bag), or a live stream dv://HOST:PORT (recorded until it ends, Ctrl-C, "
+        help="Event recording in any supported format (RAW EVT 2/3, DAT, AEDAT 4, AEDAT 2.0/3.1, Event Stream .es, "
+             "ECD events.txt, MVSEC, DSEC layout, ROS 2 bag), or a live stream dv://HOST:PORT (recorded until it ends, Ctrl-C, "
              "SIGTERM or --end).")],
     out: Annotated[Path, typer.Argument(
         help="Output file: DSEC-layout .h5, or a bindump with --to bin (the default for a .bin name).")],

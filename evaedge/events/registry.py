@@ -12,6 +12,7 @@ used when the content matches nothing, to say what the file was expected to be.
 | `%` header with `evt` / `format` line     | Prophesee RAW EVT 2.0/3.0| RawReader       |
 | `%` header otherwise, then type + size 8  | Prophesee DAT            | DatReader       |
 | `EVEDGEB1`                                | evaedge bindump          | BinDumpReader   |
+| `Event Stream`                            | Event Stream 2.x (DVS, ATIS) | EventStreamReader |
 | text lines `t x y p`                      | ECD events.txt           | EcdReader       |
 | MCAP / SQLite, or a folder with metadata.yaml | ROS 2 bag (EventPacket) | RosbagReader  |
 """
@@ -40,6 +41,7 @@ READERS = {
     "raw": ("raw", "RawReader"),
     "dat": ("dat", "DatReader"),
     "bindump": ("bindump", "BinDumpReader"),
+    "es": ("es", "EventStreamReader"),
     "ecd": ("ecd", "EcdReader"),
     "rosbag": ("rosbag", "RosbagReader"),
 }
@@ -47,12 +49,12 @@ READERS = {
 _HDF5 = b"\x89HDF\r\n\x1a\n"
 _HEAD_BYTES = 1 << 16
 _KNOWN_OTHER = {
-    b"#!AER-DAT1.0": "AEDAT 1.0", b"#!AER-DAT3.0": "AEDAT 3.0", b"Event Stream": "Event Stream (.es)",
+    b"#!AER-DAT1.0": "AEDAT 1.0", b"#!AER-DAT3.0": "AEDAT 3.0",
 }
 _EXTENSIONS = {".h5": "an HDF5 (DSEC) file", ".hdf5": "an HDF5 (DSEC / MVSEC) file",
                ".raw": "a Prophesee RAW file", ".dat": "a Prophesee DAT file",
                ".aedat4": "an AEDAT 4.0 file", ".aedat": "an AEDAT 2.0 / 3.1 file", ".txt": "an ECD events.txt file",
-               ".bin": "an evaedge bindump", ".mcap": "an MCAP ROS 2 bag", ".db3": "an SQLite ROS 2 bag"}
+               ".bin": "an evaedge bindump", ".es": "an Event Stream file", ".mcap": "an MCAP ROS 2 bag", ".db3": "an SQLite ROS 2 bag"}
 
 
 def detect_format(path: str | os.PathLike) -> str:
@@ -88,6 +90,8 @@ def _by_content(path: str, head: bytes) -> str | None:
         return "aedat2" if head.startswith(b"#!AER-DAT2.0") else "aedat3"
     if head.startswith(b"EVEDGEB1"):
         return "bindump"
+    if head.startswith(b"Event Stream"):
+        return "es"
     if head.startswith((b"\x89MCAP0\r\n", b"SQLite format 3\x00")):
         return "rosbag"
     if head.startswith(b"%"):
@@ -145,7 +149,7 @@ def open_events(path: str | os.PathLike, topic: str | None = None,
     (width, height) of a recording that does not carry it, checked against its events; `sensor`:
     the chip of an AEDAT 2.0 file whose header names none). keep_all: the whole file will be read
     (read_events): readers that can decode it once straight into columns of every event do (RAW,
-    DAT, AEDAT 4; see evaedge/events/scan.py)."""
+    DAT, AEDAT 4, Event Stream; see evaedge/events/scan.py)."""
     path = os.fspath(path)
     kind = detect_format(path)
     if topic is not None and kind != "rosbag":

@@ -1,4 +1,4 @@
-"""The eight event-file formats as fuzz kinds (seeds.py, mutate.py) and the check every event
+"""The nine event-file formats as fuzz kinds (seeds.py, mutate.py) and the check every event
 input shares (the ROS 2 bag kind too): decode whole and in chunks, every invariant holding, and on
 every k-th case `evaedge convert FILE OUT` over an existing OUT."""
 
@@ -100,7 +100,7 @@ def _register_formats() -> None:
 
     def seeds(fmt: str):
         def make(folder: Path, real: bool) -> list[Path]:
-            key = (str(folder), real)  # one make_seeds for the eight kinds
+            key = (str(folder), real)  # one make_seeds for the nine kinds
             if key not in seeds_of:
                 seeds_of[key] = make_seeds(folder, real=real)
             return seeds_of[key][fmt]

@@ -11,7 +11,7 @@ import numpy as np
 
 from evaedge.events.array import EventArray
 
-FORMATS = ("evt2", "evt3", "dat", "aedat4", "ecd", "dsec", "mvsec", "bindump")
+FORMATS = ("evt2", "evt3", "dat", "aedat4", "ecd", "dsec", "mvsec", "bindump", "es")
 REAL_DIR = Path(os.environ.get("EVAEDGE_REAL_DATA",
                                Path(__file__).resolve().parents[2].parent / "shared" / "data" / "real"))
 # (format, file under REAL_DIR, bytes kept from its start: prefixes keep cases fast)
@@ -64,6 +64,7 @@ def make_seeds(folder: str | os.PathLike, real: bool = True) -> dict[str, list[P
     from evaedge.events.ecd import write_ecd
     from evaedge.events.mvsec import write_mvsec
     from evaedge.events.raw import write_raw
+    from fixtures.es_files import es_bytes
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -88,6 +89,9 @@ def make_seeds(folder: str | os.PathLike, real: bool = True) -> dict[str, list[P
     t_s = ev.t_us / 1e6 + 1.5e9
     add("mvsec", "a.hdf5", lambda p: write_mvsec(p, ev.x, ev.y, t_s, ev.p.astype(np.int8) * 2 - 1))
     add("bindump", "a.bin", lambda p: write_bindump(p, ev))
+    ev0 = EventArray(ev.x, ev.y, ev.t_us - ev.t_us[0] + 300, ev.p, ev.width, ev.height)  # .es: from 0
+    add("es", "a.es", lambda p: p.write_bytes(es_bytes(ev0, "dvs", resets=3)))
+    add("es", "b.es", lambda p: p.write_bytes(es_bytes(ev0, "atis", resets=3, crossings=100)))
     if real:
         for fmt, rel, keep in _REAL:
             src = REAL_DIR / rel
